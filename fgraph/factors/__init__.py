@@ -1,0 +1,1 @@
+"""The factor families of fgraph, one module each."""
