@@ -1,0 +1,1 @@
+"""The AIF closed-loop ISAC agent of the paper, declared on fgraph."""

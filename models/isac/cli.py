@@ -1,0 +1,57 @@
+"""The ``isac`` console script.
+
+Each group of subcommands lives in its own module, which exposes ``register(subparsers)``:
+
+- ``models.isac.cli_sim``: ``table``, ``horizon``, ``trajectory``, ``render`` (closed loop);
+- ``models.isac.cli_data``: ``dataset`` (Sionna RT channels);
+- ``models.isac.cli_learn``: ``train``, ``evaluate`` (localization network and CKM);
+- ``models.isac.cli_pipeline``: ``reproduce``, ``sweep`` (end-to-end pipeline, Dask).
+
+Each registered subcommand sets ``func`` (``args -> int``) with ``set_defaults``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+COMMAND_MODULES = (
+    "models.isac.cli_sim",
+    "models.isac.cli_data",
+    "models.isac.cli_learn",
+    "models.isac.cli_pipeline",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every available subcommand group registered."""
+    parser = argparse.ArgumentParser(
+        prog="isac",
+        description="Active-inference closed-loop ISAC: experiments, data, training, reports.",
+    )
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for module_name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as err:
+            if err.name == module_name:  # the group is not part of this installation
+                continue
+            raise
+        module.register(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``isac`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
