@@ -1,0 +1,205 @@
+"""Pipeline configurations: the ``tiny``, ``quick`` and ``paper`` presets and ``CONFIG.toml`` files.
+
+A pipeline configuration is a nested mapping with one section per concern:
+
+``seed``
+    The master seed. Every stage derives its own seeds from it (documented per stage).
+``sensor``
+    ``"raytraced"`` (Sionna RT channels, the learned F_loc and F_ckm; the paper) or
+    ``"analytic"`` (the CRLB sensor and analytic CKM of issue 3; dataset, training and
+    evaluation are then skipped).
+``isac``
+    Overrides of :class:`models.isac.IsacConfig` fields (``alpha``, ``q_goal``, ``sigma_w`` ...).
+``dataset`` ``training`` ``evaluation`` ``table`` ``horizon`` ``trajectory``
+    The options of each stage (see ``docs/reproduce.md``).
+
+``tiny`` is CI's end-to-end case (tens of ray-traced positions, one epoch, a few closed-loop
+steps); ``quick`` is README's first command (about 15 minutes on a 2-core CPU); ``paper`` is the
+paper's configuration (Sec. V: 20,000 positions, ResNet-34, 200 epochs, N = 1000, 10 seeds).
+
+A ``CONFIG.toml`` names the preset it starts from (``preset = "quick"``, default ``quick``) and
+overrides any field::
+
+    preset = "quick"
+    seed = 7
+    [isac]
+    alpha = 1e-5
+    [table]
+    seeds = 5
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+METHODS = ("aif", "prior_k_aif_u", "aif_k_greedy_u", "fixed_k_50", "fixed_k_400")
+PAPER_METHODS = ("aif", "prior_k_aif_u", "aif_k_greedy_u")
+SECTIONS = ("isac", "dataset", "training", "evaluation", "table", "horizon", "trajectory")
+TOP_LEVEL = ("name", "seed", "sensor", *SECTIONS)
+SENSORS = ("raytraced", "analytic")
+
+_PAPER: dict[str, Any] = {
+    "name": "paper",
+    "seed": 0,
+    "sensor": "raytraced",
+    "isac": {"n_steps": 1000, "horizon": 10},
+    "dataset": {"positions": 20000, "stage1": 15000, "stage2": 5000, "test": 2000,
+                "samples_per_src": 100000, "chunk": 256},
+    "training": {"backbone_depth": 34, "width": 64, "epochs": 200, "ckm_epochs": 200,
+                 "ckm_positions": 20000, "lr": 1e-4, "batch_size": 64, "device": "auto"},
+    "evaluation": {"map_ks": [50, 200, 400]},
+    "table": {"seeds": 10, "methods": list(METHODS), "shard_runs": 10},
+    "horizon": {"horizons": [1, 5, 10, 15, 20], "seeds": 10, "methods": list(PAPER_METHODS),
+                "n_steps": 1000, "shard_runs": 10},
+    "trajectory": {"seed": 0, "n_steps": 1000, "map_k": 200},
+}
+
+_QUICK: dict[str, Any] = copy.deepcopy(_PAPER)
+_QUICK.update(
+    name="quick",
+    isac={"n_steps": 300, "horizon": 10},
+    dataset={"positions": 3000, "stage1": 2000, "stage2": 700, "test": 300,
+             "samples_per_src": 20000, "chunk": 100},
+    training={"backbone_depth": 18, "width": 16, "epochs": 12, "ckm_epochs": 60,
+              "ckm_positions": 2000, "lr": 1e-3, "batch_size": 64, "device": "auto"},
+    table={"seeds": 5, "methods": list(METHODS), "shard_runs": 5},
+    horizon={"horizons": [1, 5, 10, 15, 20], "seeds": 3, "methods": list(PAPER_METHODS),
+             "n_steps": 200, "shard_runs": 5},
+    trajectory={"seed": 0, "n_steps": 300, "map_k": 200},
+)
+
+_TINY: dict[str, Any] = copy.deepcopy(_PAPER)
+_TINY.update(
+    name="tiny",
+    isac={"n_steps": 4, "horizon": 3},
+    dataset={"positions": 40, "stage1": 24, "stage2": 8, "test": 8,
+             "samples_per_src": 2000, "chunk": 20},
+    training={"backbone_depth": 18, "width": 4, "epochs": 1, "ckm_epochs": 2,
+              "ckm_positions": 40, "lr": 1e-3, "batch_size": 8, "device": "cpu"},
+    evaluation={"map_ks": [50, 400]},
+    table={"seeds": 2, "methods": list(METHODS), "shard_runs": 2},
+    horizon={"horizons": [1, 3], "seeds": 2, "methods": list(PAPER_METHODS), "n_steps": 4,
+             "shard_runs": 2},
+    trajectory={"seed": 0, "n_steps": 4, "map_k": 200},
+)
+
+PRESETS: dict[str, dict[str, Any]] = {"tiny": _TINY, "quick": _QUICK, "paper": _PAPER}
+
+
+def preset(name: str) -> dict[str, Any]:
+    """A fresh copy of the named preset (``tiny``, ``quick`` or ``paper``).
+
+    Raises:
+        ValueError: an unknown preset name.
+    """
+    if name not in PRESETS:
+        raise ValueError(f"preset {name!r} is unknown; choose one of {sorted(PRESETS)}")
+    return copy.deepcopy(PRESETS[name])
+
+
+def merge(base: Mapping[str, Any], overrides: Mapping[str, Any], *,
+          source: str = "overrides") -> dict[str, Any]:
+    """``base`` with ``overrides`` applied section by section, validated.
+
+    Top-level keys must be known (:data:`TOP_LEVEL`); keys inside the stage sections must exist
+    in the ``paper`` preset (the full schema), and ``isac`` keys must be
+    :class:`models.isac.IsacConfig` fields when that class is importable.
+
+    Raises:
+        ValueError: an unknown section or key, naming it and ``source``.
+    """
+    out = copy.deepcopy(dict(base))
+    for key, value in overrides.items():
+        if key == "preset":
+            continue
+        if key not in TOP_LEVEL:
+            raise ValueError(f"{source}: unknown top-level key {key!r}; known: {list(TOP_LEVEL)}")
+        if key in SECTIONS:
+            if not isinstance(value, Mapping):
+                raise ValueError(f"{source}: [{key}] must be a table of options")
+            allowed = _allowed_keys(key)
+            for option in value:
+                if allowed is not None and option not in allowed:
+                    raise ValueError(f"{source}: unknown option {key}.{option}; "
+                                     f"known: {sorted(allowed)}")
+            out[key] = {**out.get(key, {}), **copy.deepcopy(dict(value))}
+        else:
+            out[key] = value
+    validate(out, source=source)
+    return out
+
+
+def _allowed_keys(section: str) -> set[str] | None:
+    if section != "isac":
+        return set(_PAPER[section])
+    try:
+        import dataclasses
+
+        from models.isac import IsacConfig  # type: ignore[attr-defined]
+    except ImportError:
+        return None
+    return {f.name for f in dataclasses.fields(IsacConfig)}
+
+
+def validate(config: Mapping[str, Any], *, source: str = "config") -> None:
+    """Checks the values every stage relies on.
+
+    Raises:
+        ValueError: naming the offending field and ``source``.
+    """
+    if not isinstance(config.get("seed"), int) or config["seed"] < 0:
+        raise ValueError(f"{source}: seed must be a non-negative integer, "
+                         f"got {config.get('seed')!r}")
+    if config.get("sensor") not in SENSORS:
+        raise ValueError(f"{source}: sensor must be one of {SENSORS}, got {config.get('sensor')!r}")
+    for section in ("table", "horizon"):
+        methods = config[section].get("methods", [])
+        bad = [m for m in methods if m not in METHODS]
+        if bad or not methods:
+            raise ValueError(f"{source}: {section}.methods {methods!r} must be a non-empty subset "
+                             f"of {list(METHODS)}")
+        seeds = config[section].get("seeds")
+        if not isinstance(seeds, int) or seeds < 1:
+            raise ValueError(f"{source}: {section}.seeds must be a positive integer, got {seeds!r}")
+    horizons = config["horizon"].get("horizons", [])
+    if not horizons or any(not isinstance(h, int) or h < 1 for h in horizons):
+        raise ValueError(f"{source}: horizon.horizons must be positive integers, got {horizons!r}")
+    ds = config["dataset"]
+    if ds["stage1"] + ds["stage2"] + ds["test"] != ds["positions"]:
+        raise ValueError(f"{source}: dataset.stage1 + stage2 + test must equal dataset.positions "
+                         f"({ds['stage1']} + {ds['stage2']} + {ds['test']} != {ds['positions']})")
+
+
+def load(spec: str | Path) -> dict[str, Any]:
+    """The configuration named by ``spec``: a preset name or the path of a ``CONFIG.toml``.
+
+    Raises:
+        ValueError: an unknown preset, a missing or malformed file, or an invalid field.
+    """
+    spec_str = str(spec)
+    if spec_str in PRESETS:
+        return preset(spec_str)
+    path = Path(spec_str)
+    if path.suffix != ".toml":
+        raise ValueError(f"--preset {spec_str!r} is neither a preset ({sorted(PRESETS)}) "
+                         "nor a .toml file")
+    if not path.is_file():
+        raise ValueError(f"configuration file {path} does not exist")
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib  # type: ignore[no-redef]
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"configuration file {path} is not valid TOML: {err}") from err
+    base = data.get("preset", "quick")
+    if base not in PRESETS:
+        raise ValueError(f"{path}: preset {base!r} is unknown; choose one of {sorted(PRESETS)}")
+    config = merge(preset(base), data, source=str(path))
+    if "name" not in data:
+        config["name"] = f"{base}+{path.stem}"
+    return config
