@@ -1,0 +1,401 @@
+"""Gaussian messages in moment form (mean, covariance) and canonical form (eta, precision).
+
+Moment form ``N(x; m, P)`` is where covariances add (prediction through an affine map,
+eq. ``kf_update_cov``'s ``A P A^T + Q``). Canonical form ``exp(-1/2 x^T L x + eta^T x)``,
+``eta = L m``, is where information adds (fusion, eq. ``kf_update_cov``/``kf_update_mean``
+and ``P_fuse``/``m_fuse``). A zero eigenvalue of the precision is an exactly improper
+(diffuse) direction: the paper's ``sigma^2 >> 1`` priors (sec. ``subsubsec:backwd_msg``)
+are the finite approximation of it, and every operation here converges to the exact
+zero-precision result as ``sigma^2 -> infinity``.
+
+All arrays are float64 with leading batch dimensions that broadcast. Constructors
+:func:`moment` and :func:`canonical` validate (``check=True``); the dataclasses and the
+operations do not, beyond cheap dimension checks, so they stay fast in inner loops.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from fgraph.linalg import cho_inverse, cho_logdet, cho_solve_batched, cholesky, symmetrize
+from fgraph.validation import check_covariance, check_finite, check_precision, check_shape
+
+__all__ = [
+    "CanonicalGaussian",
+    "MomentGaussian",
+    "affine",
+    "affine_backward",
+    "as_canonical",
+    "as_moment",
+    "canonical",
+    "cho_solve_batched",
+    "condition",
+    "diffuse",
+    "log_evidence",
+    "log_normalizer",
+    "logpdf",
+    "marginal",
+    "moment",
+    "point_mass",
+    "product",
+    "symmetrize",
+    "to_canonical",
+    "to_moment",
+]
+
+_LOG_2PI = math.log(2.0 * math.pi)
+# An eigenvalue of an integrated-out precision block below this fraction of the largest one
+# is treated as exactly zero (an improper direction) by `marginal`.
+_NULL_RTOL = 1e-13
+
+
+@dataclass(frozen=True, eq=False, slots=True)
+class MomentGaussian:
+    """``N(x; mean, cov)`` with ``mean`` (..., d) and ``cov`` (..., d, d).
+
+    A zero covariance is a point mass (how clamped variables are represented).
+    """
+
+    mean: np.ndarray
+    cov: np.ndarray
+
+    @property
+    def dim(self) -> int:
+        return self.mean.shape[-1]
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        return np.broadcast_shapes(self.mean.shape[:-1], self.cov.shape[:-2])
+
+
+@dataclass(frozen=True, eq=False, slots=True)
+class CanonicalGaussian:
+    """``exp(-1/2 x^T prec x + eta^T x)`` with ``eta`` (..., d) and ``prec`` (..., d, d).
+
+    ``eta = prec @ mean`` for a proper message; zero-precision directions are improper.
+    """
+
+    eta: np.ndarray
+    prec: np.ndarray
+
+    @property
+    def dim(self) -> int:
+        return self.eta.shape[-1]
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        return np.broadcast_shapes(self.eta.shape[:-1], self.prec.shape[:-2])
+
+
+# --------------------------------------------------------------------------- constructors
+
+
+def _check_pair(vec: np.ndarray, mat: np.ndarray, vec_name: str, mat_name: str) -> None:
+    sizes = check_shape(vec, (..., "d"), vec_name)
+    check_shape(mat, (..., "d", "d"), mat_name, sizes)
+    try:
+        np.broadcast_shapes(vec.shape[:-1], mat.shape[:-2])
+    except ValueError:
+        raise ValueError(
+            f"{vec_name} and {mat_name}: batch shapes {vec.shape[:-1]} and {mat.shape[:-2]} "
+            "do not broadcast"
+        ) from None
+
+
+def moment(mean, cov, *, name: str = "message", check: bool = True) -> MomentGaussian:
+    """Validated :class:`MomentGaussian`: finite mean, symmetric PSD covariance.
+
+    ``check=False`` only converts to float64 arrays.
+    """
+    if not check:
+        return MomentGaussian(np.asarray(mean, np.float64), np.asarray(cov, np.float64))
+    mean = check_finite(mean, f"{name} (mean)")
+    cov = np.asarray(cov, np.float64)
+    _check_pair(mean, cov, f"{name} (mean)", f"{name} (cov)")
+    cov = check_covariance(cov, f"{name} (cov)")
+    return MomentGaussian(mean, cov)
+
+
+def canonical(eta, prec, *, name: str = "message", check: bool = True) -> CanonicalGaussian:
+    """Validated :class:`CanonicalGaussian`: finite eta, symmetric PSD precision.
+
+    Zero eigenvalues of ``prec`` (improper directions) are allowed.
+    """
+    if not check:
+        return CanonicalGaussian(np.asarray(eta, np.float64), np.asarray(prec, np.float64))
+    eta = check_finite(eta, f"{name} (eta)")
+    prec = np.asarray(prec, np.float64)
+    _check_pair(eta, prec, f"{name} (eta)", f"{name} (prec)")
+    prec = check_precision(prec, f"{name} (prec)")
+    return CanonicalGaussian(eta, prec)
+
+
+def diffuse(dim: int, batch_shape: tuple[int, ...] = ()) -> CanonicalGaussian:
+    """The exactly uninformative message: all-zero precision and eta (the ``sigma_0^2 ->
+    infinity`` limit of the paper's terminal backward belief)."""
+    batch_shape = tuple(batch_shape)
+    return CanonicalGaussian(np.zeros((*batch_shape, dim)), np.zeros((*batch_shape, dim, dim)))
+
+
+def point_mass(value) -> MomentGaussian:
+    """A point mass at ``value`` (..., d): zero covariance (a clamped variable)."""
+    value = np.asarray(value, np.float64)
+    if value.ndim == 0:
+        raise ValueError(f"point_mass: value must have shape (..., d), got {value.shape}")
+    return MomentGaussian(value, np.zeros((*value.shape, value.shape[-1])))
+
+
+# --------------------------------------------------------------------------- conversions
+
+
+def to_canonical(g: MomentGaussian, *, name: str = "message") -> CanonicalGaussian:
+    """Moment to canonical form: ``prec = P^{-1}``, ``eta = P^{-1} m`` (Cholesky).
+
+    Raises ``ValueError`` naming the message for a singular covariance (a point mass or
+    a degenerate direction has infinite precision and no canonical form).
+    """
+    L = cholesky(g.cov, name, "covariance", hint="; a singular covariance has no canonical form")
+    prec = cho_inverse(L)
+    return CanonicalGaussian((prec @ g.mean[..., None])[..., 0], prec)
+
+
+def to_moment(c: CanonicalGaussian, *, name: str = "message") -> MomentGaussian:
+    """Canonical to moment form: ``P = prec^{-1}``, ``m = P eta`` (Cholesky).
+
+    Raises ``ValueError`` naming the message if any direction is improper (zero precision).
+    """
+    L = cholesky(
+        c.prec, name, "precision",
+        hint="; the message is improper (a zero-precision direction) and has no moment form",
+    )
+    cov = cho_inverse(L)
+    return MomentGaussian((cov @ c.eta[..., None])[..., 0], cov)
+
+
+def as_canonical(g: MomentGaussian | CanonicalGaussian, *, name: str = "message"):
+    """``g`` in canonical form (converted if it is in moment form)."""
+    return g if isinstance(g, CanonicalGaussian) else to_canonical(g, name=name)
+
+
+def as_moment(g: MomentGaussian | CanonicalGaussian, *, name: str = "message"):
+    """``g`` in moment form (converted if it is in canonical form)."""
+    return g if isinstance(g, MomentGaussian) else to_moment(g, name=name)
+
+
+# --------------------------------------------------------------------------- operations
+
+
+def product(*msgs: CanonicalGaussian) -> CanonicalGaussian:
+    """Product of canonical messages: natural parameters add (eq. ``P_fuse``, ``m_fuse``).
+
+    Batch shapes broadcast. Zero-precision directions stay exact.
+    """
+    if not msgs:
+        raise ValueError("product: needs at least one message")
+    first = msgs[0]
+    eta, prec = first.eta, first.prec
+    for i, m in enumerate(msgs[1:], start=1):
+        if not isinstance(m, CanonicalGaussian):
+            raise ValueError(
+                f"product: message {i} is a {type(m).__name__}; convert with to_canonical"
+            )
+        if m.dim != first.dim:
+            raise ValueError(f"product: message {i} has dimension {m.dim}, message 0 {first.dim}")
+        eta = eta + m.eta
+        prec = prec + m.prec
+    return CanonicalGaussian(eta, prec)
+
+
+def _split_dims(dims: Sequence[int], d: int, what: str) -> tuple[np.ndarray, np.ndarray]:
+    idx = np.asarray(dims, dtype=np.intp).reshape(-1)
+    if idx.size and (idx.min() < 0 or idx.max() >= d):
+        raise ValueError(f"{what}: dims {list(idx)} out of range for dimension {d}")
+    if len(set(idx.tolist())) != idx.size:
+        raise ValueError(f"{what}: dims {list(idx)} contain duplicates")
+    rest = np.setdiff1d(np.arange(d), idx)
+    return idx, rest
+
+
+def _block(M: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    return M[..., rows[:, None], cols]
+
+
+def marginal(g, dims: Sequence[int], *, name: str = "message"):
+    """Marginal onto ``dims`` (in that order), for either form.
+
+    Moment form selects the sub-vector and sub-matrix. Canonical form takes the Schur
+    complement ``prec_aa - prec_ab prec_bb^{-1} prec_ba`` over the integrated-out dims ``b``.
+    Improper (zero-precision) directions among ``b`` integrate to a constant factor: the
+    result is the exact ``sigma^2 -> infinity`` limit (pseudo-inverse of ``prec_bb``). For
+    a PSD precision such a direction cannot be coupled to the kept dims; if it is (an
+    indefinite precision) the integral is ill-posed and a ``ValueError`` names the message.
+    An ``eta`` component along such a direction only scales the (infinite) constant.
+    """
+    idx, rest = _split_dims(dims, g.dim, f"marginal of {name}")
+    if isinstance(g, MomentGaussian):
+        return MomentGaussian(g.mean[..., idx], _block(g.cov, idx, idx))
+    if not isinstance(g, CanonicalGaussian):
+        raise ValueError(f"marginal: {name} is a {type(g).__name__}, not a Gaussian message")
+    eta_a, eta_b = g.eta[..., idx], g.eta[..., rest]
+    prec_aa = _block(g.prec, idx, idx)
+    if rest.size == 0:
+        return CanonicalGaussian(eta_a, prec_aa)
+    prec_ab = _block(g.prec, idx, rest)
+    prec_bb = _block(g.prec, rest, rest)
+    rhs = np.concatenate(
+        np.broadcast_arrays(np.swapaxes(prec_ab, -1, -2), eta_b[..., None]), axis=-1
+    )
+    try:
+        sol = cho_solve_batched(np.linalg.cholesky(prec_bb), rhs)
+    except np.linalg.LinAlgError:
+        sol = _pinv_solve_decoupled(prec_bb, prec_ab, rhs, g.prec, idx, rest, name)
+    prec = symmetrize(prec_aa - prec_ab @ sol[..., :-1])
+    eta = eta_a - (prec_ab @ sol[..., -1:])[..., 0]
+    return CanonicalGaussian(eta, prec)
+
+
+def _pinv_solve_decoupled(prec_bb, prec_ab, rhs, prec, idx, rest, name) -> np.ndarray:
+    """``pinv(prec_bb) @ rhs`` for a singular ``prec_bb`` (improper directions among the
+    integrated-out dims).
+
+    For a PSD precision a null vector ``v`` of ``prec_bb`` is decoupled, ``prec_ab v = 0``
+    (``|prec_ab v|^2 <= (v^T prec_bb v) lambda_max``), so the pseudo-inverse gives the exact
+    ``sigma^2 -> infinity`` limit of the regularised Schur complement. A coupled null
+    direction means the precision is indefinite: the integral is ill-posed and we raise.
+    """
+    w, V = np.linalg.eigh(prec_bb)
+    top = np.maximum(np.abs(prec).max(axis=(-2, -1)), np.finfo(np.float64).tiny)[..., None]
+    null = w <= _NULL_RTOL * top
+    coupling = np.linalg.norm(prec_ab @ V, axis=-2)  # (..., n_b), one per eigenvector
+    coupled = null & (coupling**2 > np.maximum(w, 0.0) * top * prec_bb.shape[-1] + (
+        _NULL_RTOL * top) ** 2)
+    if np.any(coupled):
+        where = np.argwhere(coupled)[0]
+        batch = tuple(int(i) for i in where[:-1])
+        at = f" at batch index {batch}" if batch else ""
+        raise ValueError(
+            f"marginal of {name}: integrating out dims {rest.tolist()} is ill-posed{at}: a "
+            f"zero-precision (improper) direction among them is coupled to the kept dims "
+            f"{idx.tolist()}, which no positive semi-definite precision allows; the "
+            "message's precision is indefinite"
+        )
+    inv_w = np.where(null, 0.0, 1.0 / np.where(null, 1.0, w))
+    return V @ (inv_w[..., None] * (np.swapaxes(V, -1, -2) @ rhs))
+
+
+def affine(
+    g: MomentGaussian,
+    A: np.ndarray,
+    b: np.ndarray | None = None,
+    noise_cov: np.ndarray | None = None,
+) -> MomentGaussian:
+    """Forward message through ``y = A x + b + noise``, ``noise ~ N(0, noise_cov)``:
+    ``N(y; A m + b, A P A^T + noise_cov)`` (the prediction step before eq.
+    ``kf_update_cov``). ``A`` is (..., m, d), ``b`` (..., m), ``noise_cov`` (..., m, m)."""
+    A = np.asarray(A, np.float64)
+    if A.ndim < 2 or A.shape[-1] != g.dim:
+        raise ValueError(f"affine: A has shape {A.shape}, expected (..., m, {g.dim})")
+    mean = (A @ g.mean[..., None])[..., 0]
+    cov = A @ g.cov @ np.swapaxes(A, -1, -2)
+    if b is not None:
+        mean = mean + b
+    if noise_cov is not None:
+        cov = cov + noise_cov
+    return MomentGaussian(mean, symmetrize(cov))
+
+
+def affine_backward(
+    msg_y: CanonicalGaussian,
+    A: np.ndarray,
+    b: np.ndarray | None = None,
+    noise_cov: np.ndarray | None = None,
+) -> CanonicalGaussian:
+    """Backward message to ``x``: ``int N(y; A x + b, S) msg_y(y) dy`` as a function of x.
+
+    With ``L = prec_y``, ``W = (I + L S)^{-1} L`` and ``eta_z = (I + L S)^{-1} eta_y``:
+    ``prec_x = A^T W A``, ``eta_x = A^T (eta_z - W b)``. ``I + L S`` has eigenvalues >= 1, so
+    this is exact for zero-precision directions of ``msg_y`` and for a zero or singular
+    ``S`` (the backward recursion of sec. ``subsubsec:backwd_msg``, ``A^T S_tau^{-1} A``).
+    """
+    A = np.asarray(A, np.float64)
+    if A.ndim < 2 or A.shape[-2] != msg_y.dim:
+        raise ValueError(f"affine_backward: A has shape {A.shape}, expected (..., {msg_y.dim}, d)")
+    L, eta = msg_y.prec, msg_y.eta
+    if noise_cov is None:
+        W, eta_z = L, eta
+    else:
+        M = np.eye(msg_y.dim) + L @ noise_cov
+        W = symmetrize(np.linalg.solve(M, L))
+        eta_z = np.linalg.solve(M, eta[..., None])[..., 0]
+    At = np.swapaxes(A, -1, -2)
+    if b is not None:
+        eta_z = eta_z - (W @ np.asarray(b, np.float64)[..., None])[..., 0]
+    prec_x = symmetrize(At @ W @ A)
+    eta_x = (At @ eta_z[..., None])[..., 0]
+    return CanonicalGaussian(eta_x, prec_x)
+
+
+def condition(
+    g: MomentGaussian, observed_dims: Sequence[int], value, *, name: str = "message"
+) -> MomentGaussian:
+    """Condition on ``x[observed_dims] = value``; returns the Gaussian over the other dims
+    (in increasing order): ``m_a + P_ab P_bb^{-1} (v - m_b)``, ``P_aa - P_ab P_bb^{-1} P_ba``.
+
+    Raises ``ValueError`` naming the message if the observed block is singular.
+    """
+    obs, keep = _split_dims(observed_dims, g.dim, f"condition of {name}")
+    value = np.asarray(value, np.float64)
+    if value.ndim == 0 or value.shape[-1] != obs.size:
+        raise ValueError(
+            f"condition of {name}: value has shape {value.shape}, expected (..., {obs.size})"
+        )
+    L = cholesky(_block(g.cov, obs, obs), name, "covariance of the observed dims")
+    P_ab = _block(g.cov, keep, obs)
+    resid = value - g.mean[..., obs]
+    rhs = np.concatenate(
+        np.broadcast_arrays(np.swapaxes(P_ab, -1, -2), resid[..., None]), axis=-1
+    )
+    sol = cho_solve_batched(L, rhs)
+    mean = g.mean[..., keep] + (P_ab @ sol[..., -1:])[..., 0]
+    cov = symmetrize(_block(g.cov, keep, keep) - P_ab @ sol[..., :-1])
+    return MomentGaussian(mean, cov)
+
+
+# --------------------------------------------------------------------------- normalisers
+
+
+def log_normalizer(c: CanonicalGaussian, *, name: str = "message") -> np.ndarray:
+    """``log int exp(-1/2 x^T L x + eta^T x) dx
+    = 1/2 eta^T L^{-1} eta + d/2 log(2 pi) - 1/2 log det L`` -> (...).
+
+    Raises ``ValueError`` naming the message if it is improper (the integral diverges).
+    """
+    L = cholesky(c.prec, name, "precision", hint="; an improper message has no normaliser")
+    m = cho_solve_batched(L, c.eta)
+    return 0.5 * (np.sum(c.eta * m, axis=-1) + c.dim * _LOG_2PI - cho_logdet(L))
+
+
+def logpdf(g: MomentGaussian, x, *, name: str = "message") -> np.ndarray:
+    """``log N(x; mean, cov)`` for ``x`` (..., d) broadcasting against the batch -> (...)."""
+    x = np.asarray(x, np.float64)
+    if x.ndim == 0 or x.shape[-1] != g.dim:
+        raise ValueError(f"logpdf of {name}: x has shape {x.shape}, expected (..., {g.dim})")
+    L = cholesky(g.cov, name, "covariance")
+    r = x - g.mean
+    z = np.linalg.solve(L, r[..., None])[..., 0]
+    return -0.5 * (np.sum(z * z, axis=-1) + cho_logdet(L) + g.dim * _LOG_2PI)
+
+
+def log_evidence(a: MomentGaussian, b: MomentGaussian, *, name: str = "messages") -> np.ndarray:
+    """``log int N(x; m_a, P_a) N(x; m_b, P_b) dx = log N(m_a; m_b, P_a + P_b)`` -> (...).
+
+    The evidence carried by the product of two normalised messages (e.g. the per-k
+    evidence of eq. ``obs_msg_sum``, ``N(y_des; C s, Lambda_k)``).
+    """
+    if a.dim != b.dim:
+        raise ValueError(f"log_evidence of {name}: dimensions {a.dim} and {b.dim} differ")
+    return logpdf(MomentGaussian(b.mean, a.cov + b.cov), a.mean, name=name)
