@@ -1,0 +1,255 @@
+"""The pipeline runner on stand-in stages: keys, skipping, resuming after a kill, publishing.
+
+The stand-in stages honour the stage contracts (file names and JSON shapes of issues 3–5) with
+cheap deterministic computations, so these tests exercise the framework itself; the real tiny
+pipeline runs in ``test_pipeline_tiny`` when every stage's module is installed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from models.isac.executors import LocalExecutor, Shard
+from models.isac.pipeline import presets
+from models.isac.pipeline.runner import Stage, run_pipeline, stage_keys
+from models.isac.pipeline.stages import REPORT_STAGE, raytraced, write_summary
+
+REPO = Path(__file__).resolve().parents[3]
+
+
+# --------------------------------------------------------------------------- stand-in stages
+
+
+def standin_run(method: str, seed: int, n_steps: int, horizon: int, sleep: float = 0.0) -> dict:
+    """A deterministic stand-in for one closed-loop run: cost terms from a seeded Generator."""
+    time.sleep(sleep)
+    rng = np.random.default_rng([seed, sum(map(ord, method)), horizon])
+    costs = rng.gamma(2.0, 1.0, size=(n_steps, 3))
+    return {"J_est": float(costs[:, 0].sum()), "J_ctrl": float(costs[:, 1].sum()),
+            "J_sens": float(costs[:, 2].sum()), "efe": float(-rng.random()), "n_steps": n_steps}
+
+
+def _mean_std(values: list[float]) -> dict:
+    return {"mean": float(np.mean(values)), "std": float(np.std(values))}
+
+
+def standin_table(ctx) -> dict:
+    cfg = ctx.config["table"]
+    n_steps, horizon = ctx.config["isac"]["n_steps"], ctx.config["isac"]["horizon"]
+    shards = [Shard(f"{m}-seed={s}", standin_run,
+                    {"method": m, "seed": s, "n_steps": n_steps, "horizon": horizon,
+                     "sleep": float(os.environ.get("STANDIN_SLEEP", "0"))})
+              for m in cfg["methods"] for s in range(cfg["seeds"])]
+    results = ctx.run_shards(shards)
+    methods = {}
+    for m in cfg["methods"]:
+        runs = [results[f"{m}-seed={s}"] for s in range(cfg["seeds"])]
+        entry = {k: _mean_std([r[k] for r in runs]) for k in ("J_est", "J_ctrl", "J_sens", "efe")}
+        entry["J"] = _mean_std([r["J_est"] + r["J_ctrl"] + r["J_sens"] for r in runs])
+        methods[m] = entry
+    write_summary(ctx, "table.json", {"methods": methods, "config": {"n_steps": n_steps}})
+    return {"seeds": {"closed-loop seeds": list(range(cfg["seeds"]))}}
+
+
+def standin_horizon(ctx) -> dict:
+    cfg = ctx.config["horizon"]
+    shards = [Shard(f"{m}-T={h}-seed={s}", standin_run,
+                    {"method": m, "seed": s, "n_steps": cfg["n_steps"], "horizon": h})
+              for m in cfg["methods"] for h in cfg["horizons"] for s in range(cfg["seeds"])]
+    results = ctx.run_shards(shards)
+    methods = {m: {"avg_cost": [
+        _mean_std([(lambda r: (r["J_est"] + r["J_ctrl"] + r["J_sens"]) / r["n_steps"])(
+            results[f"{m}-T={h}-seed={s}"]) for s in range(cfg["seeds"])])
+        for h in cfg["horizons"]]} for m in cfg["methods"]}
+    write_summary(ctx, "horizon.json", {"horizons": cfg["horizons"], "methods": methods})
+    return {}
+
+
+def standin_file(name: str, payload: dict):
+    def run(ctx) -> dict:
+        write_summary(ctx, name, {**payload, "upstream": sorted(ctx.inputs)})
+        return {}
+    return run
+
+
+def standin_evaluation(ctx) -> dict:
+    rng = np.random.default_rng(ctx.config["seed"])
+    per_k = {str(k): {"rmse": float(10 / k ** 0.5 + rng.random()), "nll": float(rng.random()),
+                      "z2_x": 1.0, "z2_y": 1.1, "coverage_1sigma": 0.68,
+                      "coverage_2sigma": 0.95} for k in range(50, 401, 50)}
+    write_summary(ctx, "evaluation.json", {"per_k": per_k,
+                                           "ckm": {"r2": 0.91, "log_var_rmse": 0.12}})
+    return {}
+
+
+def standin_trajectory(ctx) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(3, 2))
+    ax.plot([0, 1], [0, 1])
+    fig.savefig(ctx.work_dir / "trajectory.png")
+    plt.close(fig)
+    return {"seeds": {"trajectory run": ctx.config["trajectory"]["seed"]}}
+
+
+STANDIN_STAGES = [
+    Stage("dataset", standin_file("channels.json", {"n": 1}), sections=("seed", "dataset"),
+          outputs=("channels.json",), enabled=raytraced),
+    Stage("training", standin_file("models.json", {"ok": 1}), depends=("dataset",),
+          sections=("seed", "training"), outputs=("models.json",), enabled=raytraced),
+    Stage("evaluation", standin_evaluation, depends=("dataset", "training"),
+          sections=("seed", "evaluation"), outputs=("evaluation.json",),
+          publish=("evaluation.json",), enabled=raytraced),
+    Stage("table", standin_table, depends=("training",), sections=("seed", "isac", "table"),
+          outputs=("table.json",), publish=("table.json",)),
+    Stage("horizon", standin_horizon, depends=("training",),
+          sections=("seed", "isac", "horizon"), outputs=("horizon.json",),
+          publish=("horizon.json",)),
+    Stage("trajectory", standin_trajectory, depends=("training",),
+          sections=("seed", "isac", "trajectory"), outputs=("trajectory.png",),
+          publish=("trajectory.png",)),
+    REPORT_STAGE,
+]
+ALL = ["dataset", "training", "evaluation", "table", "horizon", "trajectory", "report"]
+FINAL_JSON = ("table.json", "horizon.json", "evaluation.json")
+
+
+def _run(config, out: Path):
+    return run_pipeline(config, out, STANDIN_STAGES, executor=LocalExecutor(1), progress=False)
+
+
+# --------------------------------------------------------------------------- tests
+
+
+def test_end_to_end_then_skip_everything(tmp_path: Path) -> None:
+    config = presets.preset("tiny")
+    first = _run(config, tmp_path)
+    assert first.ran == ALL
+    for name in ("table.json", "horizon.json", "evaluation.json", "report.md", "report.html",
+                 "report_horizon.png", "report_trajectory.png", "pipeline.json"):
+        assert (tmp_path / name).is_file(), name
+    table = json.loads((tmp_path / "table.json").read_text())
+    assert set(table["methods"]) == set(presets.METHODS)
+    before = {p: (tmp_path / p).read_bytes() for p in (*FINAL_JSON, "report.html")}
+    second = _run(config, tmp_path)
+    assert second.skipped == ALL and second.ran == []
+    assert {p: (tmp_path / p).read_bytes() for p in before} == before
+    (tmp_path / "table.json").unlink()  # a deleted published copy is restored, not recomputed
+    third = _run(config, tmp_path)
+    assert third.ran == [] and (tmp_path / "table.json").read_bytes() == before["table.json"]
+
+
+def test_keys_follow_exactly_what_each_stage_reads(tmp_path: Path) -> None:
+    config = presets.preset("tiny")
+    keys = stage_keys(STANDIN_STAGES, config)
+    changed = presets.merge(config, {"table": {"seeds": 3}})
+    keys2 = stage_keys(STANDIN_STAGES, changed)
+    assert [n for n in ALL if keys[n] != keys2[n]] == ["table", "report"]
+    upstream = presets.merge(config, {"training": {"epochs": 2}})
+    keys3 = stage_keys(STANDIN_STAGES, upstream)
+    assert [n for n in ALL if keys[n] != keys3[n]] == ALL[1:]  # everything after training
+    _run(config, tmp_path)
+    again = _run(changed, tmp_path)
+    assert again.ran == ["table", "report"]
+    back = _run(config, tmp_path)  # the old artifacts are still there under their keys
+    assert back.ran == []
+
+
+def test_corrupted_artifact_reruns_its_stage(tmp_path: Path) -> None:
+    config = presets.preset("tiny")
+    first = _run(config, tmp_path)
+    table_dir = Path(first.records["table"].work_dir)
+    (table_dir / "table.json").write_text("{}")
+    again = _run(config, tmp_path)
+    assert again.ran == ["table"]  # same content again, so the report stays current
+    assert json.loads((tmp_path / "table.json").read_text())["methods"]
+
+
+def test_analytic_sensor_disables_learning_stages(tmp_path: Path) -> None:
+    config = presets.merge(presets.preset("tiny"), {"sensor": "analytic"})
+    result = _run(config, tmp_path)
+    assert result.ran == ["table", "horizon", "trajectory", "report"]
+    assert "Not run: this configuration uses the analytic sensor" in \
+        (tmp_path / "report.md").read_text()
+
+
+def test_bad_stage_lists_and_configs_are_named(tmp_path: Path) -> None:
+    bad = [*STANDIN_STAGES[:3], Stage("x", standin_table, depends=("nope",))]
+    with pytest.raises(ValueError, match="depends on unknown stage 'nope'"):
+        run_pipeline(presets.preset("tiny"), tmp_path, bad, progress=False)
+    cyclic = [Stage("a", standin_table, depends=("b",)), Stage("b", standin_table, depends=("a",))]
+    with pytest.raises(ValueError, match="cycle"):
+        stage_keys(cyclic, presets.preset("tiny"))
+    lazy = [Stage("lazy", lambda ctx: {}, outputs=("missing.json",))]
+    with pytest.raises(ValueError, match=r"'lazy' did not write its outputs \['missing.json'\]"):
+        run_pipeline(presets.preset("tiny"), tmp_path / "l", lazy, progress=False,
+                     executor=LocalExecutor(1))
+    with pytest.raises(ValueError, match=r"unknown option table\.sedes"):
+        presets.merge(presets.preset("tiny"), {"table": {"sedes": 3}})
+    with pytest.raises(ValueError, match=r"table\.methods"):
+        presets.merge(presets.preset("tiny"), {"table": {"methods": ["magic"]}})
+    with pytest.raises(ValueError, match="'huge' is neither a preset"):
+        presets.load("huge")
+    with pytest.raises(ValueError, match="does not exist"):
+        presets.load(tmp_path / "none.toml")
+    (tmp_path / "bad.toml").write_text("seed = [")
+    with pytest.raises(ValueError, match=r"bad\.toml is not valid TOML"):
+        presets.load(tmp_path / "bad.toml")
+
+
+def test_config_toml_overrides_a_preset(tmp_path: Path) -> None:
+    path = tmp_path / "mine.toml"
+    path.write_text('preset = "tiny"\nseed = 7\n[table]\nseeds = 3\n[isac]\nalpha = 1e-5\n')
+    config = presets.load(path)
+    assert config["seed"] == 7 and config["table"]["seeds"] == 3
+    assert config["isac"]["alpha"] == 1e-5 and config["isac"]["n_steps"] == 4
+    assert config["name"] == "tiny+mine"
+
+
+def _cli(out: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "models.isac.cli", "reproduce", "--preset", "tiny",
+            "--stages", "tests.models.isac.test_pipeline:STANDIN_STAGES", "--out", str(out),
+            "--workers", "1", "--no-progress", *extra]
+
+
+def test_killed_mid_stage_resumes_to_the_same_result(tmp_path: Path) -> None:
+    env = {**os.environ, "STANDIN_SLEEP": "0.25"}
+    clean = subprocess.run(_cli(tmp_path / "clean"), cwd=REPO, env=env, capture_output=True,
+                           text=True, timeout=120)
+    assert clean.returncode == 0, clean.stderr
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen(_cli(killed), cwd=REPO, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    shard_dirs = killed / "stages" / "table"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        done = list(shard_dirs.glob("*/shards/*.npz"))
+        if len(done) >= 3:
+            break
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    survivors = {p: p.stat().st_mtime_ns for p in shard_dirs.glob("*/shards/*.npz")}
+    assert 3 <= len(survivors) < 10  # killed inside the table stage
+    assert not (killed / "table.json").exists()
+    assert not list(killed.rglob("*.tmp"))  # nothing half-written
+    resumed = subprocess.run(_cli(killed), cwd=REPO, env=env, capture_output=True, text=True,
+                             timeout=120)
+    assert resumed.returncode == 0, resumed.stderr
+    assert {p: p.stat().st_mtime_ns for p in survivors} == survivors  # not recomputed
+    assert len(list(shard_dirs.glob("*/shards/*.npz"))) == 10  # none duplicated or lost
+    for name in FINAL_JSON:
+        assert (killed / name).read_bytes() == (tmp_path / "clean" / name).read_bytes(), name
+    assert "table" in resumed.stdout and "skipped" in resumed.stdout  # dataset etc. skipped
