@@ -24,6 +24,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="PathSolver rays per source (default: the preset's, 1e5)")
     p.add_argument("--chunk-size", type=int, default=None,
                    help="receivers per PathSolver call (default: the preset's)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="CPU threads for ray tracing (1: bitwise reproducible; default all)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
 
@@ -41,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     config = replace(SceneConfig(), samples_per_src=int(spp))
     chunk = preset.chunk_size if args.chunk_size is None else args.chunk_size
     path = generate_dataset(args.out, sizes, args.seed, config=config, chunk_size=chunk,
-                            progress=not args.no_progress)
+                            progress=not args.no_progress, threads=args.threads)
     print(f"wrote {path} ({', '.join(f'{k} {v}' for k, v in sizes.items())})")
     return 0
 

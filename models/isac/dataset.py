@@ -106,18 +106,23 @@ def _check_sizes(sizes: dict[str, int]) -> None:
 
 def generate_dataset(out_dir: str | os.PathLike, sizes: dict[str, int], seed: int,
                      config: SceneConfig | None = None, chunk_size: int = 500,
-                     noise: NoiseModel | None = None, progress: bool = True) -> Path:
+                     noise: NoiseModel | None = None, progress: bool = True,
+                     threads: int | None = None) -> Path:
     """Trace the dataset into ``out_dir/channels.h5`` (resuming an interrupted run); its path.
 
     ``sizes`` maps ``stage1``/``stage2``/``test`` to sample counts. An existing complete file
     made with the same plan is returned as is; one made with another plan is a ValueError.
+    ``threads`` sets the LLVM backend's threads (:func:`models.isac.scene.set_rt_threads`;
+    ``1`` makes the channels bitwise reproducible, the default all cores reproduces them to
+    float32 accumulation order, ~1e-5 relative).
     """
     from tqdm import tqdm
 
     from models.isac.channels import trace_cfr
-    from models.isac.scene import StreetCanyon, sample_outdoor_positions
+    from models.isac.scene import StreetCanyon, sample_outdoor_positions, set_rt_threads
 
     _check_sizes(sizes)
+    set_rt_threads(threads)
     if chunk_size < 1:
         raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
     config = config or SceneConfig()
@@ -332,3 +337,16 @@ def load_split(path: str | os.PathLike, split: str, indices: np.ndarray | slice 
             raise ValueError(f"{p}[{split}]: {what} of sample {i} is NaN/inf "
                              f"({count} bad sample(s))")
     return ChannelSplit(split, positions, cfr)
+
+
+def make_tiny_dataset(out_dir: str | os.PathLike, seed: int = 0,
+                      sizes: dict[str, int] | None = None, samples_per_src: int = 10_000,
+                      chunk_size: int = 8) -> Path:
+    """A small real ray-traced dataset for tests (the ``tiny`` preset; seconds on a CPU)."""
+    from dataclasses import replace
+
+    from models.isac.dataset_presets import get_preset
+
+    config = replace(SceneConfig(), samples_per_src=int(samples_per_src))
+    return generate_dataset(out_dir, sizes or get_preset("tiny").sizes, seed, config=config,
+                            chunk_size=chunk_size, progress=False, threads=1)

@@ -127,6 +127,22 @@ def rt_variant() -> str:
     return str(mi.variant())
 
 
+def set_rt_threads(threads: int | None) -> None:
+    """Number of CPU threads of the LLVM backend (``None``: leave Dr.Jit's default, all cores).
+
+    With several threads the PathSolver's floating-point accumulation order varies from run
+    to run (relative differences ~1e-5 in the CFR); with ``threads=1`` tracing is bitwise
+    reproducible. No effect on the CUDA variant.
+    """
+    if threads is None:
+        return
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"threads must be a positive integer, got {threads!r}")
+    import drjit as dr
+
+    dr.set_thread_count(threads)
+
+
 @dataclass(frozen=True)
 class Footprints:
     """Building footprints: the vertical projections of the buildings' mesh triangles.
