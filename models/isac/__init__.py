@@ -1,1 +1,12 @@
-"""The AIF closed-loop ISAC agent of the paper, declared on fgraph."""
+"""The AIF closed-loop ISAC agent of the paper, declared on fgraph.
+
+Public API: ``IsacConfig``, ``plan`` / ``Plan`` (planning stage, Sec. IV-B), ``infer``
+(inference stage, Sec. IV-A), ``efe_steps`` (eq. ``efe``).
+"""
+
+from .config import IsacConfig
+from .efe import efe_steps, k_index
+from .inference import infer
+from .planning import Plan, plan, query_ckm
+
+__all__ = ["IsacConfig", "Plan", "efe_steps", "infer", "k_index", "plan", "query_ckm"]

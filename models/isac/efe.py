@@ -1,0 +1,90 @@
+"""Expected free energy (eq. ``efe``) of the planned actions, in closed form.
+
+The derivation is in ``docs/isac/efe.md``. With the variational predictive distribution
+
+    q_t = q(s_t) ∏_τ q(u_τ) q(k_{τ+1}) p(s_{τ+1} | s_τ, u_τ) p(y_{τ+1} | s_{τ+1}, k_{τ+1}),
+
+(the model's own transition and observation, eqs. ``state_transition`` and ``observation`` with
+Σ = Σ̂^ckm, and Gaussian q(u_τ) = N(m^u_τ, P^u_τ), categorical q(k_{τ+1})), the state and
+observation terms of eq. ``efe`` cancel and each planning step contributes
+
+    G_τ = KL[q(u_τ) ‖ p_u] + KL[q(k_{τ+1}) ‖ p_k] + E_q[−log p_y(y_{τ+1})]
+
+(control complexity + sensing complexity + risk of the predicted observation), with the goal
+priors of eqs. ``prior_u``, ``prior_k`` (normalised on K) and ``prior_y``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .config import IsacConfig
+
+__all__ = ["efe_steps", "k_index"]
+
+LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+def k_index(k, config: IsacConfig) -> np.ndarray:
+    """Indices into K of subcarrier counts ``k`` (any shape); ``ValueError`` if one is not in K."""
+    K = config.K()
+    k = np.asarray(k)
+    idx = np.searchsorted(K, k)
+    idx_c = np.clip(idx, 0, len(K) - 1)
+    bad = K[idx_c] != k
+    if np.any(bad):
+        raise ValueError(f"k={np.asarray(k)[bad].ravel()[0]!r} is not in K={config.subcarriers}")
+    return idx_c
+
+
+def _kl_categorical(log_q: np.ndarray, log_p: np.ndarray) -> np.ndarray:
+    q = np.exp(log_q)
+    terms = np.where(q > 0, q * (log_q - log_p), 0.0)  # 0 log 0 = 0 (a decided k)
+    return terms.sum(axis=-1)
+
+
+def efe_steps(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
+              config: IsacConfig) -> np.ndarray:
+    """Per-step EFE G_τ, τ = t … t+T−1, shape ``(..., T)``; ``.sum(-1)`` is G_t of eq. ``efe``.
+
+    Parameters
+    ----------
+    mean, cov:
+        q(s_t), ``(..., 4)``, ``(..., 4, 4)``.
+    u_mean, u_cov:
+        q(u_τ) = N(u_mean, u_cov) per step, ``(..., T, 2)``, ``(..., T, 2, 2)`` (SPD). For the
+        planner these are (u*_τ, P^u_τ); a baseline passes its own chosen controls.
+    log_q_k:
+        Normalised log q(k_{τ+1}), ``(..., T, |K|)``; ``-inf`` entries are allowed (a decided k is
+        one-hot).
+    desired:
+        y^des_{t+1 … t+T}, ``(..., T, 2)``.
+    ckm_var:
+        The observation variances the plan used, Σ̂^ckm(k) diagonals, ``(..., T, |K|, 2)``.
+    """
+    A, B, Q = config.A(), config.B(), config.Q()
+    Qg, R = config.Q_goal(), config.R_goal()
+    log_pk = config.log_prior_k()
+    u_mean, u_cov = np.asarray(u_mean, float), np.asarray(u_cov, float)
+    log_q_k = np.asarray(log_q_k, float)
+    T = u_mean.shape[-2]
+    # KL[N(m, P) ‖ N(0, R⁻¹)] = ½ (tr(R P) + mᵀ R m − d − log det(R P))
+    tr_RP = np.einsum("de,...ed->...", R, u_cov)
+    mRm = np.einsum("...d,de,...e->...", u_mean, R, u_mean)
+    logdet_RP = np.linalg.slogdet(R @ u_cov)[1]
+    kl_u = 0.5 * (tr_RP + mRm - 2.0 - logdet_RP)
+    kl_k = _kl_categorical(log_q_k, log_pk)
+    # risk: E[−log p_y(y_{τ+1})] under the open-loop chain of q_t
+    log_Zy = LOG_2PI - 0.5 * np.linalg.slogdet(Qg)[1]
+    q_k = np.exp(log_q_k)
+    tr_Q_sigma = np.einsum("...tk,...tkd,d->...t", q_k, ckm_var, np.diag(Qg))
+    m, P = np.asarray(mean, float), np.asarray(cov, float)
+    risk = []
+    for j in range(T):
+        m = m @ A.T + u_mean[..., j, :] @ B.T
+        P = A @ P @ A.T + Q + B @ u_cov[..., j, :, :] @ B.T
+        diff = m[..., :2] - desired[..., j, :]
+        quad = np.einsum("...d,de,...e->...", diff, Qg, diff)
+        tr_QP = np.einsum("de,...ed->...", Qg, P[..., :2, :2])
+        risk.append(log_Zy + 0.5 * (quad + tr_QP + tr_Q_sigma[..., j]))
+    return kl_u + kl_k + np.stack(risk, axis=-1)

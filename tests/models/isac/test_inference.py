@@ -1,0 +1,57 @@
+"""``infer`` against the literal transcription of eqs. kf_update_cov / kf_update_mean."""
+
+import numpy as np
+import pytest
+
+from models.isac import IsacConfig, infer
+from models.isac import reference as ref
+from tests.models.isac.helpers import random_belief, random_spd
+
+CFG = IsacConfig()
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_infer_matches_reference_batched(seed):
+    rng = np.random.default_rng(seed)
+    mean, cov = random_belief(rng, (5, 3))
+    u = rng.normal(0, 1, (5, 3, 2))
+    y = mean[..., :2] + rng.normal(0, 1, (5, 3, 2))
+    obs_cov = random_spd(rng, (5, 3), 2, scale=0.5)
+    got_m, got_P = infer(mean, cov, u, y, obs_cov, CFG)
+    want_m, want_P = ref.infer_looped(mean, cov, u, y, obs_cov, CFG)
+    np.testing.assert_allclose(got_m, want_m, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(got_P, want_P, rtol=1e-9, atol=1e-14)
+    assert np.array_equal(got_P, np.swapaxes(got_P, -1, -2))
+
+
+def test_infer_against_joint_gaussian_conditioning():
+    """Brute force: build the joint of (s_t, y_t) and condition on y_t."""
+    rng = np.random.default_rng(3)
+    mean, cov = random_belief(rng)
+    u, y, S = rng.normal(size=2), rng.normal(size=2), random_spd(rng, (), 2)
+    A, B, Q, C = CFG.A(), CFG.B(), CFG.Q(), CFG.C()
+    mp, Pp = A @ mean + B @ u, A @ cov @ A.T + Q
+    Syy = C @ Pp @ C.T + S
+    m_cond = mp + Pp @ C.T @ np.linalg.solve(Syy, y - C @ mp)
+    P_cond = Pp - Pp @ C.T @ np.linalg.solve(Syy, C @ Pp)
+    got_m, got_P = infer(mean, cov, u, y, S, CFG)
+    np.testing.assert_allclose(got_m, m_cond, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(got_P, P_cond, rtol=1e-9, atol=1e-14)
+
+
+def test_infer_bad_input_is_named():
+    rng = np.random.default_rng(0)
+    mean, cov = random_belief(rng)
+    u, y, S = np.zeros(2), np.zeros(2), np.eye(2)
+    with pytest.raises(ValueError, match="belief mean"):
+        infer(mean[:2], cov, u, y, S, CFG)
+    with pytest.raises(ValueError, match="belief cov"):
+        infer(mean, -cov, u, y, S, CFG)
+    with pytest.raises(ValueError, match="obs_cov"):
+        infer(mean, cov, u, y, -S, CFG)
+    with pytest.raises(ValueError, match="obs_cov"):
+        infer(mean, cov, u, y, np.eye(3), CFG)
+    with pytest.raises(ValueError, match=r"^y"):
+        infer(mean, cov, u, np.array([np.nan, 0.0]), S, CFG)
+    with pytest.raises(ValueError, match=r"^u"):
+        infer(mean, cov, np.zeros(3), y, S, CFG)

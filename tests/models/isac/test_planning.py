@@ -1,0 +1,125 @@
+"""``plan`` against the independent numpy transcription (``models.isac.reference``)."""
+
+import numpy as np
+import pytest
+
+from models.isac import IsacConfig, plan
+from models.isac import reference as ref
+from tests.models.isac.helpers import CountingCkm, random_belief, random_desired
+
+CFG = IsacConfig()
+
+
+def _rel(a, b):
+    return np.abs(a - b).max() / max(np.abs(b).max(), 1e-300)
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("ckm_at", ["desired", "predicted"])
+def test_plan_matches_reference(seed, ckm_at):
+    rng = np.random.default_rng(seed)
+    cfg = CFG.replace(ckm_at=ckm_at)
+    mean, cov = random_belief(rng)
+    desired = random_desired(rng, start=mean[:2])
+    ckm = CountingCkm(scale=rng.uniform(0.2, 5.0))
+    got = plan(mean, cov, desired, ckm, cfg)
+    want = ref.plan_looped(mean, cov, desired, ckm, cfg)
+    assert _rel(got.u, want["u"]) < 1e-9
+    assert got.k == want["k"]
+    np.testing.assert_allclose(got.log_q_k, want["log_q_k"], rtol=0, atol=1e-9)
+    # the whole horizon too (same decisions, so the same forward path)
+    assert np.array_equal(got.k_horizon, want["k_horizon"])
+    assert _rel(got.u_horizon, want["u_horizon"]) < 1e-8
+    for key in ("m_tot", "P_tot", "m_bw", "P_bw"):
+        assert _rel(getattr(got, key), want[key]) < 1e-8, key
+    for key in ("forward_mean", "forward_cov", "fuse_mean", "fuse_cov", "u_cov", "ckm_var"):
+        assert _rel(getattr(got, key), want[key]) < 1e-8, key
+
+
+def test_k_varies_with_the_ckm():
+    """The oracle comparison is only meaningful if k* is not constant: check both ends of K."""
+    rng = np.random.default_rng(1)
+    mean, cov = random_belief(rng)
+    desired = random_desired(rng, start=mean[:2])
+    ks = {int(plan(mean, cov, desired, CountingCkm(scale=s), CFG).k) for s in (1e-4, 1e-2, 30.0)}
+    assert min(ks) == 50 and max(ks) == 400
+
+
+def test_batched_equals_looped_and_broadcast_desired():
+    rng = np.random.default_rng(7)
+    mean, cov = random_belief(rng, (3, 4))
+    desired = random_desired(rng, (3, 4))
+    ckm = CountingCkm()
+    got = plan(mean, cov, desired, ckm, CFG)
+    assert ckm.calls == 1 and ckm.queries == 3 * 4 * 10 * 8
+    assert got.u.shape == (3, 4, 2) and got.k.shape == (3, 4) and got.log_q_k.shape == (3, 4, 8)
+    assert got.efe.shape == (3, 4) and got.P_bw.shape == (3, 4, 11, 4, 4)
+    want = ref.plan_looped(mean, cov, desired, ckm, CFG)
+    np.testing.assert_allclose(got.u, want["u"], rtol=1e-9, atol=1e-12)
+    assert np.array_equal(got.k, want["k"])
+    single = plan(mean[1, 2], cov[1, 2], desired[1, 2], ckm, CFG)
+    np.testing.assert_allclose(single.u, got.u[1, 2], rtol=1e-12, atol=1e-14)
+    # one desired window shared by every agent: the backward pass runs once
+    shared = plan(mean, cov, desired[0, 0], ckm, CFG)
+    tiled = plan(mean, cov, np.broadcast_to(desired[0, 0], (3, 4, 10, 2)), ckm, CFG)
+    np.testing.assert_allclose(shared.u, tiled.u, rtol=1e-12, atol=1e-14)
+    batched_ref = ref.plan_batched(mean, cov, desired, ckm, CFG)
+    np.testing.assert_allclose(batched_ref["u"], want["u"], rtol=1e-9, atol=1e-12)
+    assert np.array_equal(batched_ref["k_horizon"], want["k_horizon"])
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_exact_limit_is_the_limit_of_growing_constants(seed):
+    rng = np.random.default_rng(100 + seed)
+    mean, cov = random_belief(rng)
+    desired = random_desired(rng, start=mean[:2])
+    ckm = CountingCkm()
+    exact = plan(mean, cov, desired, ckm, CFG.replace(sigma2=None, sigma0_2=None))
+    errors = []
+    for big in (1e4, 1e6, 1e8):
+        finite = plan(mean, cov, desired, ckm, CFG.replace(sigma2=big, sigma0_2=big))
+        errors.append(np.abs(finite.u_horizon - exact.u_horizon).max())
+        assert np.array_equal(finite.k_horizon, exact.k_horizon) or big < 1e6
+    # the error shrinks like 1/σ² (two decades per step, allow one)
+    assert errors[1] < errors[0] / 10 and errors[2] < errors[1] / 10
+    assert errors[2] < 1e-6
+    # the terminal message and its image one step back (precision of rank 2) are improper
+    assert np.all(np.isnan(exact.P_bw[..., -2:, :, :])) and np.all(np.isnan(exact.P_tot[-1]))
+    assert np.all(np.isfinite(exact.P_bw[..., :-2, :, :]))
+    assert np.all(np.isfinite(exact.P_tot[:-1]))
+
+
+def _valid_args(rng):
+    mean, cov = random_belief(rng)
+    return mean, cov, random_desired(rng, start=mean[:2])
+
+
+@pytest.mark.parametrize("bad, match", [
+    (lambda p, k: np.full((len(p), 2), np.nan), "ckm returned NaN"),
+    (lambda p, k: -np.ones((len(p), 2)), "ckm returned non-positive"),
+    (lambda p, k: np.ones((len(p), 3)), "ckm returned variances of shape"),
+    (lambda p, k: np.ones(len(p)), "ckm returned variances of shape"),
+])
+def test_bad_ckm_is_named(bad, match):
+    mean, cov, desired = _valid_args(np.random.default_rng(0))
+    with pytest.raises(ValueError, match=match):
+        plan(mean, cov, desired, bad, CFG)
+
+
+def test_bad_beliefs_are_named():
+    mean, cov, desired = _valid_args(np.random.default_rng(0))
+    ckm = CountingCkm()
+    with pytest.raises(ValueError, match="belief mean"):
+        plan(mean[:3], cov, desired, ckm, CFG)
+    with pytest.raises(ValueError, match="belief cov"):
+        plan(mean, cov[:3, :3], desired, ckm, CFG)
+    with pytest.raises(ValueError, match="belief cov is not positive semi-definite"):
+        plan(mean, cov - 5 * np.eye(4), desired, ckm, CFG)
+    with pytest.raises(ValueError, match="belief cov is not symmetric"):
+        plan(mean, cov + np.triu(np.ones((4, 4)), 1), desired, ckm, CFG)
+    with pytest.raises(ValueError, match="belief cov contains NaN"):
+        plan(mean, np.full((4, 4), np.nan), desired, ckm, CFG)
+    with pytest.raises(ValueError, match="desired"):
+        plan(mean, cov, desired[:, :1], ckm, CFG)
+    with pytest.raises(ValueError, match="desired batch"):
+        plan(np.stack([mean] * 3), np.stack([cov] * 3), np.stack([desired] * 2), ckm, CFG)
