@@ -70,7 +70,7 @@ class AnalyticSensorModel:
     tx_power_dbm: float = 23.0
     noise_psd_dbm_hz: float = -174.0
     implementation_loss_db: float = 45.0
-    nlos_loss_db: float = 20.0
+    nlos_loss_db: float = 12.0
     buildings: tuple[tuple[float, float, float, float, float], ...] = field(
         default=SIMPLE_STREET_CANYON_BUILDINGS
     )
