@@ -1,1 +1,21 @@
-"""The factor families of fgraph, one module each."""
+"""The factor families of fgraph, one module each, every rule a small visible function."""
+
+from fgraph.factors.base import Factor, Rule
+from fgraph.factors.categorical_prior import CategoricalPrior
+from fgraph.factors.discrete_transition import DiscreteTransition
+from fgraph.factors.evidence import Evidence
+from fgraph.factors.gaussian_prior import GaussianPrior
+from fgraph.factors.linear_gaussian import LinearGaussian
+from fgraph.factors.switching_observation import PulledBackMixture, SwitchingGaussianObservation
+
+__all__ = [
+    "CategoricalPrior",
+    "DiscreteTransition",
+    "Evidence",
+    "Factor",
+    "GaussianPrior",
+    "LinearGaussian",
+    "PulledBackMixture",
+    "Rule",
+    "SwitchingGaussianObservation",
+]

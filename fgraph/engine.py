@@ -1,0 +1,354 @@
+"""The engine: run a schedule on a graph, returning messages, beliefs and decisions.
+
+:func:`compile` resolves a schedule once into a :class:`Program`, a flat list of bound rule
+calls over integer message slots; :meth:`Program.run` re-runs it on new parameters (new prior
+means, evidence values, callback tables: ``updates={factor_name: {param: value}}``) without
+re-validating the graph or the schedule. :func:`run` is ``compile(graph, schedule).run()``.
+
+Semantics (see :mod:`fgraph.schedule`): a step ``Message(f, v)`` calls ``f``'s rule toward
+``v`` on the variable→factor messages of ``f``'s other edges. The message from a variable u
+to f is implicit: the clamp if u is observed (an Evidence factor) or decided, else the product
+of the messages u's other factors have sent so far (a variable no other factor has reached
+yet sends the uniform message). Which messages exist at each step is known when compiling, so
+the run itself does no bookkeeping. Every message carries leading batch dimensions, so one run
+serves a whole batch (e.g. many agents or chains).
+
+A belief is the product of all messages into a variable (the clamp, if clamped). Gaussian
+beliefs come back in moment form when proper, canonical form otherwise.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from functools import partial
+from typing import Any
+
+import numpy as np
+
+from fgraph.categorical import Categorical, uniform
+from fgraph.categorical import product as categorical_product
+from fgraph.factors.evidence import Evidence, one_hot
+from fgraph.gaussian import (
+    CanonicalGaussian,
+    MomentGaussian,
+    diffuse,
+    to_canonical,
+    to_moment,
+)
+from fgraph.graph import FactorGraph
+from fgraph.linalg import symmetrize
+from fgraph.schedule import Decide, Schedule
+from fgraph.variables import DiscreteVariable, Variable
+
+__all__ = ["Program", "Result", "compile", "multiply", "run"]
+
+
+# --------------------------------------------------------------------------- products
+
+
+def multiply(msgs: list[Any]) -> Any:
+    """Product of messages on one variable (all Gaussian or all categorical).
+
+    Canonical messages add. A single moment-form message among them is fused in Kalman
+    form, ``P' = (I + P Λ)⁻¹ P`` and ``m' = (I + P Λ)⁻¹ (m + P η)`` (eqs. ``eq:kf_update_cov``,
+    ``eq:kf_update_mean`` without forming P⁻¹), which returns moment form and is exact for a
+    point mass (P = 0); further moment messages are converted to canonical form.
+    """
+    if len(msgs) == 1:
+        return msgs[0]
+    first = msgs[0]
+    if isinstance(first, Categorical):
+        return categorical_product(*msgs)
+    mom = None
+    eta = prec = None
+    for m in msgs:
+        if isinstance(m, MomentGaussian) and mom is None:
+            mom = m
+            continue
+        c = m if isinstance(m, CanonicalGaussian) else to_canonical(m)
+        if eta is None:
+            eta, prec = c.eta, c.prec
+        else:
+            eta, prec = eta + c.eta, prec + c.prec
+    if mom is None:
+        return CanonicalGaussian(eta, prec)
+    P = mom.cov
+    M_inv = np.linalg.inv(np.eye(P.shape[-1]) + P @ prec)
+    mean = (M_inv @ (mom.mean + (P @ eta[..., None])[..., 0])[..., None])[..., 0]
+    return MomentGaussian(mean, symmetrize(M_inv @ P))
+
+
+def _uniform(var: Variable) -> Any:
+    if isinstance(var, DiscreteVariable):
+        return uniform(var.support)
+    return diffuse(var.dim)
+
+
+def _decide(var: Variable, belief: Any) -> Any:
+    """The clamp at the belief's mode: a point mass (Gaussian) or one-hot (discrete)."""
+    if isinstance(var, DiscreteVariable):
+        return one_hot(var, belief.mode_index())
+    if isinstance(belief, CanonicalGaussian):
+        belief = to_moment(belief, name=f"belief of '{var.name}' (to decide it)")
+    mean = belief.mean
+    return MomentGaussian(mean, np.zeros((var.dim, var.dim)))
+
+
+def _decision_value(var: Variable, clamp: Any) -> Any:
+    if isinstance(var, DiscreteVariable):
+        return clamp.mode()
+    return clamp.mean
+
+
+def _delta(a: Any, b: Any) -> float:
+    """Largest change between two messages' parameters (for flooding convergence)."""
+    if isinstance(a, Categorical):
+        pa, pb = a.probs(), b.probs()
+        return float(np.max(np.abs(pa - pb)))
+    if type(a) is not type(b) or isinstance(a, CanonicalGaussian):
+        ca = a if isinstance(a, CanonicalGaussian) else to_canonical(a)
+        cb = b if isinstance(b, CanonicalGaussian) else to_canonical(b)
+        return float(max(np.max(np.abs(ca.eta - cb.eta)), np.max(np.abs(ca.prec - cb.prec))))
+    return float(max(np.max(np.abs(a.mean - b.mean)), np.max(np.abs(a.cov - b.cov))))
+
+
+def _belief(var: Variable, msgs: list[Any]) -> Any:
+    out = multiply(msgs)
+    if isinstance(out, Categorical):
+        return out.normalized()
+    if isinstance(out, CanonicalGaussian):
+        try:
+            return to_moment(out, name=f"belief of '{var.name}'")
+        except ValueError:
+            return out
+    return out
+
+
+# --------------------------------------------------------------------------- compilation
+
+
+class Program:
+    """A schedule compiled against a graph: bound rules over integer message slots."""
+
+    def __init__(self, graph: FactorGraph, schedule: Schedule) -> None:
+        graph.validate()
+        if not isinstance(schedule, Schedule):
+            schedule = Schedule(tuple(schedule))
+        self.graph = graph
+        self.schedule = schedule
+        self.factor_names = list(graph.factors)
+        findex = {n: i for i, n in enumerate(self.factor_names)}
+        self.slot_of: dict[tuple[str, str], int] = {}
+        self._consts: list[tuple[int, Any]] = []
+        clamp: dict[str, int] = {}
+        self._evidence: list[tuple[int, int]] = []
+        for f in graph.factors.values():
+            if isinstance(f, Evidence):
+                s = self._slot((f.name, f.edges[0]))
+                self._evidence.append((s, findex[f.name]))
+                clamp[f.edges[0]] = s
+        self.evidence_slots = dict(clamp)
+        available: dict[str, list[int]] = {v: [] for v in graph.variables}
+        self._iter_init: list[tuple[int, Any]] = []
+        if schedule.iterative:
+            for st in schedule.messages():
+                s = self._slot((st.factor, st.variable))
+                if s not in available[st.variable]:
+                    available[st.variable].append(s)
+                    self._iter_init.append((s, _uniform(graph.variable(st.variable))))
+        self._sender = {s: key[0] for key, s in self.slot_of.items()}
+        uniform_slot: dict[str, int] = {}
+        self.decisions: list[tuple[str, int]] = []
+        steps: list[tuple[Any, int, tuple[Any, ...], int]] = []
+        for i, st in enumerate(schedule.steps):
+            where = f"schedule step {i} ({st})"
+            if isinstance(st, Decide):
+                var = graph.variable(st.variable)
+                if st.variable in clamp:
+                    raise ValueError(f"{where}: variable '{st.variable}' is already clamped")
+                spec = tuple(available[st.variable])
+                if not spec:
+                    raise ValueError(f"{where}: no message has reached '{st.variable}' yet")
+                out = self._slot(("#decide", st.variable, i))
+                steps.append((partial(_decide_step, var), -1, (spec,), out))
+                clamp[st.variable] = out
+                self.decisions.append((st.variable, out))
+                continue
+            factor = graph.factor(st.factor)
+            rule = factor.rule(st.variable)
+            options = {"collapse": st.collapse} if "collapse" in rule.options else {}
+            specs = []
+            for u in factor.inputs_for(st.variable):
+                if u in clamp:
+                    specs.append(clamp[u])
+                    continue
+                others = tuple(s for s in available[u] if self._sender.get(s) != factor.name)
+                if not others:
+                    if u not in uniform_slot:
+                        uniform_slot[u] = self._slot(("#uniform", u))
+                        self._consts.append((uniform_slot[u], _uniform(graph.variable(u))))
+                    specs.append(uniform_slot[u])
+                else:
+                    specs.append(others[0] if len(others) == 1 else others)
+            out = self._slot((st.factor, st.variable))
+            self._sender[out] = st.factor
+            if out not in available[st.variable]:
+                available[st.variable].append(out)
+            fn = partial(rule.fn, **options) if options else rule.fn
+            steps.append((fn, findex[st.factor], tuple(specs), out))
+        self.steps = steps
+        self.final_clamp = clamp
+        self.n_slots = len(self.slot_of)
+
+    def _slot(self, key: tuple[Any, ...]) -> int:
+        if key not in self.slot_of:
+            self.slot_of[key] = len(self.slot_of)
+        return self.slot_of[key]
+
+    def prepared(
+        self, updates: Mapping[str, Mapping[str, Any]] | None, check: bool = True
+    ) -> list[Any]:
+        """Per-factor prepared parameters, with ``updates`` applied (validated unless
+        ``check=False``)."""
+        factors = self.graph.factors
+        prep = [factors[n].prepared for n in self.factor_names]
+        if updates:
+            index = {n: i for i, n in enumerate(self.factor_names)}
+            for name, upd in updates.items():
+                if name not in index:
+                    raise ValueError(f"updates: graph '{self.graph.name}' has no factor '{name}'")
+                prep[index[name]] = factors[name].with_params(check, **upd)
+        return prep
+
+    def run(
+        self, updates: Mapping[str, Mapping[str, Any]] | None = None, check: bool = True
+    ) -> Result:
+        """Run the compiled schedule; ``updates`` replace factor parameters for this run.
+
+        ``check=False`` skips validating the updates (for callers that validated them).
+        """
+        prep = self.prepared(updates, check)
+        msgs: list[Any] = [None] * self.n_slots
+        for s, m in self._consts:
+            msgs[s] = m
+        for s, fi in self._evidence:
+            msgs[s] = prep[fi].message
+        for s, m in self._iter_init:
+            msgs[s] = m
+        steps = self.steps
+        if not self.schedule.iterative:
+            _execute(steps, msgs, prep)
+            return Result(self, msgs, iterations=1, converged=None)
+        tol = self.schedule.tol if self.schedule.tol is not None else 0.0
+        converged = False
+        it = 0
+        for it in range(1, self.schedule.max_iter + 1):  # noqa: B007
+            change = _execute(steps, msgs, prep, track=True)
+            if change <= tol:
+                converged = True
+                break
+        return Result(self, msgs, iterations=it, converged=converged)
+
+
+def _decide_step(var: Variable, prep: Any, belief_msgs: Any) -> Any:
+    return _decide(var, belief_msgs)
+
+
+def _execute(steps: list, msgs: list, prep: list, track: bool = False) -> float:
+    change = 0.0
+    for fn, fi, specs, out in steps:
+        args = [
+            msgs[s] if s.__class__ is int else multiply([msgs[j] for j in s]) for s in specs
+        ]
+        new = fn(prep[fi] if fi >= 0 else None, *args)
+        if track and msgs[out] is not None:
+            change = max(change, _delta(msgs[out], new))
+        msgs[out] = new
+    return change
+
+
+# --------------------------------------------------------------------------- results
+
+
+class Result:
+    """What a run produced: messages by (factor, variable), beliefs, decisions."""
+
+    def __init__(self, program: Program, msgs: list[Any], iterations: int,
+                 converged: bool | None) -> None:
+        self._program = program
+        self._msgs = msgs
+        self.iterations = iterations
+        self.converged = converged
+        self._beliefs: dict[str, Any] = {}
+
+    @property
+    def messages(self) -> dict[tuple[str, str], Any]:
+        """Every factor→variable message computed (and the Evidence clamps)."""
+        return {
+            key: self._msgs[s]
+            for key, s in self._program.slot_of.items()
+            if not str(key[0]).startswith("#") and self._msgs[s] is not None
+        }
+
+    def message(self, factor: str, variable: str) -> Any:
+        """The message from ``factor`` to ``variable`` (ValueError if never computed)."""
+        s = self._program.slot_of.get((factor, variable))
+        if s is None or self._msgs[s] is None:
+            raise ValueError(f"no message {factor} -> {variable} was computed by this schedule")
+        return self._msgs[s]
+
+    @property
+    def decisions(self) -> dict[str, Any]:
+        """Decided values by variable: the mode vector (Gaussian) or label (discrete)."""
+        graph = self._program.graph
+        return {
+            v: _decision_value(graph.variable(v), self._msgs[s])
+            for v, s in self._program.decisions
+        }
+
+    def belief(self, variable: str) -> Any:
+        """Product of all messages into ``variable`` (its clamp if observed or decided)."""
+        if variable in self._beliefs:
+            return self._beliefs[variable]
+        prog = self._program
+        var = prog.graph.variable(variable)
+        s = prog.final_clamp.get(variable)
+        if s is not None:
+            out = self._msgs[s]
+        else:
+            incoming = [
+                self._msgs[prog.slot_of[(f, variable)]]
+                for f in prog.graph.neighbors(variable)
+                if (f, variable) in prog.slot_of and self._msgs[prog.slot_of[(f, variable)]]
+                is not None
+            ]
+            if not incoming:
+                raise ValueError(f"no message reached variable '{variable}' in this schedule")
+            out = _belief(var, incoming)
+        self._beliefs[variable] = out
+        return out
+
+    def beliefs(self) -> dict[str, Any]:
+        """Beliefs of every variable that some message (or a clamp) reached."""
+        out = {}
+        for v in self._program.graph.variables:
+            try:
+                out[v] = self.belief(v)
+            except ValueError as exc:
+                if "no message reached" not in str(exc):
+                    raise
+        return out
+
+
+def compile(graph: FactorGraph, schedule: Schedule) -> Program:
+    """Resolve ``schedule`` on ``graph`` once into a re-runnable :class:`Program`."""
+    return Program(graph, schedule)
+
+
+def run(
+    graph: FactorGraph,
+    schedule: Schedule,
+    updates: Mapping[str, Mapping[str, Any]] | None = None,
+) -> Result:
+    """Compile and run ``schedule`` once."""
+    return Program(graph, schedule).run(updates)

@@ -1,0 +1,153 @@
+"""The factor base class: named edges, parameters, and one sum-product rule per edge.
+
+A factor family subclasses :class:`Factor`, names its edges (the variables it touches, each
+under a *role* such as ``"x"`` or ``"y"``) and gives one :class:`Rule` per edge: a small
+module-level function ``rule(params, *incoming)`` whose positional arguments are the incoming
+messages on the *other* edges it reads, in the order listed by ``Rule.inputs``. ``params`` is
+the factor's prepared parameter namespace (validated, with anything derived from the
+parameters alone precomputed once, see :meth:`Factor.prepare`).
+
+Rules are pure functions of their arguments, so the engine can bind them once
+(:func:`fgraph.engine.compile`) and call them again on new parameters without re-validation.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from types import SimpleNamespace
+from typing import Any, ClassVar
+
+from fgraph.variables import DiscreteVariable, GaussianVariable, Variable, check_name
+
+__all__ = ["Factor", "Rule"]
+
+
+@dataclass(frozen=True)
+class Rule:
+    """A sum-product rule toward one edge: ``fn(params, *incoming) -> message``.
+
+    ``inputs`` lists the roles whose incoming messages ``fn`` takes, in argument order.
+    ``options`` names keyword options the engine may pass (e.g. ``"collapse"``).
+    """
+
+    fn: Callable[..., Any]
+    inputs: tuple[str, ...] = ()
+    options: tuple[str, ...] = ()
+
+
+class Factor:
+    """Base class of all factors.
+
+    Subclasses set ``family`` and implement :meth:`rules` and, if they have parameters,
+    :meth:`prepare` (validate a parameter dict and precompute what the rules need).
+    """
+
+    family: ClassVar[str] = "factor"
+
+    def __init__(self, name: str, roles: Mapping[str, Variable], **params: Any) -> None:
+        self.name = check_name(name, f"{type(self).__name__}")
+        for role, var in roles.items():
+            if not isinstance(var, (GaussianVariable, DiscreteVariable)):
+                raise ValueError(
+                    f"factor '{self.name}': edge '{role}' must be a GaussianVariable or "
+                    f"DiscreteVariable, got {type(var).__name__}"
+                )
+        names = [v.name for v in roles.values()]
+        if len(set(names)) != len(names):
+            raise ValueError(f"factor '{self.name}': a variable appears on two edges: {names}")
+        self.roles: dict[str, Variable] = dict(roles)
+        self._role_of = {v.name: r for r, v in self.roles.items()}
+        self.params: dict[str, Any] = dict(params)
+        self.prepared = self.prepare(self.params)
+
+    # ----- declaration ---------------------------------------------------------------------
+    @property
+    def edges(self) -> tuple[str, ...]:
+        """Names of the variables this factor touches, in role order."""
+        return tuple(v.name for v in self.roles.values())
+
+    @property
+    def variables(self) -> tuple[Variable, ...]:
+        """The variables this factor touches, in role order."""
+        return tuple(self.roles.values())
+
+    def role_of(self, variable: str) -> str:
+        """The role under which ``variable`` is attached; ``ValueError`` if it is not."""
+        try:
+            return self._role_of[variable]
+        except KeyError:
+            raise ValueError(
+                f"factor '{self.name}' ({self.family}) has no edge to variable '{variable}'; "
+                f"its edges are {list(self.edges)}"
+            ) from None
+
+    def rules(self) -> dict[str, Rule]:
+        """One rule per role (override)."""
+        raise NotImplementedError
+
+    def rule(self, variable: str) -> Rule:
+        """The rule toward ``variable``; the error lists the rules that are defined."""
+        role = self.role_of(variable)
+        rules = self.rules()
+        if role not in rules:
+            defined = [self.roles[r].name for r in rules]
+            raise ValueError(
+                f"factor '{self.name}' ({self.family}) defines no rule toward '{variable}'; "
+                f"rules are defined toward {defined}"
+            )
+        return rules[role]
+
+    def inputs_for(self, variable: str) -> tuple[str, ...]:
+        """Variable names whose incoming messages the rule toward ``variable`` reads."""
+        return tuple(self.roles[r].name for r in self.rule(variable).inputs)
+
+    # ----- parameters ----------------------------------------------------------------------
+    def prepare(self, params: Mapping[str, Any], check: bool = True) -> Any:
+        """Validate ``params`` (unless ``check=False``, for callers that validated them
+        already) and precompute what the rules need (override)."""
+        return SimpleNamespace(**params)
+
+    def with_params(self, check: bool = True, **updates: Any) -> Any:
+        """Prepared parameters with ``updates`` applied; ``self`` is unchanged."""
+        unknown = sorted(set(updates) - set(self.params))
+        if unknown:
+            raise ValueError(
+                f"factor '{self.name}' ({self.family}) has no parameter(s) {unknown}; "
+                f"its parameters are {sorted(self.params)}"
+            )
+        return self.prepare({**self.params, **updates}, check=check)
+
+    def set_params(self, **updates: Any) -> None:
+        """Replace parameters in place (validated)."""
+        self.prepared = self.with_params(**updates)
+        self.params.update(updates)
+
+    # ----- evaluation ----------------------------------------------------------------------
+    def message(
+        self, to: str, incoming: Mapping[str, Any] | None = None, **options: Any
+    ) -> Any:
+        """The sum-product message toward variable ``to``.
+
+        ``incoming`` maps variable names (of the other edges the rule reads) to their
+        incoming messages. Missing ones raise a ``ValueError`` that lists what is needed.
+        """
+        rule = self.rule(to)
+        incoming = dict(incoming or {})
+        needed = self.inputs_for(to)
+        missing = [v for v in needed if v not in incoming]
+        if missing:
+            raise ValueError(
+                f"factor '{self.name}': the rule toward '{to}' needs incoming messages from "
+                f"{list(needed)}; missing {missing}"
+            )
+        bad = sorted(set(options) - set(rule.options))
+        if bad:
+            raise ValueError(
+                f"factor '{self.name}': the rule toward '{to}' takes no option(s) {bad}; "
+                f"its options are {list(rule.options)}"
+            )
+        return rule.fn(self.prepared, *(incoming[v] for v in needed), **options)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.name!r}, edges={list(self.edges)})"

@@ -1,0 +1,65 @@
+"""Discrete transition (conditional probability table) p(y = j | x = i) = T[i, j].
+
+Rules, in log space (log-sum-exp over the summed-out variable):
+
+- toward y: log μ_y(j) = logsumexp_i (log μ_x(i) + log T[i, j]);
+- toward x: log μ_x(i) = logsumexp_j (log T[i, j] + log μ_y(j)).
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+from scipy.special import logsumexp
+
+from fgraph.categorical import Categorical
+from fgraph.factors.base import Factor, Rule
+from fgraph.validation import check_shape
+from fgraph.variables import DiscreteVariable
+
+__all__ = ["DiscreteTransition"]
+
+
+def to_y(p: SimpleNamespace, msg_x: Categorical) -> Categorical:
+    """Forward: sum the table's rows against the message on x."""
+    log_p = logsumexp(np.asarray(msg_x.log_p)[..., :, None] + p.log_table, axis=-2)
+    return Categorical(p.support_y, log_p)
+
+
+def to_x(p: SimpleNamespace, msg_y: Categorical) -> Categorical:
+    """Backward: sum the table's columns against the message on y."""
+    log_p = logsumexp(p.log_table + np.asarray(msg_y.log_p)[..., None, :], axis=-1)
+    return Categorical(p.support_x, log_p)
+
+
+class DiscreteTransition(Factor):
+    """p(y | x) given as ``log_table`` (..., |x|, |y|) whose rows are normalised
+    (each row sums to one in probability, within 1e-8)."""
+
+    family = "DiscreteTransition"
+
+    def __init__(
+        self, name: str, y: DiscreteVariable, x: DiscreteVariable, log_table: Any
+    ) -> None:
+        for v in (y, x):
+            if not isinstance(v, DiscreteVariable):
+                raise ValueError(f"factor '{name}': {v!r} is not a DiscreteVariable")
+        super().__init__(name, {"y": y, "x": x}, log_table=log_table)
+
+    def rules(self) -> dict[str, Rule]:
+        return {"y": Rule(to_y, ("x",)), "x": Rule(to_x, ("y",))}
+
+    def prepare(self, params: dict[str, Any], check: bool = True) -> SimpleNamespace:
+        x, y = self.roles["x"], self.roles["y"]
+        where = f"factor '{self.name}': log_table p('{y.name}' | '{x.name}')"
+        T = np.asarray(params["log_table"], dtype=np.float64)
+        if np.isnan(T).any() or np.isposinf(T).any():
+            raise ValueError(f"{where}: contains NaN or +inf")
+        check_shape(T, (..., len(x.support), len(y.support)), where)
+        row_sums = np.exp(logsumexp(T, axis=-1))
+        if not np.allclose(row_sums, 1.0, rtol=0.0, atol=1e-8):
+            worst = float(np.max(np.abs(row_sums - 1.0)))
+            raise ValueError(f"{where}: rows must sum to 1 in probability (off by {worst:.3g})")
+        return SimpleNamespace(log_table=T, support_x=x.support, support_y=y.support)

@@ -1,0 +1,63 @@
+"""Evidence: clamp a variable to an observed value, δ(x − value).
+
+For a Gaussian variable the message is a point mass (a moment Gaussian with zero covariance);
+for a discrete variable it is a one-hot categorical (log 0 = −inf off the observed label).
+A variable with an Evidence factor is *clamped*: the engine sends this message out of it on
+every other edge, whatever else arrives (see :mod:`fgraph.engine`).
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+from fgraph.categorical import Categorical
+from fgraph.factors.base import Factor, Rule
+from fgraph.gaussian import MomentGaussian
+from fgraph.validation import check_finite, check_shape
+from fgraph.variables import DiscreteVariable, Variable
+
+__all__ = ["Evidence", "one_hot"]
+
+
+def to_x(p: SimpleNamespace) -> Any:
+    """The clamp itself is the message."""
+    return p.message
+
+
+def one_hot(variable: DiscreteVariable, index: Any) -> Categorical:
+    """A point mass on support index ``index`` (int array (...)) as a categorical."""
+    index = np.asarray(index, dtype=np.intp)
+    S = len(variable.support)
+    log_p = np.where(np.arange(S) == index[..., None], 0.0, -np.inf)
+    return Categorical(variable.support, log_p)
+
+
+class Evidence(Factor):
+    """Clamp ``x`` to ``value``: a vector (..., d) for a Gaussian variable, a label (or an
+    array of labels, one per batch element) for a discrete one."""
+
+    family = "Evidence"
+
+    def __init__(self, name: str, x: Variable, value: Any) -> None:
+        super().__init__(name, {"x": x}, value=value)
+
+    def rules(self) -> dict[str, Rule]:
+        return {"x": Rule(to_x)}
+
+    def prepare(self, params: dict[str, Any], check: bool = True) -> SimpleNamespace:
+        x = self.roles["x"]
+        where = f"factor '{self.name}'"
+        if isinstance(x, DiscreteVariable):
+            index = x.support.index_of(params["value"], f"{where}: value of '{x.name}'")
+            return SimpleNamespace(message=one_hot(x, index))
+        if not check:
+            value = np.asarray(params["value"], dtype=np.float64)
+        else:
+            value = check_finite(params["value"], f"{where}: value of '{x.name}'")
+            check_shape(value, (..., x.dim), f"{where}: value of '{x.name}'")
+        # The zero covariance carries no batch dimensions, so a batch of observed values
+        # keeps the covariance recursions downstream shared across the batch.
+        return SimpleNamespace(message=MomentGaussian(value, np.zeros((x.dim, x.dim))))

@@ -1,0 +1,66 @@
+"""Gaussian prior (also the goal prior): p(x) = N(x; m, Σ), or N(x; m, Λ⁻¹) given a precision.
+
+The paper's goal priors (eqs. ``eq:prior_u`` and ``eq:prior_y``) are written with precisions
+(``R_goal``, ``Q_goal``); ``precision=`` keeps them exact, including singular (⪰ 0) weights.
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+from fgraph.factors.base import Factor, Rule
+from fgraph.gaussian import CanonicalGaussian, MomentGaussian
+from fgraph.validation import check_covariance, check_finite, check_precision, check_shape
+from fgraph.variables import GaussianVariable
+
+__all__ = ["GaussianPrior"]
+
+
+def to_x(p: SimpleNamespace) -> MomentGaussian | CanonicalGaussian:
+    """The prior itself is the message to x."""
+    return p.message
+
+
+class GaussianPrior(Factor):
+    """p(x) = N(x; mean, cov); pass ``precision`` instead of ``cov`` for N(x; mean, Λ⁻¹)."""
+
+    family = "GaussianPrior"
+
+    def __init__(
+        self,
+        name: str,
+        x: GaussianVariable,
+        mean: Any,
+        cov: Any = None,
+        *,
+        precision: Any = None,
+    ) -> None:
+        if not isinstance(x, GaussianVariable):
+            raise ValueError(f"factor '{name}': x must be a GaussianVariable, got {x!r}")
+        super().__init__(name, {"x": x}, mean=mean, cov=cov, precision=precision)
+
+    def rules(self) -> dict[str, Rule]:
+        return {"x": Rule(to_x)}
+
+    def prepare(self, params: dict[str, Any], check: bool = True) -> SimpleNamespace:
+        d = self.roles["x"].dim
+        where = f"factor '{self.name}'"
+        cov, prec = params["cov"], params["precision"]
+        if not check and cov is not None:
+            return SimpleNamespace(message=MomentGaussian(
+                np.asarray(params["mean"], np.float64), np.asarray(cov, np.float64)))
+        mean = check_finite(params["mean"], f"{where}: mean")
+        check_shape(mean, (..., d), f"{where}: mean (variable '{self.roles['x'].name}')")
+        if (cov is None) == (prec is None):
+            raise ValueError(f"{where}: give exactly one of cov and precision")
+        if cov is not None:
+            cov = check_covariance(cov, f"{where}: cov")
+            check_shape(cov, (..., d, d), f"{where}: cov (variable '{self.roles['x'].name}')")
+            return SimpleNamespace(message=MomentGaussian(mean, cov))
+        prec = check_precision(prec, f"{where}: precision")
+        check_shape(prec, (..., d, d), f"{where}: precision")
+        eta = (prec @ mean[..., None])[..., 0]
+        return SimpleNamespace(message=CanonicalGaussian(eta, prec))

@@ -1,0 +1,151 @@
+"""Linear-Gaussian conditional p(y | x1..xn) = N(y; Σᵢ Aᵢ xᵢ + b, Σ).
+
+With inputs (s, u) and matrices (A, B) this is the transition ``eq:state_transition``; with one
+input and matrix C it is the observation ``eq:observation`` at a fixed covariance.
+
+Rules (incoming messages on the *other* edges are Gaussians; inputs must be proper):
+
+- toward an input xᵢ: the other inputs' messages N(mⱼ, Pⱼ) are integrated into the offset and
+  the noise, b' = b + Σⱼ Aⱼ mⱼ and Σ' = Σ + Σⱼ Aⱼ Pⱼ Aⱼᵀ, then the message on y is pulled back
+  through N(y; Aᵢ xᵢ + b', Σ') (:func:`fgraph.gaussian.affine_backward`, canonical form, exact
+  for zero-precision directions of the message on y). This is the paper's backward recursion
+  ``S_τ = P_tot + Q + B R_goal⁻¹ Bᵀ`` of Sec. IV-B when xᵢ = s and u carries its prior.
+- toward the output y: N(Σᵢ Aᵢ mᵢ + b, Σ + Σᵢ Aᵢ Pᵢ Aᵢᵀ) (:func:`fgraph.gaussian.affine`),
+  the prediction step of Sec. IV-A.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from functools import partial
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+from fgraph.factors.base import Factor, Rule
+from fgraph.gaussian import CanonicalGaussian, MomentGaussian, affine, affine_backward, as_moment
+from fgraph.linalg import cho_solve_batched, cholesky, symmetrize
+from fgraph.validation import check_covariance, check_finite, check_shape
+from fgraph.variables import GaussianVariable
+
+__all__ = ["LinearGaussian"]
+
+
+def _absorb(p: SimpleNamespace, msgs: Sequence[Any], skip: int) -> tuple[Any, Any]:
+    """Offset and noise after integrating every input except ``skip`` (moment messages)."""
+    offset, noise = p.offset, p.noise_cov
+    for j, msg in enumerate(msgs):
+        if j == skip:
+            continue
+        g = as_moment(msg)
+        A = p.matrices[j]
+        offset = offset + (A @ g.mean[..., None])[..., 0]
+        noise = noise + A @ g.cov @ np.swapaxes(A, -1, -2)
+    return offset, noise
+
+
+def to_output(p: SimpleNamespace, *inputs: Any) -> Any:
+    """Message to y: the inputs pushed forward through the map (moment form)."""
+    offset, noise = _absorb(p, inputs, skip=0)
+    return affine(as_moment(inputs[0]), p.matrices[0], offset, noise)
+
+
+def to_input(i: int, p: SimpleNamespace, msg_y: Any, *others: Any) -> Any:
+    """Message to input ``i``: the others absorbed, then y pulled back (canonical form)."""
+    msgs = [*others[:i], None, *others[i:]]
+    offset, noise = _absorb(p, msgs, skip=i)
+    if isinstance(msg_y, MomentGaussian):
+        return _pull_back_moment(p, msg_y, p.matrices[i], offset, noise)
+    return affine_backward(msg_y, p.matrices[i], offset, noise)
+
+
+def _pull_back_moment(
+    p: SimpleNamespace, msg_y: MomentGaussian, A: Any, offset: Any, noise: Any
+) -> CanonicalGaussian:
+    """N(A x + b; m_y, P_y + Σ) as a function of x, for a moment message on y (possibly a
+    point mass, P_y = 0, as for an observed y): precision Aᵀ V⁻¹ A, information Aᵀ V⁻¹ (m_y − b).
+    """
+    V = msg_y.cov + noise
+    L = cholesky(V, f"factor '{p.name}': covariance of y given the inputs")
+    resid = msg_y.mean - offset
+    batch = np.broadcast_shapes(resid.shape[:-1], A.shape[:-2], V.shape[:-2])
+    rhs = np.concatenate(
+        [np.broadcast_to(A, (*batch, *A.shape[-2:])),
+         np.broadcast_to(resid, (*batch, resid.shape[-1]))[..., None]], axis=-1)
+    sol = cho_solve_batched(L, rhs)
+    At = np.swapaxes(A, -1, -2)
+    d = A.shape[-1]
+    return CanonicalGaussian((At @ sol[..., d:])[..., 0], symmetrize(At @ sol[..., :d]))
+
+
+class LinearGaussian(Factor):
+    """p(y | x1..xn) = N(y; Σᵢ Aᵢ xᵢ + b, Σ) with edges ``y``, ``x1`` … ``xn``."""
+
+    family = "LinearGaussian"
+
+    def __init__(
+        self,
+        name: str,
+        y: GaussianVariable,
+        inputs: Sequence[GaussianVariable],
+        matrices: Sequence[Any],
+        noise_cov: Any,
+        offset: Any = None,
+    ) -> None:
+        inputs = list(inputs)
+        if not inputs:
+            raise ValueError(f"factor '{name}': needs at least one input variable")
+        for v in (y, *inputs):
+            if not isinstance(v, GaussianVariable):
+                raise ValueError(f"factor '{name}': {v!r} is not a GaussianVariable")
+        roles = {"y": y, **{f"x{i + 1}": v for i, v in enumerate(inputs)}}
+        super().__init__(
+            name, roles, matrices=tuple(matrices), noise_cov=noise_cov, offset=offset
+        )
+
+    @property
+    def inputs(self) -> tuple[GaussianVariable, ...]:
+        return tuple(v for r, v in self.roles.items() if r != "y")
+
+    def rules(self) -> dict[str, Rule]:
+        n = len(self.roles) - 1
+        xs = tuple(f"x{i + 1}" for i in range(n))
+        rules = {"y": Rule(to_output, xs)}
+        for i in range(n):
+            rules[xs[i]] = Rule(partial(to_input, i), ("y", *xs[:i], *xs[i + 1:]))
+        return rules
+
+    def prepare(self, params: dict[str, Any], check: bool = True) -> SimpleNamespace:
+        where = f"factor '{self.name}'"
+        y = self.roles["y"]
+        inputs = self.inputs
+        matrices = params["matrices"]
+        if not check:
+            offset = params["offset"]
+            return SimpleNamespace(
+                name=self.name,
+                matrices=tuple(np.asarray(A, dtype=np.float64) for A in matrices),
+                noise_cov=np.asarray(params["noise_cov"], dtype=np.float64),
+                offset=np.zeros(y.dim) if offset is None else np.asarray(offset, np.float64),
+            )
+        if len(matrices) != len(inputs):
+            raise ValueError(
+                f"{where}: {len(matrices)} matrices for {len(inputs)} inputs "
+                f"{[v.name for v in inputs]}"
+            )
+        mats = []
+        for i, (A, x) in enumerate(zip(matrices, inputs)):
+            A = check_finite(A, f"{where}: matrix A{i + 1}")
+            check_shape(
+                A, (..., y.dim, x.dim),
+                f"{where}: matrix A{i + 1} mapping '{x.name}' (dim {x.dim}) "
+                f"to '{y.name}' (dim {y.dim})",
+            )
+            mats.append(A)
+        noise = check_covariance(params["noise_cov"], f"{where}: noise_cov")
+        check_shape(noise, (..., y.dim, y.dim), f"{where}: noise_cov (variable '{y.name}')")
+        offset = params["offset"]
+        offset = np.zeros(y.dim) if offset is None else check_finite(offset, f"{where}: offset")
+        check_shape(offset, (..., y.dim), f"{where}: offset (variable '{y.name}')")
+        return SimpleNamespace(name=self.name, matrices=tuple(mats), noise_cov=noise, offset=offset)

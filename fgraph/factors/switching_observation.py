@@ -1,0 +1,172 @@
+"""Switching Gaussian observation p(y | x, k) = N(y; C x, Σ(k)), Σ from a callback.
+
+The covariance for every candidate k comes from one call of a callback (a learned or analytic
+model, e.g. the CKM of ``eq:cov_pred``) or from a table ``(..., K, dy, dy)``. The callback is
+called once per parameter preparation with the whole support's labels, ``covariance(labels)``,
+and must return ``(..., K, dy, dy)``; leading batch dimensions are the batch of the graph.
+
+Rules (the paper's Sec. IV-B):
+
+- toward x (backward message ⑤, eq. ``eq:obs_msg_sum``): Σₖ wₖ ∫ N(y; Cx, Σₖ) μ_y(y) dy
+  = Σₖ wₖ N(Cx; m_y, Λₖ), Λₖ = P_y + Σₖ, with wₖ the normalised message on k. As a function of
+  x each component depends on x only through z = Cx, so the mixture is moment-matched *in
+  z-space* (mean m̄, covariance Λ̄ = Σₖ wₖ (Λₖ + (mₖ − m̄)(mₖ − m̄)ᵀ)) and lifted back:
+  precision Cᵀ Λ̄⁻¹ C, information Cᵀ Λ̄⁻¹ m̄, exactly zero on the nullspace of C. With
+  ``nullspace_variance=σ²`` the paper's diffuse σ² (mean 0) is placed on that nullspace, which
+  for C = [I 0] gives exactly N(s; [y_des; 0], diag(Λ̄, σ² I)).
+- toward k (forward message ⑧): log N(C m_x; m_y, P_y + Σₖ + C P_x Cᵀ) for every k.
+- toward y: Σₖ wₖ N(y; C m_x, Σₖ + C P_x Cᵀ), collapsed by moment matching unless
+  ``collapse=False``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+from fgraph.categorical import Categorical
+from fgraph.factors.base import Factor, Rule
+from fgraph.gaussian import CanonicalGaussian, MomentGaussian, as_moment
+from fgraph.linalg import cho_solve_batched, cholesky, symmetrize
+from fgraph.mixture import GaussianMixture
+from fgraph.mixture import collapse as collapse_mixture
+from fgraph.mixture import logpdf as mixture_logpdf
+from fgraph.validation import check_covariance, check_finite, check_shape
+from fgraph.variables import DiscreteVariable, GaussianVariable
+
+__all__ = ["PulledBackMixture", "SwitchingGaussianObservation"]
+
+
+@dataclass(frozen=True)
+class PulledBackMixture:
+    """The exact (uncollapsed) message to x: μ(x) = Σₖ wₖ N(C x; mₖ, Λₖ), up to a constant.
+
+    ``mixture`` is the z-space mixture (z = C x); ``C`` maps x to z.
+    """
+
+    mixture: GaussianMixture
+    C: np.ndarray
+
+    def log_value(self, x: np.ndarray) -> np.ndarray:
+        """log μ(x) for x (..., dx), normalised so that the z-space mixture is a density."""
+        z = (self.C @ np.asarray(x, dtype=np.float64)[..., None])[..., 0]
+        return mixture_logpdf(self.mixture, z)
+
+
+def _lift(p: SimpleNamespace, g: MomentGaussian) -> CanonicalGaussian:
+    """N(Cx; m, Λ) as a function of x, in canonical form (+ σ⁻² on the nullspace of C)."""
+    L = cholesky(g.cov, f"factor '{p.name}': collapsed observation-space covariance")
+    dx = p.C.shape[-1]
+    batch = np.broadcast_shapes(g.mean.shape[:-1], g.cov.shape[:-2])
+    C = np.broadcast_to(p.C, (*batch, *p.C.shape))
+    mean = np.broadcast_to(g.mean, (*batch, g.mean.shape[-1]))
+    solved = cho_solve_batched(L, np.concatenate([C, mean[..., None]], axis=-1))
+    CT = np.swapaxes(C, -1, -2)
+    prec = symmetrize(CT @ solved[..., :dx])
+    eta = (CT @ solved[..., dx:])[..., 0]
+    if p.null_prec is not None:
+        prec = prec + p.null_prec
+    return CanonicalGaussian(eta, prec)
+
+
+def to_x(p: SimpleNamespace, msg_y: Any, msg_k: Categorical, collapse: bool = True) -> Any:
+    """Backward message ⑤: the k-mixture collapsed in observation space, lifted by Cᵀ…C."""
+    gy = as_moment(msg_y)
+    lam = gy.cov[..., None, :, :] + p.table
+    mean = np.broadcast_to(gy.mean[..., None, :], lam.shape[:-1])
+    log_w = msg_k.normalized().log_p
+    mix = GaussianMixture(np.broadcast_to(log_w, lam.shape[:-2]), mean, lam)
+    if not collapse:
+        return PulledBackMixture(mix, p.C)
+    return _lift(p, collapse_mixture(mix))
+
+
+def to_k(p: SimpleNamespace, msg_y: Any, msg_x: Any) -> Categorical:
+    """Forward message ⑧: per-k evidence log N(C m_x; m_y, P_y + Σₖ + C P_x Cᵀ)."""
+    gx, gy = as_moment(msg_x), as_moment(msg_y)
+    C = p.C
+    z = (C @ gx.mean[..., None])[..., 0]
+    V = (gy.cov + C @ gx.cov @ np.swapaxes(C, -1, -2))[..., None, :, :] + p.table
+    diff = (z - gy.mean)[..., None, :]
+    L = cholesky(V, f"factor '{p.name}': per-k evidence covariance")
+    sol = np.linalg.solve(L, np.broadcast_to(diff, V.shape[:-1])[..., None])[..., 0]
+    logdet = 2.0 * np.log(np.diagonal(L, axis1=-2, axis2=-1)).sum(-1)
+    log_p = -0.5 * ((sol**2).sum(-1) + logdet + z.shape[-1] * np.log(2.0 * np.pi))
+    return Categorical(p.support, log_p)
+
+
+def to_y(p: SimpleNamespace, msg_x: Any, msg_k: Categorical, collapse: bool = True) -> Any:
+    """Message to y: Σₖ wₖ N(y; C m_x, Σₖ + C P_x Cᵀ), collapsed unless asked not to."""
+    gx = as_moment(msg_x)
+    C = p.C
+    base = C @ gx.cov @ np.swapaxes(C, -1, -2)
+    cov = base[..., None, :, :] + p.table
+    mean = np.broadcast_to((C @ gx.mean[..., None])[..., None, :, 0], cov.shape[:-1])
+    log_w = np.broadcast_to(msg_k.normalized().log_p, cov.shape[:-2])
+    mix = GaussianMixture(log_w, mean, cov)
+    return collapse_mixture(mix) if collapse else mix
+
+
+class SwitchingGaussianObservation(Factor):
+    """p(y | x, k) = N(y; C x, Σ(k)) with edges ``y``, ``x``, ``k``.
+
+    ``covariance`` is a callable ``labels (K,) -> (..., K, dy, dy)`` or a table of that shape.
+    ``nullspace_variance`` (σ² > 0) puts the paper's diffuse prior on the nullspace of C in
+    the message to x; ``None`` keeps it exactly improper (zero precision).
+    """
+
+    family = "SwitchingGaussianObservation"
+
+    def __init__(
+        self,
+        name: str,
+        y: GaussianVariable,
+        x: GaussianVariable,
+        k: DiscreteVariable,
+        C: Any,
+        covariance: Callable[[np.ndarray], Any] | Any,
+        nullspace_variance: float | None = None,
+    ) -> None:
+        if not isinstance(y, GaussianVariable) or not isinstance(x, GaussianVariable):
+            raise ValueError(f"factor '{name}': y and x must be GaussianVariables")
+        if not isinstance(k, DiscreteVariable):
+            raise ValueError(f"factor '{name}': k must be a DiscreteVariable, got {k!r}")
+        super().__init__(
+            name, {"y": y, "x": x, "k": k},
+            C=C, covariance=covariance, nullspace_variance=nullspace_variance,
+        )
+
+    def rules(self) -> dict[str, Rule]:
+        return {
+            "x": Rule(to_x, ("y", "k"), ("collapse",)),
+            "k": Rule(to_k, ("y", "x")),
+            "y": Rule(to_y, ("x", "k"), ("collapse",)),
+        }
+
+    def prepare(self, params: dict[str, Any], check: bool = True) -> SimpleNamespace:
+        where = f"factor '{self.name}'"
+        y, x, k = self.roles["y"], self.roles["x"], self.roles["k"]
+        C = check_finite(params["C"], f"{where}: C")
+        check_shape(C, (y.dim, x.dim), f"{where}: C mapping '{x.name}' to '{y.name}'")
+        cov = params["covariance"]
+        labels = np.asarray(k.support.labels)
+        table = cov(labels) if callable(cov) else cov
+        what = f"{where}: covariance callback output" if callable(cov) else f"{where}: covariance"
+        table = check_covariance(table, what)
+        check_shape(table, (..., len(labels), y.dim, y.dim),
+                    f"{what} (K={len(labels)} labels of '{k.name}', dy={y.dim})")
+        s2 = params["nullspace_variance"]
+        null_prec = None
+        if s2 is not None:
+            s2 = float(s2)
+            if not np.isfinite(s2) or s2 <= 0:
+                raise ValueError(f"{where}: nullspace_variance must be finite and > 0, got {s2}")
+            null_prec = (np.eye(x.dim) - np.linalg.pinv(C) @ C) / s2
+            null_prec = symmetrize(null_prec)
+        return SimpleNamespace(name=self.name, C=C, table=table, support=k.support,
+                               null_prec=null_prec)
+
