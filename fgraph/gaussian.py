@@ -213,15 +213,25 @@ def product(*msgs: CanonicalGaussian) -> CanonicalGaussian:
 def _split_dims(dims: Sequence[int], d: int, what: str) -> tuple[np.ndarray, np.ndarray]:
     idx = np.asarray(dims, dtype=np.intp).reshape(-1)
     if idx.size and (idx.min() < 0 or idx.max() >= d):
-        raise ValueError(f"{what}: dims {list(idx)} out of range for dimension {d}")
+        raise ValueError(f"{what}: dims {idx.tolist()} out of range for dimension {d}")
     if len(set(idx.tolist())) != idx.size:
-        raise ValueError(f"{what}: dims {list(idx)} contain duplicates")
+        raise ValueError(f"{what}: dims {idx.tolist()} contain duplicates")
     rest = np.setdiff1d(np.arange(d), idx)
     return idx, rest
 
 
 def _block(M: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
     return M[..., rows[:, None], cols]
+
+
+def _append_column(M: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``[M | v]`` for ``M`` (..., n, k) and ``v`` (..., n), broadcasting batch dims only."""
+    batch = np.broadcast_shapes(M.shape[:-2], v.shape[:-1])
+    return np.concatenate(
+        (np.broadcast_to(M, (*batch, *M.shape[-2:])),
+         np.broadcast_to(v[..., None], (*batch, v.shape[-1], 1))),
+        axis=-1,
+    )
 
 
 def marginal(g, dims: Sequence[int], *, name: str = "message"):
@@ -246,9 +256,7 @@ def marginal(g, dims: Sequence[int], *, name: str = "message"):
         return CanonicalGaussian(eta_a, prec_aa)
     prec_ab = _block(g.prec, idx, rest)
     prec_bb = _block(g.prec, rest, rest)
-    rhs = np.concatenate(
-        np.broadcast_arrays(np.swapaxes(prec_ab, -1, -2), eta_b[..., None]), axis=-1
-    )
+    rhs = _append_column(np.swapaxes(prec_ab, -1, -2), eta_b)
     try:
         sol = cho_solve_batched(np.linalg.cholesky(prec_bb), rhs)
     except np.linalg.LinAlgError:
@@ -353,12 +361,10 @@ def condition(
         raise ValueError(
             f"condition of {name}: value has shape {value.shape}, expected (..., {obs.size})"
         )
-    L = cholesky(_block(g.cov, obs, obs), name, "covariance of the observed dims")
+    L = cholesky(_block(g.cov, obs, obs), f"condition of {name}", "covariance of the observed dims")
     P_ab = _block(g.cov, keep, obs)
     resid = value - g.mean[..., obs]
-    rhs = np.concatenate(
-        np.broadcast_arrays(np.swapaxes(P_ab, -1, -2), resid[..., None]), axis=-1
-    )
+    rhs = _append_column(np.swapaxes(P_ab, -1, -2), resid)
     sol = cho_solve_batched(L, rhs)
     mean = g.mean[..., keep] + (P_ab @ sol[..., -1:])[..., 0]
     cov = symmetrize(_block(g.cov, keep, keep) - P_ab @ sol[..., :-1])
