@@ -126,7 +126,8 @@ class Categorical:
         return logsumexp(self.log_p, axis=-1)
 
     def normalized(self) -> Categorical:
-        """The same message with ``logsumexp(log_p) = 0``."""
+        """The same message with ``logsumexp(log_p) = 0`` (NaN for an all-zero message,
+        e.g. the product of messages with disjoint supports)."""
         return Categorical(self.support, self.log_p - self.log_normalizer()[..., None])
 
     def probs(self) -> np.ndarray:
@@ -151,7 +152,7 @@ class Categorical:
         """Shannon entropy in nats of the normalised message -> (...); ``0 log 0 = 0``."""
         log_q = self.normalized().log_p
         q = np.exp(log_q)
-        return -np.sum(np.where(q > 0.0, q * log_q, 0.0), axis=-1)
+        return -np.sum(q * np.where(q > 0.0, log_q, 0.0), axis=-1)
 
     def product(self, *others: Categorical) -> Categorical:
         """Pointwise product (log weights add); supports must match."""

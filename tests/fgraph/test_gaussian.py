@@ -319,16 +319,11 @@ SIGMA2 = np.array([1e2, 1e4, 1e6, 1e8])
 
 
 def _assert_converges_as_inverse_sigma2(errors):
-    """errors[i] for SIGMA2[i]: shrink by ~100x per 100x in sigma^2 while above rounding.
-
-    The ratio is checked for the first two steps; at sigma^2 = 1e8 the conversion of a
-    covariance with condition number 1e8 carries rounding of the same order as the
-    1e-8 signal, so there we only bound the error by the extrapolated 1/sigma^2 law."""
+    """errors[i] for SIGMA2[i] shrink by ~100x per 100x in sigma^2 (error ∝ 1/sigma^2)."""
     errors = np.asarray(errors)
     assert errors[0] > 0
     ratios = errors[:-1] / errors[1:]
-    assert np.all((ratios[:2] > 50) & (ratios[:2] < 200)), ratios
-    assert errors[-1] < 3 * errors[0] * SIGMA2[0] / SIGMA2[-1], errors
+    assert np.all((ratios > 50) & (ratios < 200)), ratios
 
 
 def _diffuse_velocity_message(sigma2):
