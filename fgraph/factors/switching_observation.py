@@ -77,8 +77,10 @@ def to_x(p: SimpleNamespace, msg_y: Any, msg_k: Categorical, collapse: bool = Tr
     """Backward message ⑤: the k-mixture collapsed in observation space, lifted by Cᵀ…C."""
     gy = as_moment(msg_y)
     lam = gy.cov[..., None, :, :] + p.table
-    mean = np.broadcast_to(gy.mean[..., None, :], lam.shape[:-1])
     log_w = msg_k.normalized().log_p
+    batch = np.broadcast_shapes(lam.shape[:-3], gy.mean.shape[:-1], log_w.shape[:-1])
+    lam = np.broadcast_to(lam, (*batch, *lam.shape[-3:]))
+    mean = np.broadcast_to(gy.mean[..., None, :], lam.shape[:-1])
     mix = GaussianMixture(np.broadcast_to(log_w, lam.shape[:-2]), mean, lam)
     if not collapse:
         return PulledBackMixture(mix, p.C)
