@@ -9,12 +9,17 @@ executed (receding horizon); the rest is returned for inspection.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property, partial
 
 import numpy as np
 
+from fgraph import multiply
+from fgraph.gaussian import as_canonical, as_moment
+
 from .config import IsacConfig
 from .efe import efe_steps
+from .graph import planning_program
 from .inference import check_belief
 
 __all__ = ["Plan", "plan", "query_ckm"]
@@ -39,8 +44,6 @@ class Plan:
     u_cov: np.ndarray  #: P^u_τ, ``(..., T, 2, 2)``
     k_horizon: np.ndarray  #: k*_{τ+1}, ``(..., T)``
     log_q_k_horizon: np.ndarray  #: log q(k_{τ+1}), ``(..., T, |K|)``
-    tot_precision: np.ndarray  #: message ⑦ at s_{τ+1}, precision, ``(..., T, 4, 4)``
-    tot_eta: np.ndarray  #: message ⑦ at s_{τ+1}, precision-weighted mean, ``(..., T, 4)``
     bw_precision: np.ndarray  #: message ⑩ (⑥) at s_τ, τ = t … t+T, ``(..., T+1, 4, 4)``
     bw_eta: np.ndarray  #: message ⑩ (⑥) at s_τ, ``(..., T+1, 4)``
     forward_mean: np.ndarray  #: forward belief ⑧ q(s_τ), τ = t … t+T, ``(..., T+1, 4)``
@@ -48,7 +51,23 @@ class Plan:
     fuse_mean: np.ndarray  #: m^fuse_{τ+1} (eq. ``m_fuse``), ``(..., T, 4)``
     fuse_cov: np.ndarray  #: P^fuse_{τ+1} (eq. ``P_fuse``), ``(..., T, 4, 4)``
     ckm_var: np.ndarray  #: Σ̂^ckm(k) diagonals used by the forward pass, ``(..., T, |K|, 2)``
+    predicted_positions: np.ndarray  #: C ŝ^pred_{τ+1} = C (A m^f_τ + B u*_τ), ``(..., T, 2)``
     support: np.ndarray  #: K, ``(|K|,)``
+    _backward: object = field(default=None, repr=False, compare=False)
+
+    @cached_property
+    def _tot(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._backward()
+
+    @property
+    def tot_precision(self) -> np.ndarray:
+        """Message ⑦ at s_{τ+1} (⑤ × ⑥ of the backward pass), precision, ``(..., T, 4, 4)``."""
+        return self._tot[1]
+
+    @property
+    def tot_eta(self) -> np.ndarray:
+        """Message ⑦ at s_{τ+1}, precision-weighted mean, ``(..., T, 4)``."""
+        return self._tot[0]
 
     @property
     def P_tot(self) -> np.ndarray:
@@ -140,7 +159,15 @@ def plan(mean, cov, desired, ckm, config: IsacConfig) -> Plan:
     """
     mean, cov = check_belief(mean, cov)
     desired = _check_desired(desired, mean.shape[:-1])
-    out = _run_plan_vectorised(mean, cov, desired, ckm, config)
+    T = desired.shape[-2]
+    program = planning_program(config, T)
+    var = query_ckm(ckm, desired, config)  # (..., T, |K|, 2), one call
+    result = program.run(_updates(mean, cov, desired, var))
+    out = _extract(result, T, var, config)
+    if config.ckm_at == "predicted":  # option: re-plan with the CKM at the predicted positions
+        var = query_ckm(ckm, out["predicted_positions"], config)
+        result = program.run(_updates(mean, cov, desired, var))
+        out = _extract(result, T, var, config)
     batch = np.broadcast_shapes(mean.shape[:-1], desired.shape[:-2])
     desired_b = np.broadcast_to(desired, batch + desired.shape[-2:])
     steps = efe_steps(np.broadcast_to(mean, (*batch, 4)), np.broadcast_to(cov, (*batch, 4, 4)),
@@ -149,123 +176,84 @@ def plan(mean, cov, desired, ckm, config: IsacConfig) -> Plan:
     return Plan(
         u=out["u_horizon"][..., 0, :], k=out["k_horizon"][..., 0],
         log_q_k=out["log_q_k_horizon"][..., 0, :], efe=steps.sum(axis=-1), efe_steps=steps,
-        support=config.K(), **out)
+        support=config.K(), _backward=partial(_backward_totals, program, result, var), **out)
 
 
-# ---- vectorised implementation (temporary: to be replaced by the compiled schedule) ---------
-
-def _spd_inv(M: np.ndarray) -> np.ndarray:
-    """Inverse of symmetric positive-definite matrices via their Cholesky factor."""
-    L_inv = np.linalg.inv(np.linalg.cholesky(M))
-    out = np.swapaxes(L_inv, -1, -2) @ L_inv
-    return 0.5 * (out + np.swapaxes(out, -1, -2))
 
 
-def _through_sum(prec: np.ndarray, eta: np.ndarray, noise_prec: np.ndarray):
-    """(P + N)⁻¹ and (P + N)⁻¹ m for a Gaussian in canonical form (prec = P⁻¹, eta = P⁻¹ m)
-    plus an independent zero-mean term of covariance N = noise_prec⁻¹; valid for singular prec
-    (Woodbury: (P + N)⁻¹ = Λ − Λ (N⁻¹ + Λ)⁻¹ Λ)."""
-    M_inv = _spd_inv(noise_prec + prec)
-    out_prec = prec - prec @ M_inv @ prec
-    out_prec = 0.5 * (out_prec + np.swapaxes(out_prec, -1, -2))
-    out_eta = eta - (prec @ (M_inv @ eta[..., None]))[..., 0]
-    return out_prec, out_eta
-
-
-def _log_normal_2d(diff: np.ndarray, V: np.ndarray) -> np.ndarray:
-    """log N(diff; 0, V) for 2x2 SPD V in closed form."""
-    a, b, d = V[..., 0, 0], V[..., 0, 1], V[..., 1, 1]
-    det = a * d - b * b
-    x, y = diff[..., 0], diff[..., 1]
-    maha = (d * x * x - 2.0 * b * x * y + a * y * y) / det
-    return -0.5 * (2.0 * np.log(2.0 * np.pi) + np.log(det) + maha)
-
-
-def _run_plan_vectorised(mean, cov, desired, ckm, config: IsacConfig) -> dict:
-    from .inference import kalman_update
-
-    A, B, Q = config.A(), config.B(), config.Q()
-    R = config.R_goal()
-    Qg_inv = np.linalg.inv(config.Q_goal())
-    G_prec = np.linalg.inv(Q + B @ np.linalg.inv(R) @ B.T)
-    K = config.K()
-    log_w = config.log_prior_k()
-    w = np.exp(log_w)
+def _updates(mean, cov, desired, var) -> dict:
+    """Per-call factor parameters: the belief, the desired positions, the CKM tables."""
     T = desired.shape[-2]
-    dbatch = desired.shape[:-2]
-    batch = np.broadcast_shapes(mean.shape[:-1], dbatch)
-    vel_prec = 0.0 if config.sigma2 is None else 1.0 / config.sigma2
-    end_prec = 0.0 if config.sigma0_2 is None else 1.0 / config.sigma0_2
+    tables = var[..., :, None] * np.eye(2)  # (..., T, |K|, 2, 2): Σ̂^ckm(k) = diag(σ_x², σ_y²)
+    updates = {"belief": {"mean": mean, "cov": cov}}
+    for j in range(1, T + 1):
+        updates[f"observation{j}"] = {"covariance": tables[..., j - 1, :, :, :]}
+        updates[f"prior_y{j}"] = {"mean": desired[..., j - 1, :]}
+    return updates
 
-    var_des = query_ckm(ckm, desired, config)  # (..., T, K, 2), one call
-    lam_bar = Qg_inv + np.einsum("k,...kd,de->...de", w, var_des, np.eye(2))
-    lam_bar_inv = _spd_inv(lam_bar)  # position block of (Σ̄*)⁻¹
 
-    # backward pass, at the desired's own batch shape
-    bw_prec = np.zeros((*dbatch, T + 1, 4, 4))
-    bw_eta = np.zeros((*dbatch, T + 1, 4))
-    tot_prec = np.zeros((*dbatch, T, 4, 4))
-    tot_eta = np.zeros((*dbatch, T, 4))
-    bw_prec[..., T, :, :] = end_prec * np.eye(4)
-    for j in range(T, 0, -1):
-        Lt = bw_prec[..., j, :, :].copy()
-        Lt[..., :2, :2] += lam_bar_inv[..., j - 1, :, :]
-        Lt[..., 2:, 2:] += vel_prec * np.eye(2)
-        et = bw_eta[..., j, :].copy()
-        et[..., :2] += (lam_bar_inv[..., j - 1, :, :] @ desired[..., j - 1, :, None])[..., 0]
-        tot_prec[..., j - 1, :, :], tot_eta[..., j - 1, :] = Lt, et
-        S_inv, S_inv_m = _through_sum(Lt, et, G_prec)
-        bw_prec[..., j - 1, :, :] = A.T @ S_inv @ A
-        bw_eta[..., j - 1, :] = S_inv_m @ A
+def _extract(result, T: int, var: np.ndarray, config: IsacConfig) -> dict:
+    """The plan's quantities, read from the engine's messages and decisions."""
+    msg, decided = result.message, result.decisions
+    batch = np.broadcast_shapes(result.belief("s0").mean.shape[:-1], var.shape[:-3])
 
-    # forward pass, at the full batch shape
-    m_f = np.broadcast_to(mean, (*batch, 4))
-    P_f = np.broadcast_to(cov, (*batch, 4, 4))
-    fm, fP, um, uP, fum, fuP, lq, ks, cv = ([m_f], [P_f], [], [], [], [], [], [], [])
-    for j in range(T):
-        P_pred = A @ P_f @ A.T + Q
-        P_pred_inv = _spd_inv(P_pred)
-        D_inv, D_inv_m = _through_sum(tot_prec[..., j, :, :], tot_eta[..., j, :], P_pred_inv)
-        Am = m_f @ A.T
-        Pu = _spd_inv(B.T @ D_inv @ B + R)
-        u = (Pu @ (B.T @ (D_inv_m - (D_inv @ Am[..., None])[..., 0])[..., None]))[..., 0]
-        s_pred = Am + u @ B.T
-        fuse_prec = P_pred_inv + bw_prec[..., j + 1, :, :]
-        P_fuse = _spd_inv(fuse_prec)
-        m_fuse = (P_fuse @ ((P_pred_inv @ s_pred[..., None])[..., 0]
-                            + bw_eta[..., j + 1, :])[..., None])[..., 0]
-        if config.ckm_at == "desired":
-            var = np.broadcast_to(var_des[..., j, :, :], batch + var_des.shape[-2:])
-        else:
-            var = query_ckm(ckm, s_pred[..., :2], config)
-        V = (Qg_inv + P_fuse[..., None, :2, :2]) + var[..., :, :, None] * np.eye(2)
-        diff = (m_fuse[..., :2] - desired[..., j, :])[..., None, :]
-        log_q = log_w + _log_normal_2d(diff, V)
-        log_q = log_q - np.logaddexp.reduce(log_q, axis=-1, keepdims=True)
-        best = np.argmax(log_q, axis=-1)
-        var_star = np.take_along_axis(var, best[..., None, None], axis=-2)[..., 0, :]
-        lam_star = Qg_inv + var_star[..., :, None] * np.eye(2)
-        y_des = np.broadcast_to(desired[..., j, :], (*batch, 2))
-        m_f, P_f = kalman_update(s_pred, P_pred, y_des, lam_star)
-        fm.append(m_f)
-        fP.append(P_f)
-        um.append(u)
-        uP.append(Pu)
-        fum.append(m_fuse)
-        fuP.append(P_fuse)
-        lq.append(log_q)
-        ks.append(K[best])
-        cv.append(var)
+    def moment(*msgs):
+        g = as_moment(multiply(list(msgs)))
+        return (np.broadcast_to(g.mean, (*batch, g.mean.shape[-1])),
+                np.broadcast_to(g.cov, (*batch, *g.cov.shape[-2:])))
 
-    def bcast(a, core):
-        return np.broadcast_to(a, batch + a.shape[a.ndim - core:])
+    def canonical(*msgs):
+        g = as_canonical(multiply(list(msgs)))
+        return (np.broadcast_to(g.eta, (*batch, g.eta.shape[-1])),
+                np.broadcast_to(g.prec, (*batch, *g.prec.shape[-2:])))
 
+    def stack(items, axis):
+        return np.stack(items, axis=axis)
+
+    fm, fP = zip(*([moment(msg("belief", "s0"))]
+                   + [moment(msg(f"transition{j - 1}", f"s{j}"), msg(f"observation{j}", f"s{j}"))
+                      for j in range(1, T + 1)]))
+    future = [msg(f"transition{j}", f"s{j}") for j in range(1, T)] + [msg("terminal", f"s{T}")]
+    fum, fuP = zip(*(moment(msg(f"transition{j - 1}", f"s{j}"), future[j - 1])
+                     for j in range(1, T + 1)))
+    pred = [as_moment(msg(f"transition{j - 1}", f"s{j}")).mean for j in range(1, T + 1)]
+    bw_eta, bw_prec = zip(*[canonical(msg(f"transition{j}", f"s{j}")) for j in range(T)]
+                          + [canonical(msg("terminal", f"s{T}"))])
+    u_cov = [moment(msg(f"prior_u{j}", f"u{j}"), msg(f"transition{j}", f"u{j}"))[1]
+             for j in range(T)]
+    log_q = []
+    for j in range(1, T + 1):
+        q = multiply([msg(f"prior_k{j}", f"k{j}"), msg(f"observation{j}", f"k{j}")]).normalized()
+        log_q.append(np.broadcast_to(q.log_p, (*batch, q.log_p.shape[-1])))
+    u = [np.broadcast_to(decided[f"u{j}"], (*batch, 2)) for j in range(T)]
+    k = [np.broadcast_to(decided[f"k{j}"], batch) for j in range(1, T + 1)]
     return {
-        "u_horizon": np.stack(um, -2), "u_cov": np.stack(uP, -3),
-        "k_horizon": np.stack(ks, -1), "log_q_k_horizon": np.stack(lq, -2),
-        "tot_precision": bcast(tot_prec, 3), "tot_eta": bcast(tot_eta, 2),
-        "bw_precision": bcast(bw_prec, 3), "bw_eta": bcast(bw_eta, 2),
-        "forward_mean": np.stack(fm, -2), "forward_cov": np.stack(fP, -3),
-        "fuse_mean": np.stack(fum, -2), "fuse_cov": np.stack(fuP, -3),
-        "ckm_var": np.stack(cv, -3),
+        "u_horizon": stack(u, -2), "u_cov": stack(u_cov, -3),
+        "k_horizon": stack(k, -1).astype(np.int64), "log_q_k_horizon": stack(log_q, -2),
+        "bw_precision": stack(bw_prec, -3), "bw_eta": stack(bw_eta, -2),
+        "forward_mean": stack(fm, -2), "forward_cov": stack(fP, -3),
+        "fuse_mean": stack(fum, -2), "fuse_cov": stack(fuP, -3),
+        "ckm_var": np.broadcast_to(var, (*batch, *var.shape[-3:])),
+        "predicted_positions": np.broadcast_to(stack(pred, -2)[..., :2], (*batch, T, 2)),
     }
+
+
+def _backward_totals(program, result, var: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Message ⑦ at s_{τ+1}: the backward observation message ⑤ (the observation factor's rule
+    toward s on the goal priors' messages, as the backward pass ran it; the forward pass later
+    overwrote it with the message under k*) times ⑥. For inspection only (lazy)."""
+    T = var.shape[-3]
+    msg = result.message
+    future = [msg(f"transition{j}", f"s{j}") for j in range(1, T)] + [msg("terminal", f"s{T}")]
+    batch = result.belief("s0").mean.shape[:-1]
+    etas, precs = [], []
+    for j in range(1, T + 1):
+        factor = program.graph.factor(f"observation{j}")
+        prepared = factor.with_params(covariance=var[..., j - 1, :, :, None] * np.eye(2))
+        five = factor.rules()["x"].fn(prepared, msg(f"prior_y{j}", f"y{j}"),
+                                      msg(f"prior_k{j}", f"k{j}"), collapse=True)
+        tot = as_canonical(multiply([five, future[j - 1]]))
+        b = np.broadcast_shapes(batch, tot.eta.shape[:-1], var.shape[:-3])
+        etas.append(np.broadcast_to(tot.eta, (*b, 4)))
+        precs.append(np.broadcast_to(tot.prec, (*b, 4, 4)))
+    return np.stack(etas, -2), np.stack(precs, -3)

@@ -11,8 +11,13 @@ the limit of growing constants.
 
 The forward propagation for τ > t, which the paper leaves open, is transcribed as documented in
 ``docs/isac/model.md``: q(s_{τ+1}) is the prediction N(A m^f_τ + B u*_τ, A P^f_τ Aᵀ + Q) fused with
-the observation factor's message under k*_{τ+1} (y marginalised against its goal prior),
-N(y^des_{τ+1}; C s_{τ+1}, Λ_{k*}) with Λ_k = Q_goal⁻¹ + Σ̂^ckm(k).
+the observation factor's message under k*_{τ+1}: the paper's message ⑤ with the mixture over K
+replaced by the decided k*, N(s_{τ+1}; [y^des_{τ+1}; 0], diag(Λ_{k*}, σ² I₂)) with
+Λ_k = Q_goal⁻¹ + Σ̂^ckm(k).
+
+``ckm_at="predicted"`` (beyond the paper) is transcribed as two passes: plan with the CKM at the
+desired positions, query the CKM once at that plan's predicted positions C ŝ^pred_{τ+1}
+(ŝ^pred_{τ+1} = A m^f_τ + B u*_τ), and plan again with those variances.
 """
 
 from __future__ import annotations
@@ -75,6 +80,21 @@ def plan_one(m, P, desired, ckm, config: IsacConfig) -> dict:
     Index j = 0 … T stands for τ = t + j. Returns every intermediate quantity.
     """
     _require_finite_constants(config)
+    K = config.K()
+    nK = len(K)
+    T = len(desired)
+    # CKM at the desired positions (Sec. IV-B), one call for all τ and k.
+    var = _query_ckm(ckm, np.repeat(desired, nK, axis=0), np.tile(K, T)).reshape(T, nK, 2)
+    out = _plan_one_table(m, P, desired, var, config)
+    if config.ckm_at == "predicted":
+        positions = out["predicted_positions"]
+        var = _query_ckm(ckm, np.repeat(positions, nK, axis=0), np.tile(K, T)).reshape(T, nK, 2)
+        out = _plan_one_table(m, P, desired, var, config)
+    return out
+
+
+def _plan_one_table(m, P, desired, var_des, config: IsacConfig) -> dict:
+    """``plan_one`` given the CKM variances ``var_des (T, |K|, 2)``."""
     A, B, Q, C = config.A(), config.B(), config.Q(), config.C()
     Qg_inv, R = inv(config.Q_goal()), config.R_goal()
     R_inv = inv(R)
@@ -84,9 +104,6 @@ def plan_one(m, P, desired, ckm, config: IsacConfig) -> dict:
     T = len(desired)
     sigma2, sigma0_2 = config.sigma2, config.sigma0_2
 
-    # CKM at the desired positions (Sec. IV-B), one call for all τ and k.
-    positions = np.repeat(desired, nK, axis=0)
-    var_des = _query_ckm(ckm, positions, np.tile(K, T)).reshape(T, nK, 2)
     Lam = Qg_inv + np.einsum("tkd,de->tkde", var_des, np.eye(2))  # Λ_k = Q_goal⁻¹ + Σ̂^ckm(k)
 
     # ---- backward pass ----
@@ -118,7 +135,7 @@ def plan_one(m, P, desired, ckm, config: IsacConfig) -> dict:
     P_fuse = np.zeros((T, 4, 4))
     log_q_k = np.zeros((T, nK))
     k_star = np.zeros(T, dtype=np.int64)
-    var_used = np.zeros((T, nK, 2))
+    s_preds = np.zeros((T, 4))
     for j in range(T):
         # optimal control: messages ⑧, ⑦ → ⑩ → q(u_τ) with the prior ⑨
         P_pred = A @ P_f[j] @ A.T + Q
@@ -129,26 +146,25 @@ def plan_one(m, P, desired, ckm, config: IsacConfig) -> dict:
         s_pred = A @ m_f[j] + B @ u[j]
         P_fuse[j] = inv(inv(P_pred) + inv(P_bw[j + 1]))  # eq. P_fuse
         m_fuse[j] = P_fuse[j] @ (inv(P_pred) @ s_pred + inv(P_bw[j + 1]) @ m_bw[j + 1])  # m_fuse
-        if config.ckm_at == "desired":
-            var_used[j] = var_des[j]
-        else:  # option: the CKM at the predicted position C ŝ^pred_{τ+1}
-            var_used[j] = _query_ckm(ckm, np.repeat((C @ s_pred)[None], nK, axis=0), K)
+        s_preds[j] = s_pred
         for i in range(nK):
-            V = Qg_inv + np.diag(var_used[j, i]) + C @ P_fuse[j] @ C.T  # V_k
+            V = Qg_inv + np.diag(var_des[j, i]) + C @ P_fuse[j] @ C.T  # V_k
             log_q_k[j, i] = np.log(w[i]) + _log_normal(C @ m_fuse[j], desired[j], V)
         log_q_k[j] -= np.logaddexp.reduce(log_q_k[j])  # q(k) ∝ p_k · μ⑧(k)
         best = int(np.argmax(log_q_k[j]))
         k_star[j] = K[best]
-        # forward propagation (documented choice): prediction × observation message under k*
-        Lam_star = Qg_inv + np.diag(var_used[j, best])
-        P_f[j + 1] = inv(inv(P_pred) + C.T @ inv(Lam_star) @ C)
-        m_f[j + 1] = P_f[j + 1] @ (inv(P_pred) @ s_pred + C.T @ inv(Lam_star) @ desired[j])
+        # forward propagation (documented choice): prediction × observation message ⑤ under k*
+        Sig_star = np.zeros((4, 4))  # diag(Λ_{k*}, σ² I₂)
+        Sig_star[:2, :2], Sig_star[2:, 2:] = Qg_inv + np.diag(var_des[j, best]), sigma2 * np.eye(2)
+        mu_bar = np.concatenate([desired[j], np.zeros(2)])
+        P_f[j + 1] = inv(inv(P_pred) + inv(Sig_star))
+        m_f[j + 1] = P_f[j + 1] @ (inv(P_pred) @ s_pred + inv(Sig_star) @ mu_bar)
     return {
         "u": u[0], "k": k_star[0], "log_q_k": log_q_k[0],
         "u_horizon": u, "u_cov": P_u, "k_horizon": k_star, "log_q_k_horizon": log_q_k,
         "m_tot": m_tot[1:], "P_tot": P_tot[1:], "m_bw": m_bw, "P_bw": P_bw,
         "forward_mean": m_f, "forward_cov": P_f, "fuse_mean": m_fuse, "fuse_cov": P_fuse,
-        "ckm_var": var_used,
+        "ckm_var": var_des, "predicted_positions": s_preds[:, :2],
     }
 
 
@@ -227,7 +243,8 @@ def plan_batched(mean, cov, desired, ckm, config: IsacConfig) -> dict:
         Lam_star = np.take_along_axis(Lam[..., j, :, :, :], best[..., None, None, None],
                                       axis=-3)[..., 0, :, :]
         Lam_star_inv = inv(Lam_star)
-        P_f = inv(P_pred_inv + C.T @ Lam_star_inv @ C)
+        obs_prec = C.T @ Lam_star_inv @ C + np.diag([0.0, 0.0, 1.0, 1.0]) / config.sigma2
+        P_f = inv(P_pred_inv + obs_prec)
         m_f = (P_f @ (P_pred_inv @ s_pred[..., None]
                       + C.T @ Lam_star_inv @ desired[..., j, :, None]))[..., 0]
         us.append(u)
