@@ -268,10 +268,16 @@ def _open(path: Path) -> Any:
     except OSError as err:
         raise ValueError(f"dataset file {path} is not a readable HDF5 file "
                          f"(corrupt or truncated?): {err}") from None
-    if h5.attrs.get("format") != FORMAT:
+    try:
+        fmt = h5.attrs.get("format")
+    except (OSError, KeyError) as err:
+        h5.close()
+        raise ValueError(f"dataset file {path}: cannot read its attributes "
+                         f"(corrupt or truncated?): {err}") from None
+    if fmt != FORMAT:
         h5.close()
         raise ValueError(f"dataset file {path} is not an fgraph channel dataset "
-                         f"(format attribute {h5.attrs.get('format')!r})")
+                         f"(format attribute {fmt!r})")
     return h5
 
 
@@ -279,10 +285,14 @@ def read_metadata(path: str | os.PathLike) -> dict[str, Any]:
     """Root attributes of a dataset (file or folder), JSON-encoded values decoded."""
     p = _resolve(path)
     with _open(p) as h5:
-        meta = dict(json.loads(h5.attrs["metadata_json"]))
-        meta["plan_json"] = h5.attrs["plan_json"]
-        meta["subcarrier_offsets_hz"] = np.asarray(h5.attrs["subcarrier_offsets_hz"])
-        meta["bs_element_offsets_m"] = np.asarray(h5.attrs["bs_element_offsets_m"])
+        try:
+            meta = dict(json.loads(h5.attrs["metadata_json"]))
+            meta["plan_json"] = h5.attrs["plan_json"]
+            meta["subcarrier_offsets_hz"] = np.asarray(h5.attrs["subcarrier_offsets_hz"])
+            meta["bs_element_offsets_m"] = np.asarray(h5.attrs["bs_element_offsets_m"])
+        except (OSError, KeyError, ValueError) as err:
+            raise ValueError(f"dataset file {p}: metadata missing or unreadable "
+                             f"(corrupt?): {err}") from None
     return meta
 
 
@@ -324,7 +334,7 @@ def load_split(path: str | os.PathLike, split: str, indices: np.ndarray | slice 
         try:
             positions = np.asarray(pos_ds[sel], dtype=np.float64)
             cfr = np.asarray(cfr_ds[sel])
-        except OSError as err:
+        except (OSError, KeyError) as err:
             raise ValueError(f"dataset file {p}: cannot read {split!r} (corrupt?): {err}") from None
     if check_finite:
         rows = np.arange(n)[sel]
