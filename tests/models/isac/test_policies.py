@@ -1,0 +1,92 @@
+"""Policies: AIF passes the plan through; baselines as documented."""
+
+import numpy as np
+import pytest
+
+from models.isac.config import IsacConfig
+from models.isac.policies import (
+    METHODS,
+    PlanRows,
+    greedy_control,
+    make_policy,
+)
+from models.isac.sensors import RowStreams
+
+CFG = IsacConfig()
+
+
+def _plan(n=3):
+    rng = np.random.default_rng(0)
+    log_q = np.log(rng.dirichlet(np.ones(8), size=n))
+    return PlanRows(u=rng.normal(size=(n, 2)), k=np.array([50, 200, 400])[:n], log_q_k=log_q)
+
+
+def _streams(n, seed=0):
+    return RowStreams([np.random.default_rng([seed, i]) for i in range(n)])
+
+
+def test_aif_executes_the_plan():
+    plan, mean = _plan(), np.zeros((3, 4))
+    d = make_policy("aif").decide(plan, mean, np.zeros((3, 2)), _streams(3), CFG)
+    np.testing.assert_array_equal(d.u, plan.u)
+    np.testing.assert_array_equal(d.k, plan.k)
+    assert d.follows_plan
+
+
+def test_greedy_control_is_the_deadbeat_position_controller():
+    rng = np.random.default_rng(1)
+    mean, target = rng.normal(size=(5, 4)), rng.normal(size=(5, 2))
+    u = greedy_control(mean, target, CFG)
+    dt = CFG.dt
+    by_hand = (target - mean[:, :2] - dt * mean[:, 2:]) / (0.5 * dt**2)
+    np.testing.assert_allclose(u, by_hand, rtol=1e-12)
+    A, B, C = CFG.A(), CFG.B(), CFG.C()
+    np.testing.assert_allclose((mean @ A.T + u @ B.T) @ C.T, target, atol=1e-12)
+    d = make_policy("aif_k_greedy_u").decide(_plan(), mean[:3], target[:3],
+                                             _streams(3), CFG)
+    np.testing.assert_allclose(d.u, by_hand[:3], rtol=1e-12)
+    assert not d.follows_plan
+
+
+def test_prior_k_draws_follow_p_k():
+    n = 4000
+    plan = PlanRows(u=np.zeros((n, 2)), k=np.full(n, 400), log_q_k=np.zeros((n, 8)))
+    cfg = IsacConfig(alpha=2e-5)  # a non-flat prior: p_k from 0.97 to 0.20 (unnormalised)
+    d = make_policy("prior_k_aif_u").decide(plan, np.zeros((n, 4)), np.zeros((n, 2)),
+                                            _streams(n), cfg)
+    p = np.exp(cfg.log_prior_k())
+    counts = np.array([(d.k == k).sum() for k in cfg.subcarriers])
+    se = np.sqrt(n * p * (1 - p))
+    assert np.all(np.abs(counts - n * p) < 5 * se)
+    np.testing.assert_allclose(np.exp(d.log_q_k[0]), p)
+    np.testing.assert_array_equal(d.u, plan.u)
+
+
+def test_prior_k_same_streams_same_draws():
+    plan = _plan()
+    pol = make_policy("prior_k_aif_u")
+    a = pol.decide(plan, np.zeros((3, 4)), np.zeros((3, 2)), _streams(3, 5), CFG).k
+    b = pol.decide(plan, np.zeros((3, 4)), np.zeros((3, 2)), _streams(3, 5), CFG).k
+    np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("k", [50, 400, 150])
+def test_fixed_k(k):
+    plan = _plan()
+    d = make_policy(f"fixed_k_{k}").decide(plan, np.zeros((3, 4)), np.zeros((3, 2)),
+                                           _streams(3), CFG)
+    np.testing.assert_array_equal(d.k, k)
+    np.testing.assert_array_equal(d.u, plan.u)
+    q = np.exp(d.log_q_k)
+    np.testing.assert_array_equal(q[:, CFG.subcarriers.index(k)], 1.0)
+
+
+def test_method_keys_and_bad_input():
+    assert METHODS == ("aif", "prior_k_aif_u", "aif_k_greedy_u", "fixed_k_50", "fixed_k_400")
+    for m in METHODS:
+        assert make_policy(m).key == m
+    with pytest.raises(ValueError, match="unknown method 'greedy'"):
+        make_policy("greedy")
+    with pytest.raises(ValueError, match="outside K"):
+        make_policy("fixed_k_75").decide(_plan(), np.zeros((3, 4)), np.zeros((3, 2)),
+                                         _streams(3), CFG)
