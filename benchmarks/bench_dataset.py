@@ -1,0 +1,82 @@
+"""Dataset generation throughput vs the raw PathSolver throughput, measured in the same run.
+
+    python3 benchmarks/bench_dataset.py [--positions 1000] [--chunk-size 500]
+                                        [--samples-per-src 100000] [--seed 0]
+
+*Raw*: the PathSolver call alone (plus ``Paths.cfr``), on the same positions in the same chunks,
+scene already loaded and kernels warm. *Dataset*: ``generate_dataset`` end to end (scene
+load, position sampling, tracing, atomic chunk files, HDF5 assembly). Target: dataset ≥ 80 %
+of raw, in positions per second.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from models.isac.channels import subcarrier_offsets
+from models.isac.dataset import generate_dataset
+from models.isac.scene import (
+    SceneConfig,
+    StreetCanyon,
+    rt_variant,
+    sample_outdoor_positions,
+)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--positions", type=int, default=1000)
+    parser.add_argument("--chunk-size", type=int, default=500)
+    parser.add_argument("--samples-per-src", type=int, default=100_000)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    n, chunk = args.positions, args.chunk_size
+    config = replace(SceneConfig(), samples_per_src=args.samples_per_src)
+    sizes = {"stage1": n - 2 * (n // 10), "stage2": n // 10, "test": n // 10}
+    print(f"variant {rt_variant()}, {n} positions, chunks of {chunk}, "
+          f"samples_per_src {args.samples_per_src}")
+
+    canyon = StreetCanyon(config)
+    positions = sample_outdoor_positions(n, np.random.default_rng(args.seed), canyon.footprints,
+                                         config.region)
+    freqs = subcarrier_offsets()
+    canyon.place_receivers(positions[:chunk])  # warm-up: JIT compilation, not timed
+    canyon.solve().cfr(frequencies=freqs, normalize_delays=False, out_type="numpy")
+
+    t_solve = t_cfr = 0.0
+    for start in range(0, n, chunk):
+        canyon.place_receivers(positions[start:start + chunk])
+        t0 = time.perf_counter()
+        paths = canyon.solve()
+        t1 = time.perf_counter()
+        paths.cfr(frequencies=freqs, normalize_delays=False, out_type="numpy")
+        t2 = time.perf_counter()
+        t_solve += t1 - t0
+        t_cfr += t2 - t1
+    raw = n / (t_solve + t_cfr)
+    print(f"raw PathSolver + cfr : {raw:8.1f} positions/s  "
+          f"(solver {t_solve:.2f} s, cfr {t_cfr:.2f} s)")
+    print(f"raw PathSolver only  : {n / t_solve:8.1f} positions/s")
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        generate_dataset(tmp, sizes, args.seed, config=config, chunk_size=chunk, progress=False)
+        t_data = time.perf_counter() - t0
+    rate = n / t_data
+    print(f"dataset (end to end) : {rate:8.1f} positions/s  ({t_data:.2f} s)")
+    print(f"dataset / raw (solver + cfr) = {rate / raw:.1%}   "
+          f"dataset / raw (solver only) = {rate * t_solve / n:.1%}   target >= 80%")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
