@@ -27,7 +27,8 @@ import numpy as np
 
 from fgraph.categorical import Categorical, uniform
 from fgraph.categorical import product as categorical_product
-from fgraph.factors.evidence import Evidence, one_hot
+from fgraph.factors._fast import eye, inv_nonsingular, sym
+from fgraph.factors.evidence import Evidence, PointMass, one_hot, point_mass_of
 from fgraph.gaussian import (
     CanonicalGaussian,
     MomentGaussian,
@@ -36,7 +37,6 @@ from fgraph.gaussian import (
     to_moment,
 )
 from fgraph.graph import FactorGraph
-from fgraph.linalg import symmetrize
 from fgraph.schedule import Decide, Schedule
 from fgraph.variables import DiscreteVariable, Variable
 
@@ -51,31 +51,58 @@ def multiply(msgs: list[Any]) -> Any:
 
     Canonical messages add. A single moment-form message among them is fused in Kalman
     form, ``P' = (I + P Λ)⁻¹ P`` and ``m' = (I + P Λ)⁻¹ (m + P η)`` (eqs. ``eq:kf_update_cov``,
-    ``eq:kf_update_mean`` without forming P⁻¹), which returns moment form and is exact for a
-    point mass (P = 0); further moment messages are converted to canonical form.
+    ``eq:kf_update_mean`` without forming P⁻¹; ``I + P Λ`` has eigenvalues ≥ 1), which returns
+    moment form and is exact for a point mass (P = 0); further moment messages are converted
+    to canonical form.
     """
     if len(msgs) == 1:
         return msgs[0]
-    first = msgs[0]
-    if isinstance(first, Categorical):
+    if msgs[0].__class__ is Categorical:
         return categorical_product(*msgs)
     mom = None
     eta = prec = None
     for m in msgs:
-        if isinstance(m, MomentGaussian) and mom is None:
+        if m.__class__ is CanonicalGaussian:
+            if eta is None:
+                eta, prec = m.eta, m.prec
+            else:
+                eta, prec = eta + m.eta, prec + m.prec
+        elif mom is None and isinstance(m, MomentGaussian):
             mom = m
-            continue
-        c = m if isinstance(m, CanonicalGaussian) else to_canonical(m)
-        if eta is None:
-            eta, prec = c.eta, c.prec
         else:
-            eta, prec = eta + c.eta, prec + c.prec
+            c = m if isinstance(m, CanonicalGaussian) else to_canonical(m)
+            if eta is None:
+                eta, prec = c.eta, c.prec
+            else:
+                eta, prec = eta + c.eta, prec + c.prec
     if mom is None:
         return CanonicalGaussian(eta, prec)
+    if eta is None or isinstance(mom, PointMass):
+        return mom
     P = mom.cov
-    M_inv = np.linalg.inv(np.eye(P.shape[-1]) + P @ prec)
-    mean = (M_inv @ (mom.mean + (P @ eta[..., None])[..., 0])[..., None])[..., 0]
-    return MomentGaussian(mean, symmetrize(M_inv @ P))
+    M_inv = inv_nonsingular(eye(P.shape[-1]) + P @ prec)
+    mean = (M_inv @ (mom.mean[..., None] + P @ eta[..., None]))[..., 0]
+    return MomentGaussian(mean, sym(M_inv @ P))
+
+
+def _stack(msgs: list[Any]) -> Any:
+    """Stack same-type messages along a new last batch axis (..., n, ...)."""
+    first = msgs[0]
+    if isinstance(first, Categorical):
+        return Categorical(first.support, _stack_arrays([m.log_p for m in msgs], 1))
+    if isinstance(first, CanonicalGaussian):
+        return CanonicalGaussian(_stack_arrays([m.eta for m in msgs], 1),
+                                 _stack_arrays([m.prec for m in msgs], 2))
+    return first.__class__(_stack_arrays([m.mean for m in msgs], 1),
+                           _stack_arrays([m.cov for m in msgs], 2))
+
+
+def _stack_arrays(arrays: list[np.ndarray], core: int) -> np.ndarray:
+    try:
+        return np.stack(arrays, axis=-1 - core)
+    except ValueError:
+        shape = np.broadcast_shapes(*(a.shape for a in arrays))
+        return np.stack([np.broadcast_to(a, shape) for a in arrays], axis=-1 - core)
 
 
 def _uniform(var: Variable) -> Any:
@@ -90,8 +117,7 @@ def _decide(var: Variable, belief: Any) -> Any:
         return one_hot(var, belief.mode_index())
     if isinstance(belief, CanonicalGaussian):
         belief = to_moment(belief, name=f"belief of '{var.name}' (to decide it)")
-    mean = belief.mean
-    return MomentGaussian(mean, np.zeros((var.dim, var.dim)))
+    return point_mass_of(belief.mean)
 
 
 def _decision_value(var: Variable, clamp: Any) -> Any:
@@ -138,6 +164,17 @@ class Program:
         self.schedule = schedule
         self.factor_names = list(graph.factors)
         findex = {n: i for i, n in enumerate(self.factor_names)}
+        self._index = findex
+        self.ties: dict[str, list[int]] = {}
+        for n, f in graph.factors.items():
+            if f.tie is not None:
+                if f.tie in findex:
+                    raise ValueError(f"factor '{n}': tie '{f.tie}' is also a factor's name")
+                self.ties.setdefault(f.tie, []).append(findex[n])
+        for tie, members in self.ties.items():
+            kinds = {type(graph.factors[self.factor_names[j]]) for j in members}
+            if len(kinds) > 1:
+                raise ValueError(f"tie '{tie}': ties factors of different families {kinds}")
         self.slot_of: dict[tuple[str, str], int] = {}
         self._consts: list[tuple[int, Any]] = []
         clamp: dict[str, int] = {}
@@ -213,11 +250,20 @@ class Program:
         factors = self.graph.factors
         prep = [factors[n].prepared for n in self.factor_names]
         if updates:
-            index = {n: i for i, n in enumerate(self.factor_names)}
+            index = self._index
             for name, upd in updates.items():
-                if name not in index:
-                    raise ValueError(f"updates: graph '{self.graph.name}' has no factor '{name}'")
-                prep[index[name]] = factors[name].with_params(check, **upd)
+                i = index.get(name)
+                if i is not None:
+                    prep[i] = factors[name].with_params(check, **upd)
+                    continue
+                members = self.ties.get(name)
+                if members is None:
+                    raise ValueError(
+                        f"updates: graph '{self.graph.name}' has no factor or tie '{name}'"
+                    )
+                shared = factors[self.factor_names[members[0]]].with_params(check, **upd)
+                for j in members:
+                    prep[j] = shared
         return prep
 
     def run(
@@ -306,38 +352,102 @@ class Result:
             for v, s in self._program.decisions
         }
 
-    def belief(self, variable: str) -> Any:
-        """Product of all messages into ``variable`` (its clamp if observed or decided)."""
-        if variable in self._beliefs:
-            return self._beliefs[variable]
+    def _incoming(self, variable: str) -> tuple[bool, list[Any]]:
         prog = self._program
-        var = prog.graph.variable(variable)
         s = prog.final_clamp.get(variable)
         if s is not None:
-            out = self._msgs[s]
-        else:
-            incoming = [
-                self._msgs[prog.slot_of[(f, variable)]]
-                for f in prog.graph.neighbors(variable)
-                if (f, variable) in prog.slot_of and self._msgs[prog.slot_of[(f, variable)]]
-                is not None
-            ]
-            if not incoming:
-                raise ValueError(f"no message reached variable '{variable}' in this schedule")
-            out = _belief(var, incoming)
+            return True, [self._msgs[s]]
+        incoming = []
+        for f in prog.graph.neighbors(variable):
+            slot = prog.slot_of.get((f, variable))
+            if slot is not None and self._msgs[slot] is not None:
+                incoming.append(self._msgs[slot])
+        if not incoming:
+            raise ValueError(f"no message reached variable '{variable}' in this schedule")
+        return False, incoming
+
+    def belief(self, variable: str) -> Any:
+        """Product of all messages into ``variable`` (its clamp if observed or decided).
+
+        Categorical beliefs are normalised; Gaussian beliefs are in moment form when proper.
+        """
+        if variable in self._beliefs:
+            return self._beliefs[variable]
+        var = self._program.graph.variable(variable)
+        clamped, incoming = self._incoming(variable)
+        out = incoming[0] if clamped else _belief(var, incoming)
         self._beliefs[variable] = out
         return out
 
-    def beliefs(self) -> dict[str, Any]:
-        """Beliefs of every variable that some message (or a clamp) reached."""
-        out = {}
-        for v in self._program.graph.variables:
-            try:
-                out[v] = self.belief(v)
-            except ValueError as exc:
-                if "no message reached" not in str(exc):
-                    raise
-        return out
+    def stacked_beliefs(self, variables: list[str]) -> Any:
+        """The beliefs of ``variables`` stacked along a new last batch axis: a Gaussian with
+        mean (..., n, d) and covariance (..., n, d, d), or a categorical (..., n, S).
+
+        When the variables' incoming messages have the same types and shapes (a chain's
+        time steps), all products are computed in one stacked call.
+        """
+        if not variables:
+            raise ValueError("stacked_beliefs: needs at least one variable")
+        graph = self._program.graph
+        by_pattern: dict[tuple[Any, ...], list[int]] = {}
+        groups = [self._incoming(v) for v in variables]
+        for i, (clamped, msgs) in enumerate(groups):
+            key = (clamped, tuple((m.__class__, _shapes(m)) for m in msgs))
+            by_pattern.setdefault(key, []).append(i)
+        parts, order = [], []
+        for (clamped, _), idx in by_pattern.items():
+            n_msgs = len(groups[idx[0]][1])
+            stacked = [_stack([groups[i][1][j] for i in idx]) for j in range(n_msgs)]
+            var = graph.variable(variables[idx[0]])
+            parts.append(stacked[0] if clamped else _belief(var, stacked))
+            order.extend(idx)
+        if len({p.__class__ for p in parts}) != 1:
+            raise ValueError(
+                f"stacked_beliefs: the beliefs of {variables} are of different kinds "
+                f"{sorted({type(p).__name__ for p in parts})}"
+            )
+        if len(parts) == 1:
+            return parts[0]
+        inverse = np.argsort(np.asarray(order))
+        return _take(_concat(parts), inverse)
+
+
+def _shapes(m: Any) -> tuple[tuple[int, ...], ...]:
+    if isinstance(m, Categorical):
+        return (m.log_p.shape,)
+    if isinstance(m, CanonicalGaussian):
+        return (m.eta.shape, m.prec.shape)
+    return (m.mean.shape, m.cov.shape)
+
+
+def _fields(m: Any) -> tuple[tuple[np.ndarray, int], ...]:
+    """A message's arrays with their number of core (non-batch) axes."""
+    if isinstance(m, Categorical):
+        return ((m.log_p, 1),)
+    if isinstance(m, CanonicalGaussian):
+        return ((m.eta, 1), (m.prec, 2))
+    return ((m.mean, 1), (m.cov, 2))
+
+
+def _rebuild(like: Any, arrays: list[np.ndarray]) -> Any:
+    if isinstance(like, Categorical):
+        return Categorical(like.support, arrays[0])
+    return like.__class__(*arrays)
+
+
+def _concat(parts: list[Any]) -> Any:
+    """Concatenate stacked messages along their stack axis (the last batch axis)."""
+    arrays = []
+    for j, (_, core) in enumerate(_fields(parts[0])):
+        items = [_fields(p)[j][0] for p in parts]
+        shape = np.broadcast_shapes(*(a.shape[:-1 - core] for a in items))
+        items = [np.broadcast_to(a, (*shape, *a.shape[-1 - core:])) for a in items]
+        arrays.append(np.concatenate(items, axis=-1 - core))
+    return _rebuild(parts[0], arrays)
+
+
+def _take(m: Any, index: np.ndarray) -> Any:
+    return _rebuild(m, [np.take(a, index, axis=-1 - core) for a, core in _fields(m)])
 
 
 def compile(graph: FactorGraph, schedule: Schedule) -> Program:

@@ -122,13 +122,12 @@ class Schedule:
 
 def _collect(
     graph: FactorGraph, factor: str, variable: str, emitted: set[tuple[str, str]],
-    out: list[Step], decided: frozenset[str] = frozenset(),
+    out: list[Step], clamped: frozenset[str],
 ) -> None:
     """Append (post-order) every message a tree needs to compute factor → variable.
 
     Iterative depth-first search; raises ``ValueError`` on a cycle.
     """
-    clamped = graph.clamped | decided
     stack: list[tuple[str, str, bool]] = [(factor, variable, False)]
     active: set[tuple[str, str]] = set()
     while stack:
@@ -179,12 +178,13 @@ def _chain_pass(
         graph.variable(v)
     order = range(len(chain) - 1, -1, -1) if reverse else range(len(chain))
     out: list[Step] = []
+    clamped = graph.clamped
     for t in order:
         ahead = t - 1 if reverse else t + 1
         skip = _link(graph, chain[t], chain[ahead]) if 0 <= ahead < len(chain) else set()
         for f in graph.neighbors(chain[t]):
             if f not in skip and not isinstance(graph.factors[f], Evidence):
-                _collect(graph, f, chain[t], emitted, out)
+                _collect(graph, f, chain[t], emitted, out, clamped)
     return out
 
 
@@ -216,10 +216,11 @@ def tree_schedule(graph: FactorGraph) -> Schedule:
     graph.validate()
     emitted: set[tuple[str, str]] = set()
     out: list[Step] = []
+    clamped = graph.clamped
     for v in graph.variables:
         for f in graph.neighbors(v):
             if not isinstance(graph.factors[f], Evidence):
-                _collect(graph, f, v, emitted, out)
+                _collect(graph, f, v, emitted, out, clamped)
     return Schedule(tuple(out))
 
 

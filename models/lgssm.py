@@ -58,9 +58,9 @@ def build_graph(N: int, d: int, dy: int, du: int | None = None) -> FactorGraph:
                 g.add(Evidence(f"u{t - 1}=", u, np.zeros(du)))
                 inputs.append(u)
                 mats.append(np.zeros((d, du)))
-            g.add(LinearGaussian(f"trans{t - 1}", x, inputs, mats, eye))
+            g.add(LinearGaussian(f"trans{t - 1}", x, inputs, mats, eye).tied("trans"))
         y = GaussianVariable(f"y{t}", dy)
-        g.add(LinearGaussian(f"obs{t}", y, [x], [np.zeros((dy, d))], np.eye(dy)))
+        g.add(LinearGaussian(f"obs{t}", y, [x], [np.zeros((dy, d))], np.eye(dy)).tied("obs"))
         g.add(Evidence(f"y{t}=", y, np.zeros(dy)))
         return x
 
@@ -112,23 +112,18 @@ def _run(smoothing: bool, y, A, C, Q, R, m0, P0, B, u) -> tuple[np.ndarray, np.n
     N, d, dy = sizes["N"], sizes["d"], sizes["dy"]
     du = sizes.get("du")
     prog = _program(N, d, dy, du, smoothing)
-    updates: dict[str, dict[str, Any]] = {"prior": {"mean": m0, "cov": P0}}
-    obs = {"matrices": (C,), "noise_cov": R}
-    trans = {"matrices": (A,) if B is None else (A, B), "noise_cov": Q}
+    updates: dict[str, dict[str, Any]] = {
+        "prior": {"mean": m0, "cov": P0},
+        "obs": {"matrices": (C,), "noise_cov": R},
+        "trans": {"matrices": (A,) if B is None else (A, B), "noise_cov": Q},
+    }
     for t in range(N):
-        updates[f"obs{t}"] = obs
         updates[f"y{t}="] = {"value": y[..., t, :]}
-        if t < N - 1:
-            updates[f"trans{t}"] = trans
-            if B is not None:
-                updates[f"u{t}="] = {"value": u[..., t, :]}
+        if B is not None and t < N - 1:
+            updates[f"u{t}="] = {"value": u[..., t, :]}
     res = prog.run(updates, check=False)
-    beliefs = [res.belief(f"x{t}") for t in range(N)]
-    batch = np.broadcast_shapes(*(b.mean.shape[:-1] for b in beliefs[:1]))
-    means = np.stack([np.broadcast_to(b.mean, (*batch, d)) for b in beliefs], axis=-2)
-    cov_batch = np.broadcast_shapes(*(b.cov.shape[:-2] for b in beliefs))
-    covs = np.stack([np.broadcast_to(b.cov, (*cov_batch, d, d)) for b in beliefs], axis=-3)
-    return means, covs
+    belief = res.stacked_beliefs([f"x{t}" for t in range(N)])
+    return belief.mean, belief.cov
 
 
 def filter(

@@ -60,6 +60,7 @@ class Factor:
         self._role_of = {v.name: r for r, v in self.roles.items()}
         self.params: dict[str, Any] = dict(params)
         self.prepared = self.prepare(self.params)
+        self.tie: str | None = None
 
     # ----- declaration ---------------------------------------------------------------------
     @property
@@ -110,6 +111,8 @@ class Factor:
 
     def with_params(self, check: bool = True, **updates: Any) -> Any:
         """Prepared parameters with ``updates`` applied; ``self`` is unchanged."""
+        if not check:
+            return self.prepare({**self.params, **updates}, check=False)
         unknown = sorted(set(updates) - set(self.params))
         if unknown:
             raise ValueError(
@@ -122,6 +125,14 @@ class Factor:
         """Replace parameters in place (validated)."""
         self.prepared = self.with_params(**updates)
         self.params.update(updates)
+
+    def tied(self, tie: str) -> Factor:
+        """Declare that this factor shares its parameters with every factor of the same
+        ``tie`` (parameter tying, e.g. the N observation factors of an LGSSM). A compiled
+        program then accepts ``updates={tie: {...}}``, prepares them once and shares the
+        prepared parameters (and the kernels the rules cache in them) across the tie."""
+        self.tie = check_name(tie, f"factor '{self.name}': tie")
+        return self
 
     # ----- evaluation ----------------------------------------------------------------------
     def message(

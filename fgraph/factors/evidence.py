@@ -8,6 +8,7 @@ every other edge, whatever else arrives (see :mod:`fgraph.engine`).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from types import SimpleNamespace
 from typing import Any
 
@@ -19,7 +20,28 @@ from fgraph.gaussian import MomentGaussian
 from fgraph.validation import check_finite, check_shape
 from fgraph.variables import DiscreteVariable, Variable
 
-__all__ = ["Evidence", "one_hot"]
+__all__ = ["Evidence", "PointMass", "one_hot", "point_mass_of"]
+
+
+@dataclass(frozen=True, eq=False, slots=True)
+class PointMass(MomentGaussian):
+    """A Gaussian point mass: a :class:`~fgraph.gaussian.MomentGaussian` whose covariance is
+    exactly zero. Rules may use the type to skip work (e.g. a cached pull-back kernel)."""
+
+
+_ZEROS: dict[int, np.ndarray] = {}
+
+
+def point_mass_of(value: np.ndarray) -> PointMass:
+    """Point mass at ``value`` (..., d); its zero covariance (d, d) has no batch dimensions,
+    so a batch of observed values keeps the covariance recursions downstream shared."""
+    d = value.shape[-1]
+    zeros = _ZEROS.get(d)
+    if zeros is None:
+        zeros = np.zeros((d, d))
+        zeros.flags.writeable = False
+        _ZEROS[d] = zeros
+    return PointMass(value, zeros)
 
 
 def to_x(p: SimpleNamespace) -> Any:
@@ -58,6 +80,4 @@ class Evidence(Factor):
         else:
             value = check_finite(params["value"], f"{where}: value of '{x.name}'")
             check_shape(value, (..., x.dim), f"{where}: value of '{x.name}'")
-        # The zero covariance carries no batch dimensions, so a batch of observed values
-        # keeps the covariance recursions downstream shared across the batch.
-        return SimpleNamespace(message=MomentGaussian(value, np.zeros((x.dim, x.dim))))
+        return SimpleNamespace(message=point_mass_of(value))

@@ -23,9 +23,11 @@ from typing import Any
 
 import numpy as np
 
+from fgraph.factors._fast import eye, inv_nonsingular, sym
 from fgraph.factors.base import Factor, Rule
-from fgraph.gaussian import CanonicalGaussian, MomentGaussian, affine, affine_backward, as_moment
-from fgraph.linalg import cho_solve_batched, cholesky, symmetrize
+from fgraph.factors.evidence import PointMass
+from fgraph.gaussian import CanonicalGaussian, MomentGaussian, as_moment
+from fgraph.linalg import cholesky
 from fgraph.validation import check_covariance, check_finite, check_shape
 from fgraph.variables import GaussianVariable
 
@@ -41,23 +43,62 @@ def _absorb(p: SimpleNamespace, msgs: Sequence[Any], skip: int) -> tuple[Any, An
         g = as_moment(msg)
         A = p.matrices[j]
         offset = offset + (A @ g.mean[..., None])[..., 0]
-        noise = noise + A @ g.cov @ np.swapaxes(A, -1, -2)
+        if not isinstance(g, PointMass):
+            noise = noise + A @ g.cov @ A.swapaxes(-1, -2)
     return offset, noise
 
 
-def to_output(p: SimpleNamespace, *inputs: Any) -> Any:
-    """Message to y: the inputs pushed forward through the map (moment form)."""
-    offset, noise = _absorb(p, inputs, skip=0)
-    return affine(as_moment(inputs[0]), p.matrices[0], offset, noise)
+def to_output(p: SimpleNamespace, *inputs: Any) -> MomentGaussian:
+    """Message to y: the inputs pushed forward through the map (moment form),
+    N(Σᵢ Aᵢ mᵢ + b, Σ + Σᵢ Aᵢ Pᵢ Aᵢᵀ)."""
+    offset, noise = _absorb(p, inputs, skip=0) if len(inputs) > 1 else (p.offset, p.noise_cov)
+    g = as_moment(inputs[0])
+    A = p.matrices[0]
+    mean = (A @ g.mean[..., None])[..., 0] + offset
+    return MomentGaussian(mean, sym(A @ g.cov @ A.swapaxes(-1, -2)) + noise)
 
 
-def to_input(i: int, p: SimpleNamespace, msg_y: Any, *others: Any) -> Any:
+def to_input(i: int, p: SimpleNamespace, msg_y: Any, *others: Any) -> CanonicalGaussian:
     """Message to input ``i``: the others absorbed, then y pulled back (canonical form)."""
-    msgs = [*others[:i], None, *others[i:]]
-    offset, noise = _absorb(p, msgs, skip=i)
+    A = p.matrices[i]
+    if others:
+        msgs = [*others[:i], None, *others[i:]]
+        offset, noise = _absorb(p, msgs, skip=i)
+    else:
+        offset, noise = p.offset, p.noise_cov
+        if isinstance(msg_y, PointMass):
+            return _pull_back_point(p, msg_y, A)
     if isinstance(msg_y, MomentGaussian):
-        return _pull_back_moment(p, msg_y, p.matrices[i], offset, noise)
-    return affine_backward(msg_y, p.matrices[i], offset, noise)
+        return _pull_back_moment(p, msg_y, A, offset, noise)
+    return _pull_back_canonical(msg_y, A, offset, noise)
+
+
+def _pull_back_point(p: SimpleNamespace, msg_y: PointMass, A: Any) -> CanonicalGaussian:
+    """An observed y through a single input: N(y; A x + b, Σ) as a function of x, with the
+    x-independent kernel (G = L⁻¹ A, Aᵀ Σ⁻¹ A = Gᵀ G, Σ = L Lᵀ) cached per parameter set."""
+    kernel = p.cache.get("point")
+    if kernel is None:
+        L = cholesky(p.noise_cov, f"factor '{p.name}': noise_cov")
+        L_inv = inv_nonsingular(L)
+        G = L_inv @ A
+        kernel = p.cache["point"] = (L_inv, G.swapaxes(-1, -2), sym(G.swapaxes(-1, -2) @ G))
+    L_inv, Gt, prec = kernel
+    white = (L_inv @ (msg_y.mean - p.offset)[..., None])
+    return CanonicalGaussian((Gt @ white)[..., 0], prec)
+
+
+def _pull_back_canonical(
+    msg_y: CanonicalGaussian, A: Any, offset: Any, noise: Any
+) -> CanonicalGaussian:
+    """:func:`fgraph.gaussian.affine_backward` with one inverse of M = I + Λ_y Σ (eigenvalues
+    ≥ 1, so exact for zero-precision directions): W = M⁻¹ Λ_y, e = M⁻¹ (η_y − Λ_y b),
+    precision Aᵀ W A, information Aᵀ e. The inverse keeps a batch-shared Λ_y shared."""
+    lam = msg_y.prec
+    M_inv = inv_nonsingular(eye(lam.shape[-1]) + lam @ noise)
+    W = M_inv @ lam
+    e = M_inv @ (msg_y.eta - (lam @ offset[..., None])[..., 0])[..., None]
+    At = A.swapaxes(-1, -2)
+    return CanonicalGaussian((At @ e)[..., 0], sym(At @ W @ A))
 
 
 def _pull_back_moment(
@@ -68,15 +109,11 @@ def _pull_back_moment(
     """
     V = msg_y.cov + noise
     L = cholesky(V, f"factor '{p.name}': covariance of y given the inputs")
-    resid = msg_y.mean - offset
-    batch = np.broadcast_shapes(resid.shape[:-1], A.shape[:-2], V.shape[:-2])
-    rhs = np.concatenate(
-        [np.broadcast_to(A, (*batch, *A.shape[-2:])),
-         np.broadcast_to(resid, (*batch, resid.shape[-1]))[..., None]], axis=-1)
-    sol = cho_solve_batched(L, rhs)
-    At = np.swapaxes(A, -1, -2)
-    d = A.shape[-1]
-    return CanonicalGaussian((At @ sol[..., d:])[..., 0], symmetrize(At @ sol[..., :d]))
+    L_inv = inv_nonsingular(L)
+    G = L_inv @ A
+    Gt = G.swapaxes(-1, -2)
+    white = L_inv @ (msg_y.mean - offset)[..., None]
+    return CanonicalGaussian((Gt @ white)[..., 0], sym(Gt @ G))
 
 
 class LinearGaussian(Factor):
@@ -124,7 +161,7 @@ class LinearGaussian(Factor):
         if not check:
             offset = params["offset"]
             return SimpleNamespace(
-                name=self.name,
+                name=self.name, cache={},
                 matrices=tuple(np.asarray(A, dtype=np.float64) for A in matrices),
                 noise_cov=np.asarray(params["noise_cov"], dtype=np.float64),
                 offset=np.zeros(y.dim) if offset is None else np.asarray(offset, np.float64),
@@ -148,4 +185,6 @@ class LinearGaussian(Factor):
         offset = params["offset"]
         offset = np.zeros(y.dim) if offset is None else check_finite(offset, f"{where}: offset")
         check_shape(offset, (..., y.dim), f"{where}: offset (variable '{y.name}')")
-        return SimpleNamespace(name=self.name, matrices=tuple(mats), noise_cov=noise, offset=offset)
+        return SimpleNamespace(
+            name=self.name, cache={}, matrices=tuple(mats), noise_cov=noise, offset=offset
+        )

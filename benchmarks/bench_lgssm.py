@@ -1,0 +1,155 @@
+"""Benchmark: 1000-step LGSSM smoothing (4-D state, 2-D observation) through fgraph.
+
+Prints, on this machine, measured in the same run:
+
+1. the generic graph + schedule smoother (``models.lgssm.smooth``, compiled program cached)
+   against a hand-written numpy Kalman filter + RTS smoother (target: at most 1.5x);
+2. the same figure against RxInfer's published 91 ms (Julia, Apple M4 Max);
+3. the throughput of batched smoothing of 1000 independent chains against the looped
+   single-chain run (target: at least 20x per chain);
+4. the engine's per-step overhead: a compiled program of trivial rules.
+
+Run: ``nice python3 benchmarks/bench_lgssm.py [--repeats 7] [--chains 1000]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import numpy as np
+
+from fgraph import FactorGraph, Schedule, compile
+from fgraph.factors import Factor, Rule
+from fgraph.schedule import Message
+from fgraph.variables import GaussianVariable
+from models import lgssm
+
+RXINFER_MS = 91.0
+
+
+def problem(N: int, seed: int, chains: int | None = None):
+    """A tracked constant-velocity target: 4-D state, 2-D position observations."""
+    rng = np.random.default_rng(seed)
+    dt = 0.1
+    A = np.block([[np.eye(2), dt * np.eye(2)], [np.zeros((2, 2)), np.eye(2)]])
+    C = np.hstack([np.eye(2), np.zeros((2, 2))])
+    Q = 0.01 * np.eye(4)
+    R = 0.5 * np.eye(2)
+    m0, P0 = np.zeros(4), np.eye(4)
+    shape = (N, 2) if chains is None else (chains, N, 2)
+    y = rng.normal(size=shape)
+    return y, A, C, Q, R, m0, P0
+
+
+def numpy_kf_rts(y, A, C, Q, R, m0, P0):
+    """Hand-written Kalman filter + RTS smoother (numpy, Cholesky solves)."""
+    N, d = y.shape[0], A.shape[0]
+    mf = np.empty((N, d))
+    Pf = np.empty((N, d, d))
+    mp = np.empty((N, d))
+    Pp = np.empty((N, d, d))
+    m, P = m0, P0
+    I = np.eye(d)
+    for t in range(N):
+        if t > 0:
+            m = A @ m
+            P = A @ P @ A.T + Q
+        mp[t], Pp[t] = m, P
+        S = C @ P @ C.T + R
+        PCt = P @ C.T
+        K = np.linalg.solve(S, PCt.T).T
+        m = m + K @ (y[t] - C @ m)
+        P = (I - K @ C) @ P
+        P = 0.5 * (P + P.T)
+        mf[t], Pf[t] = m, P
+    ms = np.empty_like(mf)
+    Ps = np.empty_like(Pf)
+    ms[-1], Ps[-1] = mf[-1], Pf[-1]
+    for t in range(N - 2, -1, -1):
+        G = np.linalg.solve(Pp[t + 1], A @ Pf[t]).T
+        ms[t] = mf[t] + G @ (ms[t + 1] - mp[t + 1])
+        Ps[t] = Pf[t] + G @ (Ps[t + 1] - Pp[t + 1]) @ G.T
+    return ms, Ps
+
+
+def best_of(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+class _Copy(Factor):
+    family = "Copy"
+
+    def rules(self):
+        return {"a": Rule(lambda p, m: m, ("b",)), "b": Rule(lambda p, m: m, ("a",))}
+
+
+def engine_overhead(n_steps: int, repeats: int) -> float:
+    """Seconds per step of a compiled program whose rules return their input."""
+    g = FactorGraph("overhead")
+    from fgraph.factors import GaussianPrior
+
+    vs = [GaussianVariable(f"v{i}", 1) for i in range(n_steps + 1)]
+    g.add(GaussianPrior("p", vs[0], np.zeros(1), np.eye(1)))
+    for i in range(n_steps):
+        g.add(_Copy(f"c{i}", {"a": vs[i + 1], "b": vs[i]}))
+    steps = [Message("p", "v0")] + [Message(f"c{i}", f"v{i + 1}") for i in range(n_steps)]
+    prog = compile(g, Schedule(tuple(steps)))
+    return best_of(prog.run, repeats) / (n_steps + 1)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--chains", type=int, default=1000)
+    ap.add_argument("--loop-chains", type=int, default=20,
+                    help="chains smoothed one by one to measure the looped throughput")
+    ap.add_argument("--repeats", type=int, default=7)
+    args = ap.parse_args()
+    N = args.steps
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
+          f"python {platform.python_version()}, numpy {np.__version__}")
+
+    y, A, C, Q, R, m0, P0 = problem(N, seed=0)
+    ms_ref, Ps_ref = numpy_kf_rts(y, A, C, Q, R, m0, P0)
+    t0 = time.perf_counter()
+    ms, Ps = lgssm.smooth(y, A, C, Q, R, m0, P0)
+    first = time.perf_counter() - t0
+    err = max(np.abs(ms - ms_ref).max(), np.abs(Ps - Ps_ref).max())
+    t_np = best_of(lambda: numpy_kf_rts(y, A, C, Q, R, m0, P0), args.repeats)
+    t_fg = best_of(lambda: lgssm.smooth(y, A, C, Q, R, m0, P0), args.repeats)
+    print(f"[1] smoothing N={N}, 4-D state, 2-D obs (best of {args.repeats}):")
+    print(f"    hand-written numpy KF + RTS : {t_np * 1e3:8.2f} ms")
+    print(f"    fgraph graph + schedule     : {t_fg * 1e3:8.2f} ms  "
+          f"(ratio {t_fg / t_np:.2f}x, target <= 1.5x; first call incl. build+compile "
+          f"{first * 1e3:.0f} ms; max |diff| vs numpy {err:.1e})")
+    print(f"[2] vs RxInfer's published {RXINFER_MS:.0f} ms (Julia, M4 Max): "
+          f"{t_fg * 1e3:.2f} ms = {RXINFER_MS / (t_fg * 1e3):.2f}x faster")
+
+    yb = problem(N, seed=1, chains=args.chains)[0]
+    n_loop = min(args.loop_chains, args.chains)
+    t_loop = best_of(
+        lambda: [lgssm.smooth(yb[i], A, C, Q, R, m0, P0) for i in range(n_loop)],
+        max(1, args.repeats // 3),
+    ) / n_loop
+    t_batch = best_of(lambda: lgssm.smooth(yb, A, C, Q, R, m0, P0), max(1, args.repeats // 3))
+    msb, _ = lgssm.smooth(yb, A, C, Q, R, m0, P0)
+    loop_check = np.abs(msb[3] - lgssm.smooth(yb[3], A, C, Q, R, m0, P0)[0]).max()
+    per_chain = t_batch / args.chains
+    print(f"[3] {args.chains} chains: looped {t_loop * 1e3:.2f} ms/chain (over {n_loop} chains), "
+          f"batched {t_batch * 1e3:.1f} ms total = {per_chain * 1e6:.1f} us/chain -> "
+          f"{t_loop / per_chain:.0f}x throughput (target >= 20x; batched vs looped "
+          f"max |diff| {loop_check:.1e})")
+    ov = engine_overhead(2000, args.repeats)
+    print(f"[4] engine overhead per compiled step (identity rules): {ov * 1e6:.2f} us")
+
+
+if __name__ == "__main__":
+    main()

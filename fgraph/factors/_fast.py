@@ -1,0 +1,46 @@
+"""Low-overhead dense kernels for the rules' inner loops (small matrices, batch dims).
+
+``numpy.linalg.inv``/``solve`` spend ~10 µs per call in Python-level wrapping for a 4 × 4
+matrix; the underlying gufuncs take ~1.5 µs. The rules call these only where the matrix is
+non-singular *by construction* (``I + P Λ`` with P, Λ positive semi-definite has every
+eigenvalue ≥ 1), so the wrapper's singularity handling is not needed. Elsewhere the rules use
+:mod:`fgraph.linalg`, whose errors name the offending factor.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["eye", "inv_nonsingular", "solve_nonsingular", "sym"]
+
+try:  # the gufuncs behind numpy.linalg (present in numpy 1.x and 2.x)
+    from numpy.linalg import _umath_linalg as _gu
+
+    def inv_nonsingular(a: np.ndarray) -> np.ndarray:
+        """Inverse of a batch of matrices known to be well-conditioned and non-singular."""
+        return _gu.inv(a, signature="d->d")
+
+    def solve_nonsingular(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """``a⁻¹ b`` for ``b`` (..., d, k), ``a`` known to be non-singular."""
+        return _gu.solve(a, b, signature="dd->d")
+
+except (ImportError, AttributeError):  # pragma: no cover - other numpy builds
+    inv_nonsingular = np.linalg.inv
+    solve_nonsingular = np.linalg.solve
+
+
+def sym(M: np.ndarray) -> np.ndarray:
+    """``(M + Mᵀ) / 2`` over the last two axes."""
+    return 0.5 * (M + M.swapaxes(-1, -2))
+
+
+_EYES: dict[int, np.ndarray] = {}
+
+
+def eye(d: int) -> np.ndarray:
+    """A cached, read-only identity matrix of size ``d``."""
+    out = _EYES.get(d)
+    if out is None:
+        out = _EYES[d] = np.eye(d)
+        out.flags.writeable = False
+    return out
