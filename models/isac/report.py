@@ -200,15 +200,19 @@ def table_section(doc: Document, table: Mapping[str, Any], source: str) -> None:
         header += [f"{COST_LABELS[key]} (ours)", f"{COST_LABELS[key]} (paper)"]
     header += ["J/N (ours)", "J/N (paper)"]
     rows = []
-    for method, entry in methods.items():
+    for method in [*methods, *(m for m in PAPER_TABLE if m not in methods)]:
+        entry = methods.get(method)
         paper = PAPER_TABLE.get(method, {})
-        row = [_label(method)]
+        row = [_label(method) + ("" if entry is not None else " (not run)")]
         for key in COST_KEYS:
             digits = 3 if key == "efe" else 2
-            row.append(_pm(*_stat(entry.get(key), f"{source}: {method}.{key}"), digits))
+            row.append(_pm(*_stat(entry.get(key), f"{source}: {method}.{key}"), digits)
+                       if entry is not None else "—")
             row.append(_fmt(paper[key], digits) if key in paper else "—")
-        j_mean = _stat(entry.get("J"), f"{source}: {method}.J")[0]
-        row.append(_fmt(j_mean / n_steps, 4) if n_steps else "n/a")
+        if entry is not None and n_steps:
+            row.append(_fmt(_stat(entry.get("J"), f"{source}: {method}.J")[0] / n_steps, 4))
+        else:
+            row.append("—")
         row.append(_fmt(paper["J"] / PAPER_N_STEPS, 4) if paper else "—")
         rows.append(row)
     doc.table(header, rows)
@@ -245,10 +249,11 @@ def horizon_figure(horizon: Mapping[str, Any], path: Path, source: str) -> list[
         if paper:
             ax.plot(PAPER_HORIZONS, paper, linestyle="--", marker="^", color=color, alpha=0.55,
                     label=f"{_label(method)} (paper)")
-        for h, (m, s) in zip(horizons, stats):
-            ref = dict(zip(PAPER_HORIZONS, paper)).get(h) if paper else None
-            rows.append([_label(method), str(h), _pm(m, s, 3),
-                         _fmt(ref, 3) if ref is not None else "—"])
+        ours = dict(zip(horizons, stats))
+        refs = dict(zip(PAPER_HORIZONS, paper)) if paper else {}
+        for h in sorted(set(ours) | set(refs)):
+            rows.append([_label(method), str(h), _pm(*ours[h], 3) if h in ours else "—",
+                         _fmt(refs[h], 3) if h in refs else "—"])
     ax.set_xlabel("Planning horizon length T")
     ax.set_ylabel("Average AIF cost J/N")
     ax.grid(True, linestyle=":", alpha=0.6)

@@ -44,6 +44,11 @@ SENSOR_PREFIX = "sensor."
 def _component(kind: str, spec_json: str) -> Any:
     """A sensor or CKM built once per worker process for each spec."""
     spec = json.loads(spec_json)
+    if "factory" in spec:  # "package.module:function", called with the keyword options
+        import importlib
+
+        module, _, name = spec["factory"].partition(":")
+        return getattr(importlib.import_module(module), name)(**spec.get("kw", {}))
     if kind == "sensor":
         from models.isac.sensors import make_sensor
 
@@ -65,7 +70,8 @@ def closed_loop_shard(isac: Mapping[str, Any], runs: Sequence[Sequence[Any]], n_
         isac: :class:`~models.isac.IsacConfig` field overrides (JSON values).
         n_steps: closed-loop steps N.
         sensor, ckm: ``{"name": registry name, "kw": keyword options}`` for
-            :func:`~models.isac.sensors.make_sensor` and :func:`~models.isac.ckm.make_ckm`.
+            :func:`~models.isac.sensors.make_sensor` and :func:`~models.isac.ckm.make_ckm`, or
+            ``{"factory": "package.module:function", "kw": …}`` for any other constructor.
     """
     from models.isac.closed_loop import RunSpec, simulate
     from models.isac.config import IsacConfig

@@ -46,44 +46,41 @@ _PAPER: dict[str, Any] = {
     "seed": 0,
     "sensor": "raytraced",
     "isac": {"n_steps": 1000, "horizon": 10},
-    "dataset": {"positions": 20000, "stage1": 15000, "stage2": 5000, "test": 2000,
-                "samples_per_src": 100000, "chunk": 256},
-    "training": {"backbone_depth": 34, "width": 64, "epochs": 200, "ckm_epochs": 200,
-                 "ckm_positions": 20000, "lr": 1e-4, "batch_size": 64, "device": "auto"},
-    "evaluation": {"map_ks": [50, 200, 400]},
+    # models.isac.dataset_presets (split sizes, chunk size, rays) + overrides; threads=None: all
+    "dataset": {"preset": "paper", "positions": None, "samples_per_src": None,
+                "chunk_size": None, "threads": None},
+    # models.isac.training.TrainConfig.preset(...) + TrainConfig field overrides
+    "training": {"preset": "paper"},
+    "evaluation": {"seed": 1234, "map_ks": [50, 200, 400]},
     "table": {"seeds": 10, "methods": list(METHODS), "shard_runs": 10},
     "horizon": {"horizons": [1, 5, 10, 15, 20], "seeds": 10, "methods": list(PAPER_METHODS),
                 "n_steps": 1000, "shard_runs": 10},
-    "trajectory": {"seed": 0, "n_steps": 1000, "map_k": 200},
+    "trajectory": {"seed": 0, "method": "aif", "map_k": 200},
 }
 
 _QUICK: dict[str, Any] = copy.deepcopy(_PAPER)
 _QUICK.update(
     name="quick",
     isac={"n_steps": 300, "horizon": 10},
-    dataset={"positions": 3000, "stage1": 2000, "stage2": 700, "test": 300,
-             "samples_per_src": 20000, "chunk": 100},
-    training={"backbone_depth": 18, "width": 16, "epochs": 12, "ckm_epochs": 60,
-              "ckm_positions": 2000, "lr": 1e-3, "batch_size": 64, "device": "auto"},
-    table={"seeds": 5, "methods": list(METHODS), "shard_runs": 5},
+    dataset={**_PAPER["dataset"], "preset": "quick", "positions": 3000,
+             "samples_per_src": 20000},
+    training={"preset": "quick", "epochs": 12, "stage2_epochs": 4, "ckm_epochs": 40,
+              "ckm_positions": 2000},
+    table={"seeds": 5, "methods": list(METHODS), "shard_runs": 25},
     horizon={"horizons": [1, 5, 10, 15, 20], "seeds": 3, "methods": list(PAPER_METHODS),
-             "n_steps": 200, "shard_runs": 5},
-    trajectory={"seed": 0, "n_steps": 300, "map_k": 200},
+             "n_steps": 200, "shard_runs": 9},
 )
 
 _TINY: dict[str, Any] = copy.deepcopy(_PAPER)
 _TINY.update(
     name="tiny",
     isac={"n_steps": 4, "horizon": 3},
-    dataset={"positions": 40, "stage1": 24, "stage2": 8, "test": 8,
-             "samples_per_src": 2000, "chunk": 20},
-    training={"backbone_depth": 18, "width": 4, "epochs": 1, "ckm_epochs": 2,
-              "ckm_positions": 40, "lr": 1e-3, "batch_size": 8, "device": "cpu"},
-    evaluation={"map_ks": [50, 400]},
-    table={"seeds": 2, "methods": list(METHODS), "shard_runs": 2},
+    dataset={**_PAPER["dataset"], "preset": "tiny", "threads": 1},
+    training={"preset": "tiny"},
+    evaluation={"seed": 1234, "map_ks": [50, 400]},
+    table={"seeds": 2, "methods": list(METHODS), "shard_runs": 5},
     horizon={"horizons": [1, 3], "seeds": 2, "methods": list(PAPER_METHODS), "n_steps": 4,
-             "shard_runs": 2},
-    trajectory={"seed": 0, "n_steps": 4, "map_k": 200},
+             "shard_runs": 6},
 )
 
 PRESETS: dict[str, dict[str, Any]] = {"tiny": _TINY, "quick": _QUICK, "paper": _PAPER}
@@ -125,7 +122,12 @@ def merge(base: Mapping[str, Any], overrides: Mapping[str, Any], *,
                 if allowed is not None and option not in allowed:
                     raise ValueError(f"{source}: unknown option {key}.{option}; "
                                      f"known: {sorted(allowed)}")
-            out[key] = {**out.get(key, {}), **copy.deepcopy(dict(value))}
+            current = out.get(key, {})
+            if key in ("dataset", "training") and value.get("preset", current.get("preset")) \
+                    != current.get("preset"):  # another base preset: drop the old overrides
+                current = {k: (value["preset"] if k == "preset" else None)
+                           for k in _PAPER[key]}
+            out[key] = {**current, **copy.deepcopy(dict(value))}
         else:
             out[key] = value
     validate(out, source=source)
@@ -133,15 +135,21 @@ def merge(base: Mapping[str, Any], overrides: Mapping[str, Any], *,
 
 
 def _allowed_keys(section: str) -> set[str] | None:
-    if section != "isac":
-        return set(_PAPER[section])
-    try:
-        import dataclasses
+    import dataclasses
 
-        from models.isac import IsacConfig  # type: ignore[attr-defined]
-    except ImportError:
-        return None
-    return {f.name for f in dataclasses.fields(IsacConfig)}
+    if section == "isac":
+        try:
+            from models.isac.config import IsacConfig
+        except ImportError:
+            return None
+        return {f.name for f in dataclasses.fields(IsacConfig)}
+    if section == "training":
+        try:
+            from models.isac.training import TrainConfig
+        except ImportError:
+            return None
+        return {"preset"} | {f.name for f in dataclasses.fields(TrainConfig)}
+    return set(_PAPER[section])
 
 
 def validate(config: Mapping[str, Any], *, source: str = "config") -> None:
@@ -167,10 +175,10 @@ def validate(config: Mapping[str, Any], *, source: str = "config") -> None:
     horizons = config["horizon"].get("horizons", [])
     if not horizons or any(not isinstance(h, int) or h < 1 for h in horizons):
         raise ValueError(f"{source}: horizon.horizons must be positive integers, got {horizons!r}")
-    ds = config["dataset"]
-    if ds["stage1"] + ds["stage2"] + ds["test"] != ds["positions"]:
-        raise ValueError(f"{source}: dataset.stage1 + stage2 + test must equal dataset.positions "
-                         f"({ds['stage1']} + {ds['stage2']} + {ds['test']} != {ds['positions']})")
+    for section in ("dataset", "training"):
+        if config[section].get("preset") not in PRESETS:
+            raise ValueError(f"{source}: {section}.preset must be one of {sorted(PRESETS)}, "
+                             f"got {config[section].get('preset')!r}")
 
 
 def load(spec: str | Path) -> dict[str, Any]:

@@ -94,6 +94,9 @@ class Stage:
         version: bump when the stage's code changes its results (part of its key).
         weight: its share of the pipeline's progress bar.
         enabled: ``enabled(config)``; a disabled stage is neither run nor reported.
+        resolve: ``resolve(config)`` → the fully resolved settings the stage runs with (preset
+            defaults filled in by the wrapped module); hashed instead of the raw sections, so
+            that a changed default upstream changes the key too.
     """
 
     name: str
@@ -105,6 +108,16 @@ class Stage:
     version: int = 1
     weight: float = 1.0
     enabled: Callable[[Mapping[str, Any]], bool] = field(default=lambda config: True)
+    resolve: Callable[[Mapping[str, Any]], Mapping[str, Any]] | None = None
+
+    def settings(self, config: Mapping[str, Any]) -> dict[str, Any]:
+        """What the stage's key hashes: its sections, resolved when it has ``resolve``."""
+        missing = [s for s in self.sections if s not in config]
+        if missing:
+            raise ValueError(f"stage {self.name!r} reads configuration {missing} that is absent")
+        if self.resolve is not None:
+            return dict(self.resolve(config))
+        return {s: config[s] for s in self.sections}
 
     def __post_init__(self) -> None:
         missing = [p for p in self.publish if p not in self.outputs]
@@ -195,13 +208,10 @@ def stage_keys(stages: Sequence[Stage], config: Mapping[str, Any]) -> dict[str, 
     """Each enabled stage's key (see the module docstring)."""
     keys: dict[str, str] = {}
     for stage in order_stages(stages, config):
-        missing = [s for s in stage.sections if s not in config]
-        if missing:
-            raise ValueError(f"stage {stage.name!r} reads configuration {missing} that is absent")
         keys[stage.name] = config_hash({
             "stage": stage.name,
             "version": stage.version,
-            "config": {s: config[s] for s in stage.sections},
+            "config": stage.settings(config),
             "upstream": {d: keys[d] for d in stage.depends if d in keys},
         })
     return keys
@@ -326,7 +336,7 @@ def run_pipeline(config: Mapping[str, Any], run_dir: str | os.PathLike[str],
                 outputs[name] = info
             atomic_write_json(work_dir / MANIFEST, {
                 "stage": stage.name, "key": keys[stage.name], "version": stage.version,
-                "config": {s: config[s] for s in stage.sections},
+                "config": stage.settings(config),
                 "upstream": {d: keys[d] for d in stage.depends if d in keys},
                 "outputs": outputs, "summary": dict(summary), "wall_s": wall,
                 "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),

@@ -43,6 +43,359 @@ def _require(module: str, what: str) -> Any:
         raise
 
 
+# --------------------------------------------------------------------------- settings
+
+
+def isac_config(config: Mapping[str, Any], **changes: Any) -> Any:
+    """The :class:`~models.isac.IsacConfig` of the ``isac`` section (with ``changes``)."""
+    from models.isac.config import IsacConfig
+    from models.isac.sweep import _tuples
+
+    fields = {k: _tuples(v) for k, v in config["isac"].items()}
+    return IsacConfig(**{**fields, **changes})
+
+
+def _isac_settings(config: Mapping[str, Any]) -> dict[str, Any]:
+    from models.isac.experiments import config_dict
+
+    return config_dict(isac_config(config))
+
+
+def dataset_settings(config: Mapping[str, Any]) -> dict[str, Any]:
+    """Sizes, scene/solver settings, chunk size, seed and threads of the dataset stage."""
+    from dataclasses import replace
+
+    from models.isac.dataset_presets import get_preset
+    from models.isac.scene import SceneConfig
+
+    section = config["dataset"]
+    base = get_preset(section["preset"])
+    sizes = base.sizes if section.get("positions") is None else base.scaled(section["positions"])
+    spp = section.get("samples_per_src") or base.samples_per_src
+    scene = replace(SceneConfig(), samples_per_src=int(spp))
+    return {"seed": config["seed"], "sizes": sizes, "scene": scene.to_metadata(),
+            "chunk_size": int(section.get("chunk_size") or base.chunk_size),
+            "threads": section.get("threads")}
+
+
+def train_config(config: Mapping[str, Any]) -> Any:
+    """The :class:`~models.isac.training.TrainConfig` of the ``training`` section.
+
+    Its ``seed`` is the pipeline's master seed unless the section sets one, and its K is the
+    ``isac`` section's.
+    """
+    from models.isac.training import TrainConfig
+
+    section = dict(config["training"])
+    name = section.pop("preset")
+    section.setdefault("seed", config["seed"])
+    section.setdefault("k_values", tuple(isac_config(config).subcarriers))
+    return TrainConfig.preset(name, **section)
+
+
+def _training_settings(config: Mapping[str, Any]) -> dict[str, Any]:
+    import dataclasses
+
+    return dataclasses.asdict(train_config(config))
+
+
+# --------------------------------------------------------------------------- dataset
+
+
+def run_dataset(ctx: StageContext) -> dict[str, Any]:
+    """Traces ``channels.h5`` (``models.isac.dataset``); on Dask, one shard per position chunk.
+
+    With the local executor the dataset module traces its chunks itself (one PathSolver call
+    per chunk, all cores). With Dask the chunks become shards traced on the workers; each
+    finished chunk is committed to the dataset's own work folder, so both paths resume from the
+    same files and assemble the same ``channels.h5``.
+    """
+    from models.isac.dataset import generate_dataset
+    from models.isac.scene import SceneConfig
+
+    settings = dataset_settings(ctx.config)
+    scene = _scene_config(SceneConfig, settings["scene"])
+    if ctx.executor.name == "dask":
+        _trace_chunks_on_executor(ctx, settings, scene)
+    with _watch_chunks(ctx, settings):
+        path = generate_dataset(ctx.work_dir, settings["sizes"], settings["seed"], config=scene,
+                                chunk_size=settings["chunk_size"], progress=False,
+                                threads=settings["threads"])
+    ctx.progress(1, 1)
+    return {"file": path.name, "sizes": settings["sizes"],
+            "seeds": {"position draw": settings["seed"]}}
+
+
+def _scene_config(cls: Any, meta: Mapping[str, Any]) -> Any:
+    import dataclasses
+
+    from models.isac.scene import SamplingRegion
+
+    fields = {f.name for f in dataclasses.fields(cls)}
+    values = {k: (tuple(v) if isinstance(v, list) else v) for k, v in meta.items()
+              if k in fields and k != "region"}
+    x0, x1, y0, y1 = meta["region"]
+    return cls(**values, region=SamplingRegion(x_min=x0, x_max=x1, y_min=y0, y_max=y1))
+
+
+class _watch_chunks:
+    """Reports the dataset's committed chunk files to the progress bar from a thread."""
+
+    def __init__(self, ctx: StageContext, settings: Mapping[str, Any]) -> None:
+        import threading
+
+        from models.isac.dataset import WORK_DIR_NAME
+
+        self.ctx, self.work = ctx, ctx.work_dir / WORK_DIR_NAME
+        total = sum(settings["sizes"].values())
+        self.n_chunks = -(-total // settings["chunk_size"])
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._loop, daemon=True)
+
+    def _loop(self) -> None:
+        while not self.stop.wait(1.0):
+            done = len(list(self.work.glob("chunk_*.npy"))) if self.work.is_dir() else 0
+            self.ctx.progress(done, self.n_chunks + 1)
+
+    def __enter__(self) -> _watch_chunks:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.thread.join()
+
+
+def trace_chunk(positions: Any, scene: Any, threads: int | None) -> dict[str, Any]:
+    """Shard function: the noiseless CFR of one chunk of positions (one PathSolver call)."""
+    from models.isac.channels import trace_cfr
+
+    return {"cfr": trace_cfr(_canyon(scene, threads), positions)}
+
+
+_CANYONS: dict[str, Any] = {}
+
+
+def _canyon(scene: Any, threads: int | None) -> Any:
+    from models.isac.pipeline.hashing import config_hash
+    from models.isac.scene import StreetCanyon, set_rt_threads
+
+    key = config_hash(scene.to_metadata())
+    if key not in _CANYONS:
+        set_rt_threads(threads)
+        _CANYONS.clear()
+        _CANYONS[key] = StreetCanyon(scene)
+    return _CANYONS[key]
+
+
+def _trace_chunks_on_executor(ctx: StageContext, settings: Mapping[str, Any], scene: Any) -> None:
+    import numpy as np
+
+    from models.isac import dataset
+    from models.isac.channels import NoiseModel
+    from models.isac.executors import Shard
+    from models.isac.scene import sample_outdoor_positions
+
+    if (ctx.work_dir / dataset.FILE_NAME).exists():
+        return
+    work = ctx.work_dir / dataset.WORK_DIR_NAME
+    sizes, chunk = settings["sizes"], settings["chunk_size"]
+    plan = dataset._plan(sizes, settings["seed"], scene, chunk, NoiseModel())
+    if (work / "plan.json").exists():
+        dataset._require_same_plan(json.loads((work / "plan.json").read_text()), plan,
+                                   work / "plan.json")
+        positions = np.load(work / "positions.npy")
+    else:
+        work.mkdir(parents=True, exist_ok=True)
+        rng = np.random.default_rng(settings["seed"])
+        positions = sample_outdoor_positions(sum(sizes.values()), rng,
+                                             _canyon(scene, settings["threads"]).footprints,
+                                             scene.region)
+        dataset._atomic_save_npy(work / "positions.npy", positions)
+        dataset._atomic_write_text(work / "plan.json", json.dumps(plan, indent=1,
+                                                                  sort_keys=True))
+    shards = []
+    for j, start in enumerate(range(0, positions.shape[0], chunk)):
+        if not (work / f"chunk_{j:05d}.npy").exists():
+            shards.append(Shard(f"chunk_{j:05d}", trace_chunk,
+                                {"positions": positions[start:start + chunk], "scene": scene,
+                                 "threads": settings["threads"]}))
+    results = ctx.run_shards(shards, name="chunk_shards")
+    for key, result in results.items():
+        dataset._atomic_save_npy(work / f"{key}.npy", result["cfr"])
+
+
+DATASET_STAGE = Stage(
+    name="dataset", run=run_dataset, sections=("seed", "dataset"), resolve=dataset_settings,
+    outputs=("channels.h5",), weight=3.0, enabled=raytraced)
+
+
+# --------------------------------------------------------------------------- training
+
+
+def run_training(ctx: StageContext) -> dict[str, Any]:
+    """Trains F_loc and F_ckm (``models.isac.training.train``), resuming from checkpoints."""
+    from models.isac.training import train
+
+    config = train_config(ctx.config)
+    train(ctx.inputs["dataset"], ctx.work_dir / "models", config)
+    ctx.progress(1, 1)
+    return {"seeds": {"initialisation, batches and noise": config.seed}}
+
+
+TRAINING_STAGE = Stage(
+    name="training", run=run_training, depends=("dataset",), sections=("seed", "isac",
+                                                                       "training"),
+    resolve=_training_settings,
+    outputs=("models/config.json", "models/ckm.safetensors"), weight=4.0, enabled=raytraced)
+
+
+# --------------------------------------------------------------------------- evaluation
+
+
+def run_evaluation(ctx: StageContext) -> dict[str, Any]:
+    """Held-out evaluation of F_loc and F_ckm (``models.isac.evaluation.evaluate``)."""
+    from models.isac.evaluation import evaluate
+
+    section = ctx.config["evaluation"]
+    evaluate(ctx.inputs["dataset"], ctx.inputs["training"] / "models",
+             ctx.work_dir, seed=int(section["seed"]), map_ks=section["map_ks"],
+             k_values=isac_config(ctx.config).subcarriers)
+    ctx.progress(1, 1)
+    return {"seeds": {"test noise draw": int(section["seed"])}}
+
+
+EVALUATION_STAGE = Stage(
+    name="evaluation", run=run_evaluation, depends=("dataset", "training"),
+    sections=("isac", "evaluation"), outputs=("evaluation.json", "evaluation.md"),
+    publish=("evaluation.json",), weight=0.5, enabled=raytraced)
+
+
+# --------------------------------------------------------------------------- closed loop
+
+
+def observation_models(ctx: StageContext) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The (sensor, CKM) specs of :func:`models.isac.sweep.closed_loop_shard` for this run."""
+    subcarriers = list(isac_config(ctx.config).subcarriers)
+    if not raytraced(ctx.config):
+        return ({"name": "analytic", "kw": {"subcarriers": subcarriers}},
+                {"name": "analytic", "kw": {"subcarriers": subcarriers}})
+    models = str(ctx.inputs["training"] / "models")
+    data = str(ctx.inputs["dataset"] / "channels.h5")
+    return ({"name": "raytraced", "kw": {"models_dir": models, "data_dir": data}},
+            {"factory": "models.isac.learned:load_ckm",
+             "kw": {"models_dir": models, "k_values": subcarriers}})
+
+
+def _closed_loop(ctx: StageContext, runs: list[list[Any]], n_steps: int,
+                 shard_runs: int) -> list[dict[str, Any]]:
+    from models.isac.executors import Shard
+    from models.isac.pipeline.hashing import config_hash
+    from models.isac.sweep import closed_loop_shard
+
+    sensor, ckm = observation_models(ctx)
+    shards = []
+    for c in range(0, len(runs), shard_runs):
+        kwargs = {"isac": ctx.config["isac"], "runs": runs[c:c + shard_runs],
+                  "n_steps": n_steps, "sensor": sensor, "ckm": ckm}
+        shards.append(Shard(f"runs{c:05d}-{config_hash(kwargs, 12)}", closed_loop_shard,
+                            kwargs))
+    results = ctx.run_shards(shards)
+    return [record for shard in shards for record in results[shard.key]["records"]]
+
+
+def run_table(ctx: StageContext) -> dict[str, Any]:
+    """Table I: every method × seed at the configured horizon (``table.json``, ``table.md``)."""
+    from models.isac.experiments import (
+        config_dict,
+        summarize_table,
+        table_markdown,
+        write_text_atomic,
+    )
+
+    section, config = ctx.config["table"], isac_config(ctx.config)
+    seeds = list(range(section["seeds"]))
+    runs = [[s, m, config.horizon] for s in seeds for m in section["methods"]]
+    records = _closed_loop(ctx, runs, config.n_steps, section["shard_runs"])
+    sensor, _ = observation_models(ctx)
+    table = summarize_table(records, section["methods"],
+                            config_dict(config, seeds=seeds, sensor=sensor["name"]))
+    write_summary(ctx, "table.json", table)
+    write_text_atomic(ctx.work_dir / "table.md", table_markdown(table))
+    return {"seeds": {"closed-loop run seeds": seeds}}
+
+
+def run_horizon(ctx: StageContext) -> dict[str, Any]:
+    """Fig. 4: average cost J/N per method and horizon (``horizon.json``, ``horizon.png``)."""
+    from models.isac.experiments import config_dict, summarize_horizon
+    from models.isac.figures import plot_horizon
+
+    section = ctx.config["horizon"]
+    config = isac_config(ctx.config, n_steps=section["n_steps"])
+    seeds = list(range(section["seeds"]))
+    runs = [[s, m, h] for h in section["horizons"] for s in seeds for m in section["methods"]]
+    records = _closed_loop(ctx, runs, config.n_steps, section["shard_runs"])
+    sensor, _ = observation_models(ctx)
+    result = summarize_horizon(records, section["methods"], section["horizons"],
+                               config_dict(config, seeds=seeds, sensor=sensor["name"]))
+    write_summary(ctx, "horizon.json", result)
+    plot_horizon(result, ctx.work_dir / "horizon")
+    return {"seeds": {"closed-loop run seeds": seeds}}
+
+
+class _CkmMap:
+    """The CKM as a variance map (``variances(positions, k)``) for the trajectory figure."""
+
+    def __init__(self, ckm: Any) -> None:
+        self.ckm = ckm
+
+    def variances(self, positions: Any, k: Any) -> Any:
+        return self.ckm(positions, k)
+
+
+def run_trajectory(ctx: StageContext) -> dict[str, Any]:
+    """Fig. 2: one recorded AIF run over the variance map at ``map_k`` (``trajectory.png``)."""
+    import numpy as np
+
+    from models.isac.experiments import run_trajectory as record_run
+    from models.isac.figures import plot_trajectory
+    from models.isac.pipeline.hashing import canonical_json
+    from models.isac.sweep import _component
+
+    section, config = ctx.config["trajectory"], isac_config(ctx.config)
+    sensor_spec, ckm_spec = observation_models(ctx)
+    sensor = _component("sensor", canonical_json(sensor_spec))
+    ckm = _component("ckm", canonical_json(ckm_spec))
+    result = record_run(config, sensor, ckm, seed=int(section["seed"]), method=section["method"])
+    states, k = result.states[0], result.k[0]
+    the_map = sensor if hasattr(sensor, "variances") else _CkmMap(ckm)
+    plot_trajectory(states, k, the_map, config, ctx.work_dir / "trajectory",
+                    map_k=int(section["map_k"]))
+    counts = {int(v): int((k == v).sum()) for v in config.subcarriers}
+    write_summary(ctx, "trajectory.json", {
+        "seed": int(section["seed"]), "method": section["method"], "n_steps": result.n_steps,
+        "k_counts": counts, **{key: float(v[0]) for key, v in result.costs.items()},
+        "map": "sensor variances" if the_map is sensor else "CKM variances"})
+    np.savez(ctx.work_dir / "trajectory.npz", states=states, k=k)
+    ctx.progress(1, 1)
+    return {"seeds": {"trajectory run seed": int(section["seed"])}}
+
+
+_LOOP_SECTIONS = ("seed", "sensor", "isac")
+TABLE_STAGE = Stage(
+    name="table", run=run_table, depends=("dataset", "training"),
+    sections=(*_LOOP_SECTIONS, "table"), outputs=("table.json", "table.md"),
+    publish=("table.json",), weight=2.0)
+HORIZON_STAGE = Stage(
+    name="horizon", run=run_horizon, depends=("dataset", "training"),
+    sections=(*_LOOP_SECTIONS, "horizon"), outputs=("horizon.json", "horizon.png"),
+    publish=("horizon.json",), weight=2.0)
+TRAJECTORY_STAGE = Stage(
+    name="trajectory", run=run_trajectory, depends=("dataset", "training"),
+    sections=(*_LOOP_SECTIONS, "trajectory"),
+    outputs=("trajectory.png", "trajectory.json"), publish=("trajectory.png",), weight=0.5)
+
+
 # --------------------------------------------------------------------------- report
 
 
@@ -67,7 +420,7 @@ def run_report(ctx: StageContext) -> dict[str, Any]:
 REPORT_STAGE = Stage(
     name="report", run=run_report,
     depends=("dataset", "training", "evaluation", "table", "horizon", "trajectory"),
-    sections=("name",),
+    sections=("name", "seed", "sensor"),
     outputs=("report.md", "report.html", "report_horizon.png", "report_trajectory.png"),
     publish=("report.md", "report.html", "report_horizon.png", "report_trajectory.png"),
     weight=0.2)
@@ -80,3 +433,8 @@ def write_summary(ctx: StageContext, name: str, obj: Mapping[str, Any]) -> None:
 
 def load_json(path: Path) -> Any:
     return json.loads(Path(path).read_text())
+
+
+#: The stages of ``isac reproduce``, in order.
+STAGES = (DATASET_STAGE, TRAINING_STAGE, EVALUATION_STAGE, TABLE_STAGE, HORIZON_STAGE,
+          TRAJECTORY_STAGE, REPORT_STAGE)
