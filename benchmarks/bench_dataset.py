@@ -52,26 +52,33 @@ def main() -> int:
     canyon.place_receivers(positions[:chunk])  # warm-up: JIT compilation, not timed
     canyon.solve().cfr(frequencies=freqs, normalize_delays=False, out_type="numpy")
 
-    t_solve = t_cfr = 0.0
-    for start in range(0, n, chunk):
-        canyon.place_receivers(positions[start:start + chunk])
-        t0 = time.perf_counter()
-        paths = canyon.solve()
-        t1 = time.perf_counter()
-        paths.cfr(frequencies=freqs, normalize_delays=False, out_type="numpy")
-        t2 = time.perf_counter()
-        t_solve += t1 - t0
-        t_cfr += t2 - t1
-    raw = n / (t_solve + t_cfr)
-    print(f"raw PathSolver + cfr : {raw:8.1f} positions/s  "
-          f"(solver {t_solve:.2f} s, cfr {t_cfr:.2f} s)")
-    print(f"raw PathSolver only  : {n / t_solve:8.1f} positions/s")
+    def raw_pass() -> tuple[float, float]:
+        t_solve = t_cfr = 0.0
+        for start in range(0, n, chunk):
+            canyon.place_receivers(positions[start:start + chunk])
+            t0 = time.perf_counter()
+            paths = canyon.solve()
+            t1 = time.perf_counter()
+            paths.cfr(frequencies=freqs, normalize_delays=False, out_type="numpy")
+            t2 = time.perf_counter()
+            t_solve += t1 - t0
+            t_cfr += t2 - t1
+        return t_solve, t_cfr
 
+    # raw before and after the dataset run, averaged: the machine's load drifts
+    before = raw_pass()
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         generate_dataset(tmp, sizes, args.seed, config=config, chunk_size=chunk, progress=False)
         t_data = time.perf_counter() - t0
+    after = raw_pass()
+    t_solve = (before[0] + after[0]) / 2
+    t_cfr = (before[1] + after[1]) / 2
+    raw = n / (t_solve + t_cfr)
     rate = n / t_data
+    print(f"raw PathSolver + cfr : {raw:8.1f} positions/s  (solver {t_solve:.2f} s, "
+          f"cfr {t_cfr:.2f} s; passes {n / sum(before):.1f} and {n / sum(after):.1f})")
+    print(f"raw PathSolver only  : {n / t_solve:8.1f} positions/s")
     print(f"dataset (end to end) : {rate:8.1f} positions/s  ({t_data:.2f} s)")
     print(f"dataset / raw (solver + cfr) = {rate / raw:.1%}   "
           f"dataset / raw (solver only) = {rate * t_solve / n:.1%}   target >= 80%")

@@ -145,9 +145,11 @@ def add_noise(cfr: np.ndarray, rng: np.random.Generator, noise: NoiseModel | Non
     """``cfr + W`` with fresh i.i.d. CN(0, σ²) noise W (complex64, same shape).
 
     ``cfr`` is noiseless, unit-pilot, ``(n, ...)`` (any trailing shape). ``k`` (scalar or
-    ``(n,)``) is only needed for ``allocation='band'``. Each call draws new noise from ``rng``.
+    ``(n,)``) is only needed for ``allocation='band'``. Each call draws new noise from ``rng``
+    (a ``numpy.random.Generator``, or any object with a batched ``standard_normal(size)``
+    such as the closed loop's per-run ``RowStreams``).
     """
-    if not isinstance(rng, np.random.Generator):
+    if not callable(getattr(rng, "standard_normal", None)):
         raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
     h = np.asarray(cfr)
     if not np.iscomplexobj(h):
@@ -159,7 +161,10 @@ def add_noise(cfr: np.ndarray, rng: np.random.Generator, noise: NoiseModel | Non
             raise ValueError(f"k: expected {h.shape[:1]} values for cfr {h.shape}, got {var.shape}")
         var = var.reshape((-1,) + (1,) * (h.ndim - 1))
     scale = np.sqrt(var / 2.0).astype(np.float32)
-    w = rng.standard_normal((*h.shape, 2), dtype=np.float32)
+    if isinstance(rng, np.random.Generator):
+        w = rng.standard_normal((*h.shape, 2), dtype=np.float32)
+    else:  # e.g. the closed loop's per-run RowStreams (row i from run i's stream)
+        w = np.asarray(rng.standard_normal((*h.shape, 2)), dtype=np.float32)
     w *= scale[..., None]
     return h.astype(np.complex64) + w.view(np.complex64)[..., 0]
 
