@@ -33,13 +33,15 @@ def k_index(k, config: IsacConfig) -> np.ndarray:
     idx_c = np.clip(idx, 0, len(K) - 1)
     bad = K[idx_c] != k
     if np.any(bad):
-        raise ValueError(f"k={np.asarray(k)[bad].ravel()[0]!r} is not in K={config.subcarriers}")
+        raise ValueError(f"k={np.asarray(k)[bad].ravel()[0].item()!r} is not in "
+                         f"K={config.subcarriers}")
     return idx_c
 
 
 def _kl_categorical(log_q: np.ndarray, log_p: np.ndarray) -> np.ndarray:
     q = np.exp(log_q)
-    terms = np.where(q > 0, q * (log_q - log_p), 0.0)  # 0 log 0 = 0 (a decided k)
+    support = q > 0
+    terms = q * (np.where(support, log_q, 0.0) - log_p)  # 0 log 0 = 0 (a decided k)
     return terms.sum(axis=-1)
 
 

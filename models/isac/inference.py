@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from fgraph.gaussian import as_moment
+
 from .config import IsacConfig
+from .graph import inference_program
 
 __all__ = ["check_belief", "check_spd", "infer"]
 
@@ -20,12 +23,16 @@ def check_spd(cov: np.ndarray, name: str, *, strict: bool = False, tol: float = 
     scale = np.maximum(np.abs(cov).max(axis=(-2, -1), keepdims=True), 1e-300)
     if np.any(np.abs(cov - np.swapaxes(cov, -1, -2)) > tol * scale):
         raise ValueError(f"{name} is not symmetric")
+    # fast path: a Cholesky factorisation (of cov + tol·scale·I for PSD) proves definiteness
+    try:
+        np.linalg.cholesky(cov if strict else cov + tol * scale * np.eye(cov.shape[-1]))
+        return
+    except np.linalg.LinAlgError:
+        pass
     eig_min = np.linalg.eigvalsh(cov)[..., 0]
-    bound = tol * scale[..., 0, 0]
-    if np.any(eig_min <= 0 if strict else eig_min < -bound):
-        worst = float(eig_min.min())
-        kind = "positive definite" if strict else "positive semi-definite"
-        raise ValueError(f"{name} is not {kind} (smallest eigenvalue {worst:.3g})")
+    worst = float(eig_min.min())
+    kind = "positive definite" if strict else "positive semi-definite"
+    raise ValueError(f"{name} is not {kind} (smallest eigenvalue {worst:.3g})")
 
 
 def check_belief(mean, cov, *, name: str = "belief") -> tuple[np.ndarray, np.ndarray]:
@@ -79,11 +86,13 @@ def infer(mean, cov, u, y, obs_cov, config: IsacConfig) -> tuple[np.ndarray, np.
 
     Notes
     -----
-    The update is computed in the algebraically identical gain form
-    K = P⁻ Cᵀ (C P⁻ Cᵀ + Σ)⁻¹ (a Cholesky solve of a 2x2 system), with the Joseph form
-    P = (I − K C) P⁻ (I − K C)ᵀ + K Σ Kᵀ for the covariance, then symmetrised. The Joseph
-    form keeps P̂ symmetric positive definite over arbitrarily long runs (tested over 100,000
-    steps).
+    Runs the inference schedule of :func:`models.isac.graph.inference_schedule` (compiled once
+    per config): the transition's message to s_t is the prediction N(A m + B u, A P Aᵀ + Q),
+    the observation's message is Cᵀ Σ⁻¹ (y, C) in canonical form, and their product (fgraph's
+    ``multiply``) is the update in the algebraically identical form
+    P̂ = (I + P⁻ Λ)⁻¹ P⁻, symmetrised, which equals eq. ``kf_update_cov`` without forming
+    (P⁻)⁻¹. The covariance stays symmetric positive definite with no drift over 100,000 steps
+    (tested).
     """
     mean, cov = check_belief(mean, cov)
     batch = mean.shape[:-1]
@@ -98,22 +107,10 @@ def infer(mean, cov, u, y, obs_cov, config: IsacConfig) -> tuple[np.ndarray, np.
         raise ValueError(f"obs_cov shape {obs_cov.shape} does not broadcast to the belief's "
                          f"batch {batch}") from None
     check_spd(obs_cov, "obs_cov", strict=True)
-    A, B, Q = config.A(), config.B(), config.Q()
-    m_pred = mean @ A.T + u @ B.T
-    P_pred = A @ cov @ A.T + Q
-    return kalman_update(m_pred, P_pred, y, obs_cov)
-
-
-def kalman_update(m_pred, P_pred, y, obs_cov) -> tuple[np.ndarray, np.ndarray]:
-    """Joseph-form update of N(m_pred, P_pred) with y = C s + r, r ~ N(0, obs_cov); C = [I₂, 0]."""
-    PCt = P_pred[..., :, :2]  # P Cᵀ
-    innovation_cov = P_pred[..., :2, :2] + obs_cov  # C P Cᵀ + Σ
-    # gain K = P Cᵀ (C P Cᵀ + Σ)⁻¹, a solve of the SPD 2x2 innovation system
-    gain = np.swapaxes(np.linalg.solve(innovation_cov, np.swapaxes(PCt, -1, -2)), -1, -2)
-    residual = y - m_pred[..., :2]
-    m_new = m_pred + (gain @ residual[..., None])[..., 0]
-    I_KC = np.broadcast_to(np.eye(4), P_pred.shape).copy()
-    I_KC[..., :, :2] -= gain
-    P_new = I_KC @ P_pred @ np.swapaxes(I_KC, -1, -2) + gain @ obs_cov @ np.swapaxes(gain, -1, -2)
-    P_new = 0.5 * (P_new + np.swapaxes(P_new, -1, -2))
-    return m_new, P_new
+    result = inference_program(config).run({
+        "belief": {"mean": mean, "cov": cov}, "control": {"value": u},
+        "measurement": {"value": y}, "observation": {"noise_cov": obs_cov},
+    }, check=False)  # validated above, with errors that name the argument
+    posterior = as_moment(result.belief("s"), name="posterior q(s_t)")
+    return (np.broadcast_to(posterior.mean, (*batch, 4)).copy(),
+            np.broadcast_to(posterior.cov, (*batch, 4, 4)).copy())

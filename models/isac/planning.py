@@ -162,11 +162,11 @@ def plan(mean, cov, desired, ckm, config: IsacConfig) -> Plan:
     T = desired.shape[-2]
     program = planning_program(config, T)
     var = query_ckm(ckm, desired, config)  # (..., T, |K|, 2), one call
-    result = program.run(_updates(mean, cov, desired, var))
+    result = program.run(_updates(mean, cov, desired, var), check=False)
     out = _extract(result, T, var, config)
     if config.ckm_at == "predicted":  # option: re-plan with the CKM at the predicted positions
         var = query_ckm(ckm, out["predicted_positions"], config)
-        result = program.run(_updates(mean, cov, desired, var))
+        result = program.run(_updates(mean, cov, desired, var), check=False)
         out = _extract(result, T, var, config)
     batch = np.broadcast_shapes(mean.shape[:-1], desired.shape[:-2])
     desired_b = np.broadcast_to(desired, batch + desired.shape[-2:])
