@@ -21,7 +21,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fgraph.linalg import cho_inverse, cho_logdet, cho_solve_batched, cholesky, symmetrize
+from fgraph.linalg import (
+    cho_solve_batched,
+    solve,
+    spd_inverse,
+    spd_solve,
+    symmetrize,
+    try_spd_solve,
+)
 from fgraph.validation import check_covariance, check_finite, check_precision, check_shape
 
 __all__ = [
@@ -158,8 +165,9 @@ def to_canonical(g: MomentGaussian, *, name: str = "message") -> CanonicalGaussi
     Raises ``ValueError`` naming the message for a singular covariance (a point mass or
     a degenerate direction has infinite precision and no canonical form).
     """
-    L = cholesky(g.cov, name, "covariance", hint="; a singular covariance has no canonical form")
-    prec = cho_inverse(L)
+    prec = spd_inverse(
+        g.cov, name, "covariance", hint="; a singular covariance has no canonical form"
+    )
     return CanonicalGaussian((prec @ g.mean[..., None])[..., 0], prec)
 
 
@@ -168,11 +176,10 @@ def to_moment(c: CanonicalGaussian, *, name: str = "message") -> MomentGaussian:
 
     Raises ``ValueError`` naming the message if any direction is improper (zero precision).
     """
-    L = cholesky(
+    cov = spd_inverse(
         c.prec, name, "precision",
         hint="; the message is improper (a zero-precision direction) and has no moment form",
     )
-    cov = cho_inverse(L)
     return MomentGaussian((cov @ c.eta[..., None])[..., 0], cov)
 
 
@@ -257,9 +264,8 @@ def marginal(g, dims: Sequence[int], *, name: str = "message"):
     prec_ab = _block(g.prec, idx, rest)
     prec_bb = _block(g.prec, rest, rest)
     rhs = _append_column(np.swapaxes(prec_ab, -1, -2), eta_b)
-    try:
-        sol = cho_solve_batched(np.linalg.cholesky(prec_bb), rhs)
-    except np.linalg.LinAlgError:
+    sol = try_spd_solve(prec_bb, rhs)
+    if sol is None:  # improper directions among the integrated-out dims
         sol = _pinv_solve_decoupled(prec_bb, prec_ab, rhs, g.prec, idx, rest, name)
     prec = symmetrize(prec_aa - prec_ab @ sol[..., :-1])
     eta = eta_a - (prec_ab @ sol[..., -1:])[..., 0]
@@ -337,8 +343,8 @@ def affine_backward(
         W, eta_z = L, eta
     else:
         M = np.eye(msg_y.dim) + L @ noise_cov
-        W = symmetrize(np.linalg.solve(M, L))
-        eta_z = np.linalg.solve(M, eta[..., None])[..., 0]
+        sol = solve(M, _append_column(L, eta))
+        W, eta_z = symmetrize(sol[..., :-1]), sol[..., -1]
     At = np.swapaxes(A, -1, -2)
     if b is not None:
         eta_z = eta_z - (W @ np.asarray(b, np.float64)[..., None])[..., 0]
@@ -361,11 +367,12 @@ def condition(
         raise ValueError(
             f"condition of {name}: value has shape {value.shape}, expected (..., {obs.size})"
         )
-    L = cholesky(_block(g.cov, obs, obs), f"condition of {name}", "covariance of the observed dims")
     P_ab = _block(g.cov, keep, obs)
     resid = value - g.mean[..., obs]
     rhs = _append_column(np.swapaxes(P_ab, -1, -2), resid)
-    sol = cho_solve_batched(L, rhs)
+    sol = spd_solve(
+        _block(g.cov, obs, obs), rhs, f"condition of {name}", "covariance of the observed dims"
+    )
     mean = g.mean[..., keep] + (P_ab @ sol[..., -1:])[..., 0]
     cov = symmetrize(_block(g.cov, keep, keep) - P_ab @ sol[..., :-1])
     return MomentGaussian(mean, cov)
@@ -380,9 +387,11 @@ def log_normalizer(c: CanonicalGaussian, *, name: str = "message") -> np.ndarray
 
     Raises ``ValueError`` naming the message if it is improper (the integral diverges).
     """
-    L = cholesky(c.prec, name, "precision", hint="; an improper message has no normaliser")
-    m = cho_solve_batched(L, c.eta)
-    return 0.5 * (np.sum(c.eta * m, axis=-1) + c.dim * _LOG_2PI - cho_logdet(L))
+    m, logdet = spd_solve(
+        c.prec, c.eta[..., None], name, "precision",
+        hint="; an improper message has no normaliser", logdet=True,
+    )
+    return 0.5 * (np.sum(c.eta * m[..., 0], axis=-1) + c.dim * _LOG_2PI - logdet)
 
 
 def logpdf(g: MomentGaussian, x, *, name: str = "message") -> np.ndarray:
@@ -390,10 +399,9 @@ def logpdf(g: MomentGaussian, x, *, name: str = "message") -> np.ndarray:
     x = np.asarray(x, np.float64)
     if x.ndim == 0 or x.shape[-1] != g.dim:
         raise ValueError(f"logpdf of {name}: x has shape {x.shape}, expected (..., {g.dim})")
-    L = cholesky(g.cov, name, "covariance")
     r = x - g.mean
-    z = np.linalg.solve(L, r[..., None])[..., 0]
-    return -0.5 * (np.sum(z * z, axis=-1) + cho_logdet(L) + g.dim * _LOG_2PI)
+    z, logdet = spd_solve(g.cov, r[..., None], name, "covariance", logdet=True)
+    return -0.5 * (np.sum(r * z[..., 0], axis=-1) + logdet + g.dim * _LOG_2PI)
 
 
 def log_evidence(a: MomentGaussian, b: MomentGaussian, *, name: str = "messages") -> np.ndarray:

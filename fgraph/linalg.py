@@ -1,26 +1,178 @@
 """Batched dense linear algebra for small matrices (leading batch dimensions everywhere).
 
-The Gaussian messages of :mod:`fgraph.gaussian` are built on these helpers. They use
-Cholesky factorisations rather than explicit inverses of the matrix itself, and return
-symmetric results where the exact answer is symmetric.
+The Gaussian messages of :mod:`fgraph.gaussian` are built on these helpers. Symmetric
+positive-definite systems are factorised by Cholesky (which is also the definiteness
+check); nothing forms an explicit inverse of a matrix it could solve with instead, and
+results that are symmetric in exact arithmetic are returned exactly symmetric.
+
+Two code paths, chosen by size and checked against each other in the tests:
+
+* small batches call numpy's LAPACK gufuncs directly (``numpy.linalg._umath_linalg``,
+  the kernels behind ``np.linalg.cholesky``/``solve``), skipping the public wrappers'
+  per-call overhead, which dominates at d <= 4;
+* large batches of small matrices (d <= ``SOA_MAX_DIM``) run an unrolled Cholesky and
+  substitution in structure-of-arrays layout, one vectorised numpy operation per matrix
+  entry across the whole batch, which beats one LAPACK call per matrix.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+try:  # the LAPACK kernels behind np.linalg, without the wrappers' overhead
+    from numpy.linalg import _umath_linalg as _ul
+
+    def _chol_lapack(M: np.ndarray) -> np.ndarray:
+        return _ul.cholesky_lo(M, signature="d->d")
+
+    def _solve_lapack(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+        return _ul.solve(A, B, signature="dd->d")
+
+    def _inv_lapack(A: np.ndarray) -> np.ndarray:
+        return _ul.inv(A, signature="d->d")
+
+except (ImportError, AttributeError):  # pragma: no cover - other numpy builds
+    _chol_lapack, _solve_lapack, _inv_lapack = np.linalg.cholesky, np.linalg.solve, np.linalg.inv
+
 __all__ = [
-    "cho_inverse",
+    "SOA_MAX_DIM",
+    "SOA_MIN_BATCH",
     "cho_logdet",
     "cho_solve_batched",
     "cholesky",
+    "solve",
+    "spd_inverse",
+    "spd_solve",
     "symmetrize",
+    "try_spd_solve",
 ]
+
+SOA_MAX_DIM = 6
+SOA_MIN_BATCH = 48
+
+
+class _NotPD(Exception):
+    """Internal: a Cholesky factorisation failed somewhere in the batch."""
 
 
 def symmetrize(M: np.ndarray) -> np.ndarray:
-    """Return ``(M + M^T) / 2`` over the last two axes."""
-    return 0.5 * (M + np.swapaxes(M, -1, -2))
+    """Return ``(M + M^T) / 2`` over the last two axes (a new array)."""
+    S = M + np.swapaxes(M, -1, -2)
+    S *= 0.5
+    return S
+
+
+def _raise_not_pd(M: np.ndarray, name: str, what: str, hint: str) -> None:
+    """Find the first failing batch element with the public routine and raise naming it."""
+    M = np.asarray(M)
+    batch = M.shape[:-2]
+    for i, m in enumerate(M.reshape((-1, *M.shape[-2:]))):
+        if not np.all(np.isfinite(m)):
+            problem = "contains NaN or inf"
+        else:
+            try:
+                np.linalg.cholesky(m)
+                continue
+            except np.linalg.LinAlgError:
+                problem = "is not positive definite (Cholesky failed)"
+        index = tuple(int(j) for j in np.unravel_index(i, batch)) if batch else ()
+        where = f" at batch index {index}" if index else ""
+        raise ValueError(f"{name}: {what} {problem}{where}{hint}")
+    raise ValueError(f"{name}: {what} is not positive definite (Cholesky failed){hint}")
+
+
+# --------------------------------------------------------------------------- SoA kernels
+
+
+def _use_soa(M: np.ndarray) -> bool:
+    d = M.shape[-1]
+    return M.ndim > 2 and 0 < d <= SOA_MAX_DIM and M.size >= SOA_MIN_BATCH * d * d
+
+
+def _to_soa(M: np.ndarray) -> np.ndarray:
+    """(..., r, c) -> (r, c, N) contiguous, N = prod(batch)."""
+    r, c = M.shape[-2:]
+    return np.ascontiguousarray(np.moveaxis(M.reshape(-1, r, c), 0, -1))
+
+
+def _from_soa(E: np.ndarray, batch: tuple[int, ...]) -> np.ndarray:
+    return np.ascontiguousarray(np.moveaxis(E, -1, 0)).reshape(*batch, *E.shape[:2])
+
+
+def _chol_soa(E: np.ndarray) -> list[list[np.ndarray]]:
+    """Unrolled Cholesky of SoA matrices ``E[i, j]`` (N,); lower factor as nested lists,
+    with the reciprocal diagonal in ``L[j][j]`` (what the substitutions need)."""
+    d = E.shape[0]
+    L: list[list[np.ndarray]] = [[None] * d for _ in range(d)]  # type: ignore[list-item]
+    for j in range(d):
+        s = E[j, j]
+        for k in range(j):
+            s = s - L[j][k] * L[j][k]
+        if not np.all(s > 0.0):  # also catches NaN
+            raise _NotPD
+        inv_r = 1.0 / np.sqrt(s)
+        L[j][j] = inv_r
+        for i in range(j + 1, d):
+            t = E[i, j]
+            for k in range(j):
+                t = t - L[i][k] * L[j][k]
+            L[i][j] = t * inv_r
+    return L
+
+
+def _forward_soa(L, B: np.ndarray) -> list[np.ndarray]:
+    """Solve ``L Y = B`` for SoA ``B`` (d, k, N); rows of ``Y`` as a list of (k, N)."""
+    d = B.shape[0]
+    Y: list[np.ndarray] = []
+    for i in range(d):
+        t = B[i]
+        for k in range(i):
+            t = t - L[i][k] * Y[k]
+        Y.append(t * L[i][i])
+    return Y
+
+
+def _backward_soa(L, Y: list[np.ndarray]) -> list[np.ndarray]:
+    """Solve ``L^T X = Y``; rows of ``X`` as a list."""
+    d = len(Y)
+    X: list[np.ndarray] = [None] * d  # type: ignore[list-item]
+    for i in range(d - 1, -1, -1):
+        t = Y[i]
+        for k in range(i + 1, d):
+            t = t - L[k][i] * X[k]
+        X[i] = t * L[i][i]
+    return X
+
+
+def _spd_inverse_soa(E: np.ndarray) -> np.ndarray:
+    """Exactly symmetric inverse of SoA SPD matrices via ``L^{-T} L^{-1}``."""
+    d, N = E.shape[0], E.shape[-1]
+    L = _chol_soa(E)
+    Li: list[list[np.ndarray]] = [[None] * d for _ in range(d)]  # type: ignore[list-item]
+    for i in range(d):
+        Li[i][i] = L[i][i]
+        for j in range(i):
+            t = L[i][j] * Li[j][j]
+            for k in range(j + 1, i):
+                t = t + L[i][k] * Li[k][j]
+            Li[i][j] = -t * L[i][i]
+    out = np.empty((d, d, N))
+    for a in range(d):
+        for b in range(a + 1):
+            t = Li[a][a] * Li[a][b]
+            for k in range(a + 1, d):
+                t = t + Li[k][a] * Li[k][b]
+            out[a, b] = t
+            out[b, a] = t
+    return out
+
+
+def _logdet_soa(L) -> np.ndarray:
+    """``log det`` from the SoA factor (its diagonal holds reciprocals)."""
+    return -2.0 * sum(np.log(L[j][j]) for j in range(len(L)))
+
+
+# --------------------------------------------------------------------------- public API
 
 
 def cholesky(M: np.ndarray, name: str, what: str = "matrix", hint: str = "") -> np.ndarray:
@@ -30,47 +182,85 @@ def cholesky(M: np.ndarray, name: str, what: str = "matrix", hint: str = "") -> 
     not positive definite (singular, indefinite or non-finite); ``hint`` is appended to the
     message (say what the failure means for the caller).
     """
-    try:
-        return np.linalg.cholesky(M)
-    except np.linalg.LinAlgError:
-        pass
-    M = np.asarray(M)
-    batch = M.shape[:-2]
-    flat = M.reshape((-1, *M.shape[-2:]))
-    for i, m in enumerate(flat):
+    M = np.asarray(M, np.float64)
+    with np.errstate(invalid="raise"):
         try:
-            np.linalg.cholesky(m)
-        except np.linalg.LinAlgError:
-            index = tuple(int(j) for j in np.unravel_index(i, batch)) if batch else ()
-            where = f" at batch index {index}" if index else ""
-            raise ValueError(
-                f"{name}: {what} is not positive definite{where} (Cholesky failed){hint}"
-            ) from None
-    raise ValueError(f"{name}: {what} is not positive definite (Cholesky failed){hint}")
+            return _chol_lapack(M)
+        except FloatingPointError:
+            pass
+    _raise_not_pd(M, name, what, hint)
 
 
-def _tri_inverse(L: np.ndarray) -> np.ndarray:
-    """Inverse of lower-triangular ``L`` (..., d, d)."""
-    return np.linalg.inv(L)
+def spd_inverse(M: np.ndarray, name: str, what: str = "matrix", hint: str = "") -> np.ndarray:
+    """Exactly symmetric inverse ``L^{-T} L^{-1}`` of symmetric positive-definite ``M``
+    (..., d, d), ``L`` its Cholesky factor.
+
+    The factorisation is the definiteness check: a ``ValueError`` names ``name`` otherwise.
+    """
+    M = np.asarray(M, np.float64)
+    if _use_soa(M):
+        try:
+            return _from_soa(_spd_inverse_soa(_to_soa(M)), M.shape[:-2])
+        except _NotPD:
+            _raise_not_pd(M, name, what, hint)
+    Li = _inv_lapack(cholesky(M, name, what, hint))
+    return symmetrize(np.swapaxes(Li, -1, -2) @ Li)
+
+
+def try_spd_solve(M: np.ndarray, B: np.ndarray, *, logdet: bool = False):
+    """Solve ``M X = B`` (``B`` (..., d, k)) by Cholesky; ``None`` if ``M`` is not positive
+    definite somewhere in the batch. With ``logdet=True`` returns ``(X, log det M)``."""
+    M = np.asarray(M, np.float64)
+    batch = np.broadcast_shapes(M.shape[:-2], B.shape[:-2])
+    Mb = np.broadcast_to(M, (*batch, *M.shape[-2:])) if batch else M
+    if _use_soa(Mb):
+        try:
+            L = _chol_soa(_to_soa(Mb))
+        except _NotPD:
+            return None
+        Bb = np.broadcast_to(B, (*batch, *B.shape[-2:]))
+        X = _from_soa(np.stack(_backward_soa(L, _forward_soa(L, _to_soa(Bb)))), batch)
+        return (X, _logdet_soa(L).reshape(batch)) if logdet else X
+    with np.errstate(invalid="raise"):
+        try:
+            L = _chol_lapack(M)
+        except FloatingPointError:
+            return None
+    X = cho_solve_batched(L, B)
+    return (X, cho_logdet(L)) if logdet else X
+
+
+def spd_solve(
+    M: np.ndarray,
+    B: np.ndarray,
+    name: str,
+    what: str = "matrix",
+    hint: str = "",
+    *,
+    logdet: bool = False,
+):
+    """Solve ``M X = B`` for symmetric positive-definite ``M`` (..., d, d) by Cholesky.
+
+    ``B`` is (..., d, k); batch dims broadcast. With ``logdet=True`` returns
+    ``(X, log det M)``. A ``ValueError`` names ``name`` if ``M`` is not positive definite.
+    """
+    out = try_spd_solve(M, B, logdet=logdet)
+    if out is None:
+        _raise_not_pd(np.asarray(M, np.float64), name, what, hint)
+    return out
 
 
 def cho_solve_batched(L: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """Solve ``(L L^T) X = B`` for ``X`` given the lower Cholesky factor ``L``.
+    """Solve ``(L L^T) X = B`` for ``X`` given the lower Cholesky factor ``L`` (..., d, d).
 
-    ``L`` is (..., d, d); ``B`` is (..., d, k) or (..., d) (a vector right-hand side).
-    Batch dimensions broadcast.
+    ``B`` is (..., d, k) (pass ``v[..., None]`` for vectors). Batch dimensions broadcast.
     """
-    vector = B.ndim == L.ndim - 1
-    rhs = B[..., None] if vector else B
-    Linv = _tri_inverse(L)
-    X = np.swapaxes(Linv, -1, -2) @ (Linv @ rhs)
-    return X[..., 0] if vector else X
+    return _solve_lapack(np.swapaxes(L, -1, -2), _solve_lapack(L, B))
 
 
-def cho_inverse(L: np.ndarray) -> np.ndarray:
-    """``(L L^T)^{-1}`` from the lower Cholesky factor ``L``, symmetrised."""
-    Linv = _tri_inverse(L)
-    return symmetrize(np.swapaxes(Linv, -1, -2) @ Linv)
+def solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Solve the general square system ``A X = B`` (LU with pivoting), ``B`` (..., d, k)."""
+    return _solve_lapack(A, B)
 
 
 def cho_logdet(L: np.ndarray) -> np.ndarray:

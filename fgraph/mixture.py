@@ -15,7 +15,7 @@ import numpy as np
 from scipy.special import logsumexp
 
 from fgraph.gaussian import MomentGaussian
-from fgraph.linalg import cho_logdet, cholesky, symmetrize
+from fgraph.linalg import spd_solve, symmetrize
 from fgraph.validation import check_covariance, check_finite, check_shape
 
 __all__ = ["GaussianMixture", "collapse", "logpdf", "mixture"]
@@ -98,9 +98,8 @@ def logpdf(mix: GaussianMixture, x, *, name: str = "mixture") -> np.ndarray:
     x = np.asarray(x, np.float64)
     if x.ndim == 0 or x.shape[-1] != mix.dim:
         raise ValueError(f"logpdf of {name}: x has shape {x.shape}, expected (..., {mix.dim})")
-    L = cholesky(mix.cov, name, "component covariance")
     r = x[..., None, :] - mix.mean
-    z = np.linalg.solve(L, r[..., None])[..., 0]
-    log_n = -0.5 * (np.sum(z * z, axis=-1) + cho_logdet(L) + mix.dim * _LOG_2PI)
+    z, logdet = spd_solve(mix.cov, r[..., None], name, "component covariance", logdet=True)
+    log_n = -0.5 * (np.sum(r * z[..., 0], axis=-1) + logdet + mix.dim * _LOG_2PI)
     log_w = mix.log_w - logsumexp(mix.log_w, axis=-1, keepdims=True)
     return logsumexp(log_w + log_n, axis=-1)

@@ -160,5 +160,19 @@ class Factor:
             )
         return rule.fn(self.prepared, *(incoming[v] for v in needed), **options)
 
+    def log_density(self, values: Mapping[str, Any]) -> Any:
+        """log f(values) up to a constant, for brute-force checks (:mod:`fgraph.testing`).
+
+        ``values`` maps each edge's variable name to samples: (..., d) floats for a Gaussian
+        variable, (...) support *indices* for a discrete one.
+        """
+        raise ValueError(f"factor '{self.name}' ({self.family}) has no pointwise density")
+
+    def _values(self, values: Mapping[str, Any]) -> dict[str, Any]:
+        missing = [v for v in self.edges if v not in values]
+        if missing:
+            raise ValueError(f"factor '{self.name}': log_density needs values for {missing}")
+        return {r: values[v.name] for r, v in self.roles.items()}
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.name!r}, edges={list(self.edges)})"

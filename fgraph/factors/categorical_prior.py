@@ -58,3 +58,7 @@ class CategoricalPrior(Factor):
         if np.isneginf(log_p).all(axis=-1).any():
             raise ValueError(f"{where}: every state has zero probability (all -inf)")
         return SimpleNamespace(message=Categorical(k.support, log_p))
+
+    def log_density(self, values: dict[str, Any]) -> np.ndarray:
+        k = np.asarray(self._values(values)["k"], dtype=np.intp)
+        return np.take(self.prepared.message.log_p, k, axis=-1)

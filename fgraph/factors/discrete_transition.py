@@ -63,3 +63,9 @@ class DiscreteTransition(Factor):
             worst = float(np.max(np.abs(row_sums - 1.0)))
             raise ValueError(f"{where}: rows must sum to 1 in probability (off by {worst:.3g})")
         return SimpleNamespace(log_table=T, support_x=x.support, support_y=y.support)
+
+    def log_density(self, values: dict[str, Any]) -> np.ndarray:
+        v = self._values(values)
+        x = np.asarray(v["x"], dtype=np.intp)
+        y = np.asarray(v["y"], dtype=np.intp)
+        return self.prepared.log_table[..., x, y]

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from fgraph.factors.base import Factor, Rule
-from fgraph.gaussian import CanonicalGaussian, MomentGaussian
+from fgraph.gaussian import CanonicalGaussian, MomentGaussian, logpdf
 from fgraph.validation import check_covariance, check_finite, check_precision, check_shape
 from fgraph.variables import GaussianVariable
 
@@ -64,3 +64,10 @@ class GaussianPrior(Factor):
         check_shape(prec, (..., d, d), f"{where}: precision")
         eta = (prec @ mean[..., None])[..., 0]
         return SimpleNamespace(message=CanonicalGaussian(eta, prec))
+
+    def log_density(self, values: dict[str, Any]) -> np.ndarray:
+        x = np.asarray(self._values(values)["x"], dtype=np.float64)
+        msg = self.prepared.message
+        if isinstance(msg, MomentGaussian):
+            return logpdf(msg, x)
+        return -0.5 * np.einsum("...i,...ij,...j->...", x, msg.prec, x) + (msg.eta * x).sum(-1)

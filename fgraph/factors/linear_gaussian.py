@@ -26,7 +26,7 @@ import numpy as np
 from fgraph.factors._fast import eye, inv_nonsingular, sym
 from fgraph.factors.base import Factor, Rule
 from fgraph.factors.evidence import PointMass
-from fgraph.gaussian import CanonicalGaussian, MomentGaussian, as_moment
+from fgraph.gaussian import CanonicalGaussian, MomentGaussian, as_moment, logpdf
 from fgraph.linalg import cholesky
 from fgraph.validation import check_covariance, check_finite, check_shape
 from fgraph.variables import GaussianVariable
@@ -188,3 +188,11 @@ class LinearGaussian(Factor):
         return SimpleNamespace(
             name=self.name, cache={}, matrices=tuple(mats), noise_cov=noise, offset=offset
         )
+
+    def log_density(self, values: dict[str, Any]) -> np.ndarray:
+        v = self._values(values)
+        p = self.prepared
+        mean = p.offset
+        for i, A in enumerate(p.matrices):
+            mean = mean + (A @ np.asarray(v[f"x{i + 1}"], np.float64)[..., None])[..., 0]
+        return logpdf(MomentGaussian(mean, p.noise_cov), np.asarray(v["y"], np.float64))

@@ -30,7 +30,7 @@ import numpy as np
 
 from fgraph.categorical import Categorical
 from fgraph.factors.base import Factor, Rule
-from fgraph.gaussian import CanonicalGaussian, MomentGaussian, as_moment
+from fgraph.gaussian import CanonicalGaussian, MomentGaussian, as_moment, logpdf
 from fgraph.linalg import cho_solve_batched, cholesky, symmetrize
 from fgraph.mixture import GaussianMixture
 from fgraph.mixture import collapse as collapse_mixture
@@ -172,3 +172,10 @@ class SwitchingGaussianObservation(Factor):
         return SimpleNamespace(name=self.name, C=C, table=table, support=k.support,
                                null_prec=null_prec)
 
+    def log_density(self, values: dict[str, Any]) -> np.ndarray:
+        v = self._values(values)
+        p = self.prepared
+        x = np.asarray(v["x"], np.float64)
+        k = np.asarray(v["k"], dtype=np.intp)
+        cov = np.take(p.table, k, axis=-3)
+        return logpdf(MomentGaussian((p.C @ x[..., None])[..., 0], cov), np.asarray(v["y"]))

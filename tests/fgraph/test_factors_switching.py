@@ -1,0 +1,178 @@
+"""SwitchingGaussianObservation: the paper's messages ⑤ and ⑧, brute force, the callback."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fgraph.categorical import Categorical, Support, gaussian_on_support
+from fgraph.factors import PulledBackMixture, SwitchingGaussianObservation
+from fgraph.gaussian import CanonicalGaussian, MomentGaussian
+from fgraph.mixture import GaussianMixture
+from fgraph.testing import assert_close, assert_rule, check_rule_monte_carlo
+from fgraph.variables import DiscreteVariable, GaussianVariable
+from tests.fgraph.strategies import random_moment, random_spd
+
+K_LABELS = (50, 100, 200, 400)
+C_POS = np.hstack([np.eye(2), np.zeros((2, 2))])
+
+
+def _table(labels):
+    k = np.asarray(labels, dtype=float)
+    base = np.array([[2.0, 0.4], [0.4, 1.0]])
+    return base[None] * (100.0 / k)[:, None, None] + 0.05 * np.eye(2)
+
+
+def _factor(nullspace_variance=None, calls=None):
+    y, s = GaussianVariable("y", 2), GaussianVariable("s", 4)
+    k = DiscreteVariable("k", Support(K_LABELS))
+
+    def ckm(labels):
+        if calls is not None:
+            calls.append(np.asarray(labels))
+        return _table(labels)
+
+    f = SwitchingGaussianObservation("obs", y, s, k, C_POS, ckm, nullspace_variance)
+    return f, y, s, k
+
+
+def test_callback_is_called_once_with_all_labels():
+    calls = []
+    _factor(calls=calls)
+    assert len(calls) == 1
+    np.testing.assert_array_equal(calls[0], K_LABELS)
+
+
+def test_message_to_state_is_the_papers_backward_message():
+    """⑤: N(s; [y_des; 0], diag(Σ_k w_k Λ_k, σ² I)), Λ_k = Q_goal⁻¹ + Σ(k), w ∝ p_k."""
+    sigma2 = 1e6
+    f, _y, _s, k = _factor(nullspace_variance=sigma2)
+    y_des = np.array([3.0, -1.0])
+    Q_goal = np.diag([0.5, 0.5])
+    goal = MomentGaussian(y_des, np.linalg.inv(Q_goal))
+    prior_k = gaussian_on_support(k.support, 0.0, 1e-5)
+    w = prior_k.probs()
+    lam_bar = np.einsum("k,kij->ij", w, np.linalg.inv(Q_goal) + _table(K_LABELS))
+    P = np.zeros((4, 4))
+    P[:2, :2] = lam_bar
+    P[2:, 2:] = sigma2 * np.eye(2)
+    expected = MomentGaussian(np.concatenate([y_des, [0.0, 0.0]]), P)
+    assert_rule(f, "s", {"y": goal, "k": prior_k}, expected, rtol=1e-9, atol=1e-9)
+
+
+def test_message_to_state_has_exact_zero_precision_on_the_nullspace():
+    f, _y, _s, k = _factor()
+    goal = random_moment(np.random.default_rng(0), 2)
+    msg = f.message("s", {"y": goal, "k": gaussian_on_support(k.support, 0.0, 1e-4)})
+    assert isinstance(msg, CanonicalGaussian)
+    assert np.all(msg.prec[2:, :] == 0.0) and np.all(msg.prec[:, 2:] == 0.0)
+    assert np.all(msg.eta[2:] == 0.0)
+    # and it is the limit of the growing nullspace variance
+    for s2 in (1e4, 1e8):
+        f2, *_ = _factor(nullspace_variance=s2)
+        approx = f2.message("s", {"y": goal, "k": gaussian_on_support(k.support, 0.0, 1e-4)})
+        assert np.abs(approx.prec - msg.prec).max() <= 1.01 / s2
+
+
+def test_uncollapsed_message_to_state_against_monte_carlo():
+    """The exact mixture Σ_k w_k N(Cs; m_y, Λ_k) = E_{y, k}[N(y; Cs, Σ_k)]."""
+    rng = np.random.default_rng(1)
+    f, _y, _s, k = _factor()
+    gy = random_moment(rng, 2)
+    mk = Categorical(k.support, np.log([0.1, 0.2, 0.3, 0.4]))
+    exact = f.message("s", {"y": gy, "k": mk}, collapse=False)
+    assert isinstance(exact, PulledBackMixture)
+    n = 200_000
+    ys = gy.mean + rng.standard_normal((n, 2)) @ np.linalg.cholesky(gy.cov).T
+    ks = rng.choice(4, size=n, p=mk.probs())
+    for point in rng.standard_normal((3, 4)):
+        vals = np.exp(f.log_density({"y": ys, "s": np.broadcast_to(point, (n, 4)), "k": ks}))
+        est, se = vals.mean(), vals.std() / np.sqrt(n)
+        assert abs(np.exp(exact.log_value(point)) - est) < 5 * se
+    # its collapse is the analytic first two moments of the observation-space mixture
+    lam = gy.cov + _table(K_LABELS)
+    col = f.message("s", {"y": gy, "k": mk})
+    z_cov = np.linalg.inv(col.prec[:2, :2])
+    np.testing.assert_allclose(z_cov, np.einsum("k,kij->ij", mk.probs(), lam), atol=1e-12)
+    np.testing.assert_allclose(z_cov @ col.eta[:2], gy.mean, atol=1e-12)
+
+
+def test_message_to_k_is_the_per_k_evidence_and_matches_monte_carlo():
+    """⑧: log N(C m_s; m_y, P_y + Σ(k) + C P_s Cᵀ)."""
+    rng = np.random.default_rng(2)
+    f, _y, _s, k = _factor()
+    gy, gs = random_moment(rng, 2), random_moment(rng, 4)
+    V = gy.cov + _table(K_LABELS) + C_POS @ gs.cov @ C_POS.T
+    r = C_POS @ gs.mean - gy.mean
+    log_p = [-0.5 * (r @ np.linalg.solve(Vk, r) + np.linalg.slogdet(2 * np.pi * Vk)[1])
+             for Vk in V]
+    assert_rule(f, "k", {"y": gy, "s": gs}, Categorical(k.support, np.array(log_p)))
+    check_rule_monte_carlo(f, "k", {"y": gy, "s": gs}, n_samples=200_000, seed=3)
+
+
+def test_message_to_y_mixture_and_its_collapse_match_sampling():
+    rng = np.random.default_rng(4)
+    f, _y, _s, k = _factor()
+    gs = random_moment(rng, 4)
+    mk = Categorical(k.support, np.log([0.4, 0.3, 0.2, 0.1]))
+    mix = f.message("y", {"s": gs, "k": mk}, collapse=False)
+    cov = C_POS @ gs.cov @ C_POS.T + _table(K_LABELS)
+    expected = GaussianMixture(np.log(mk.probs()), np.broadcast_to(C_POS @ gs.mean, (4, 2)), cov)
+    assert_close(mix, expected)
+    col = f.message("y", {"s": gs, "k": mk})
+    n = 200_000
+    xs = gs.mean + rng.standard_normal((n, 4)) @ np.linalg.cholesky(gs.cov).T
+    ks = rng.choice(4, size=n, p=mk.probs())
+    chol = np.linalg.cholesky(_table(K_LABELS))[ks]
+    ys = xs @ C_POS.T + (chol @ rng.standard_normal((n, 2, 1)))[..., 0]
+    se = ys.std(0) / np.sqrt(n)
+    assert np.all(np.abs(ys.mean(0) - col.mean) < 5 * se)
+    emp = np.cov(ys.T)
+    se_cov = np.sqrt((np.diag(col.cov)[:, None] * np.diag(col.cov)[None, :]
+                      + col.cov**2) / n)
+    assert np.all(np.abs(emp - col.cov) < 6 * se_cov)
+
+
+def test_batched_equals_looped():
+    rng = np.random.default_rng(5)
+    f, _y, _s, k = _factor()
+    gy, gs = random_moment(rng, 2, (3,)), random_moment(rng, 4, (3,))
+    mk = Categorical(k.support, rng.standard_normal((3, 4)))
+    to_k = f.message("k", {"y": gy, "s": gs})
+    to_s = f.message("s", {"y": gy, "k": mk})
+    for i in range(3):
+        gyi, gsi = MomentGaussian(gy.mean[i], gy.cov[i]), MomentGaussian(gs.mean[i], gs.cov[i])
+        mki = Categorical(k.support, mk.log_p[i])
+        np.testing.assert_allclose(to_k.log_p[i], f.message("k", {"y": gyi, "s": gsi}).log_p,
+                                   rtol=0, atol=1e-12)
+        one = f.message("s", {"y": gyi, "k": mki})
+        np.testing.assert_allclose(to_s.prec[i], one.prec, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(to_s.eta[i], one.eta, rtol=0, atol=1e-12)
+
+
+def test_bad_callback_output_names_the_factor():
+    y, s = GaussianVariable("y", 2), GaussianVariable("s", 4)
+    k = DiscreteVariable("k", Support(K_LABELS))
+    with pytest.raises(ValueError, match=r"factor 'obs3': covariance callback output.*K=4"):
+        SwitchingGaussianObservation("obs3", y, s, k, C_POS, lambda labels: np.eye(2))
+    with pytest.raises(ValueError, match=r"factor 'obs3': covariance callback output.*NaN"):
+        SwitchingGaussianObservation("obs3", y, s, k, C_POS,
+                                     lambda labels: np.full((4, 2, 2), np.nan))
+    with pytest.raises(ValueError, match=r"factor 'obs3': C mapping 's' to 'y'"):
+        SwitchingGaussianObservation("obs3", y, s, k, np.eye(2), _table(K_LABELS))
+    with pytest.raises(ValueError, match=r"factor 'obs3': nullspace_variance"):
+        SwitchingGaussianObservation("obs3", y, s, k, C_POS, _table(K_LABELS), -1.0)
+    table = _table(K_LABELS)
+    table[1] = -table[1]
+    with pytest.raises(ValueError, match=r"factor 'obs3': covariance.*positive semi-definite"):
+        SwitchingGaussianObservation("obs3", y, s, k, C_POS, table)
+
+
+def test_table_instead_of_callback_and_random_spd_tables():
+    rng = np.random.default_rng(6)
+    y, s = GaussianVariable("y", 2), GaussianVariable("s", 4)
+    k = DiscreteVariable("k", Support(K_LABELS))
+    table = random_spd(rng, 2, (4,))
+    f = SwitchingGaussianObservation("obs", y, s, k, C_POS, table)
+    gy, gs = random_moment(rng, 2), random_moment(rng, 4)
+    check_rule_monte_carlo(f, "k", {"y": gy, "s": gs}, n_samples=100_000, seed=7)
