@@ -1,0 +1,88 @@
+"""A discrete hidden Markov model, declared on fgraph and solved by a forward–backward schedule.
+
+Model: p(z_0) = π, p(z_{t+1} = j | z_t = i) = A[i, j], and per-step log-likelihoods
+ℓ_t(s) = log p(x_t | z_t = s) entered as unary factors. :func:`posterior_marginals` runs
+:func:`fgraph.forward_backward_schedule` on the chain z_0 … z_{N−1} and returns
+p(z_t | x_0 … x_{N−1}).
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+from scipy.special import logsumexp
+
+from fgraph import (
+    CategoricalPrior,
+    DiscreteTransition,
+    DiscreteVariable,
+    FactorGraph,
+    Program,
+    compile,
+    forward_backward_schedule,
+)
+from fgraph.validation import check_shape
+
+__all__ = ["build_graph", "posterior_marginals"]
+
+
+def build_graph(N: int, S: int) -> FactorGraph:
+    """Declare the N-step chain: variables ``z{t}`` over states 0 … S−1; factors ``pi``,
+    ``lik{t}`` (unary likelihoods) and ``trans{t}`` (tied as ``trans``)."""
+    g = FactorGraph("hmm")
+    flat = np.full(S, -np.log(S))
+    uniform_T = np.full((S, S), -np.log(S))
+
+    def time_slice(g: FactorGraph, t: int, z_prev: DiscreteVariable | None) -> DiscreteVariable:
+        z = DiscreteVariable(f"z{t}", range(S))
+        if z_prev is None:
+            g.add(CategoricalPrior("pi", z, flat))
+        else:
+            g.add(DiscreteTransition(f"trans{t - 1}", z, z_prev, uniform_T).tied("trans"))
+        g.add(CategoricalPrior(f"lik{t}", z, np.zeros(S)))
+        return z
+
+    g.unroll(time_slice, N)
+    return g.validate()
+
+
+@lru_cache(maxsize=16)
+def _program(N: int, S: int) -> Program:
+    g = build_graph(N, S)
+    return compile(g, forward_backward_schedule(g, [f"z{t}" for t in range(N)]))
+
+
+def _check_log(x: Any, name: str) -> np.ndarray:
+    arr = np.asarray(x, dtype=np.float64)
+    if np.isnan(arr).any() or np.isposinf(arr).any():
+        raise ValueError(f"hmm: {name} contains NaN or +inf")
+    return arr
+
+
+def posterior_marginals(log_pi: Any, log_A: Any, log_lik: Any) -> np.ndarray:
+    """Smoothed marginals p(z_t = s | x_{0:N−1}) as an array (..., N, S).
+
+    ``log_pi`` (..., S) initial log-probabilities, ``log_A`` (..., S, S) log transition
+    matrix (rows i → columns j, each row normalised), ``log_lik`` (..., N, S) per-step
+    log-likelihoods; leading batch dimensions broadcast.
+    """
+    log_pi = _check_log(log_pi, "log_pi")
+    log_A = _check_log(log_A, "log_A")
+    log_lik = _check_log(log_lik, "log_lik")
+    sizes = check_shape(log_lik, (..., "N", "S"), "hmm: log_lik (..., N, S)")
+    check_shape(log_pi, (..., "S"), "hmm: log_pi (..., S)", sizes)
+    check_shape(log_A, (..., "S", "S"), "hmm: log_A (..., S, S)", sizes)
+    rows = logsumexp(log_A, axis=-1)
+    if not np.allclose(rows, 0.0, atol=1e-8):
+        raise ValueError("hmm: log_A rows must be normalised (logsumexp over j of log_A[i, j] = 0)")
+    if np.isneginf(log_pi).all(axis=-1).any():
+        raise ValueError("hmm: log_pi gives every state zero probability")
+    N, S = sizes["N"], sizes["S"]
+    prog = _program(N, S)
+    updates: dict[str, dict[str, Any]] = {"pi": {"log_p": log_pi}, "trans": {"log_table": log_A}}
+    for t in range(N):
+        updates[f"lik{t}"] = {"log_p": log_lik[..., t, :]}
+    res = prog.run(updates, check=False)
+    return res.stacked_beliefs([f"z{t}" for t in range(N)]).probs()
