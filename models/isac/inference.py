@@ -17,22 +17,40 @@ __all__ = ["check_belief", "check_spd", "infer"]
 
 
 def check_spd(cov: np.ndarray, name: str, *, strict: bool = False, tol: float = 1e-9) -> None:
-    """Raise ``ValueError`` naming ``name`` unless every ``cov[...]`` is symmetric PSD (PD)."""
-    if not np.all(np.isfinite(cov)):
+    """Raise ``ValueError`` naming ``name`` unless every ``cov[...]`` is symmetric PSD (PD).
+
+    Symmetry is checked to ``tol`` relative to the largest entry; definiteness by a Cholesky
+    factorisation (of ``cov + tol·scale·I`` for PSD). The fast path is a handful of numpy
+    calls; the slow path (only on failure) words the error.
+    """
+    scale = np.abs(cov).max()
+    asym = np.abs(cov - cov.swapaxes(-1, -2)).max()
+    if asym <= tol * scale and scale < np.inf:  # False for NaN
+        shift = 0.0 if strict else tol * scale
+        with np.errstate(invalid="ignore"):
+            L = _cholesky_lo(cov + shift * np.eye(cov.shape[-1]) if shift else cov)
+        if np.isfinite(L).all():
+            return
+    if not np.isfinite(cov).all():
         raise ValueError(f"{name} contains NaN or inf")
-    scale = np.maximum(np.abs(cov).max(axis=(-2, -1), keepdims=True), 1e-300)
-    if np.any(np.abs(cov - np.swapaxes(cov, -1, -2)) > tol * scale):
+    if not asym <= tol * scale:
         raise ValueError(f"{name} is not symmetric")
-    # fast path: a Cholesky factorisation (of cov + tol·scale·I for PSD) proves definiteness
-    try:
-        np.linalg.cholesky(cov if strict else cov + tol * scale * np.eye(cov.shape[-1]))
-        return
-    except np.linalg.LinAlgError:
-        pass
-    eig_min = np.linalg.eigvalsh(cov)[..., 0]
-    worst = float(eig_min.min())
+    worst = float(np.linalg.eigvalsh(cov)[..., 0].min())
     kind = "positive definite" if strict else "positive semi-definite"
     raise ValueError(f"{name} is not {kind} (smallest eigenvalue {worst:.3g})")
+
+
+try:  # the gufunc behind numpy.linalg.cholesky, without its Python wrapper (NaN on failure)
+    from numpy.linalg import _umath_linalg as _gufuncs
+
+    def _cholesky_lo(M: np.ndarray) -> np.ndarray:
+        return _gufuncs.cholesky_lo(M, signature="d->d")
+except (ImportError, AttributeError):  # pragma: no cover - other numpy builds
+    def _cholesky_lo(M: np.ndarray) -> np.ndarray:
+        try:
+            return np.linalg.cholesky(M)
+        except np.linalg.LinAlgError:
+            return np.full(M.shape, np.nan)
 
 
 def check_belief(mean, cov, *, name: str = "belief") -> tuple[np.ndarray, np.ndarray]:
@@ -44,7 +62,7 @@ def check_belief(mean, cov, *, name: str = "belief") -> tuple[np.ndarray, np.nda
     if cov.shape != (*mean.shape, 4):
         raise ValueError(f"{name} cov must have shape {(*mean.shape, 4)} to match the mean "
                          f"{mean.shape}, got {cov.shape}")
-    if not np.all(np.isfinite(mean)):
+    if not np.isfinite(mean.sum()):
         raise ValueError(f"{name} mean contains NaN or inf")
     check_spd(cov, f"{name} cov")
     return mean, cov
@@ -54,12 +72,13 @@ def _batched_vector(value, batch: tuple, dim: int, name: str) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.ndim < 1 or arr.shape[-1] != dim:
         raise ValueError(f"{name} must have shape (..., {dim}), got {arr.shape}")
-    try:
-        arr = np.broadcast_to(arr, (*batch, dim))
-    except ValueError:
-        raise ValueError(f"{name} shape {arr.shape} does not broadcast to the belief's batch "
-                         f"{batch}") from None
-    if not np.all(np.isfinite(arr)):
+    if arr.shape[:-1] != batch:
+        try:
+            arr = np.broadcast_to(arr, (*batch, dim))
+        except ValueError:
+            raise ValueError(f"{name} shape {arr.shape} does not broadcast to the belief's "
+                             f"batch {batch}") from None
+    if not np.isfinite(arr).all():
         raise ValueError(f"{name} contains NaN or inf")
     return arr
 
@@ -102,7 +121,7 @@ def infer(mean, cov, u, y, obs_cov, config: IsacConfig) -> tuple[np.ndarray, np.
     if obs_cov.shape[-2:] != (2, 2):
         raise ValueError(f"obs_cov must have shape (..., 2, 2), got {obs_cov.shape}")
     try:
-        obs_cov = np.broadcast_to(obs_cov, (*batch, 2, 2))
+        np.broadcast_shapes(obs_cov.shape[:-2], batch)
     except ValueError:
         raise ValueError(f"obs_cov shape {obs_cov.shape} does not broadcast to the belief's "
                          f"batch {batch}") from None
@@ -112,5 +131,9 @@ def infer(mean, cov, u, y, obs_cov, config: IsacConfig) -> tuple[np.ndarray, np.
         "measurement": {"value": y}, "observation": {"noise_cov": obs_cov},
     }, check=False)  # validated above, with errors that name the argument
     posterior = as_moment(result.belief("s"), name="posterior q(s_t)")
-    return (np.broadcast_to(posterior.mean, (*batch, 4)).copy(),
-            np.broadcast_to(posterior.cov, (*batch, 4, 4)).copy())
+    m_new, P_new = posterior.mean, posterior.cov
+    if m_new.shape[:-1] != batch:
+        m_new = np.broadcast_to(m_new, (*batch, 4)).copy()
+    if P_new.shape[:-2] != batch:
+        P_new = np.broadcast_to(P_new, (*batch, 4, 4)).copy()
+    return m_new, P_new
