@@ -81,7 +81,9 @@ def posterior_marginals(log_pi: Any, log_A: Any, log_lik: Any) -> np.ndarray:
         raise ValueError("hmm: log_pi gives every state zero probability")
     N, S = sizes["N"], sizes["S"]
     prog = _program(N, S)
-    updates: dict[str, dict[str, Any]] = {"pi": {"log_p": log_pi}, "trans": {"log_table": log_A}}
+    updates: dict[str, dict[str, Any]] = {"pi": {"log_p": log_pi}}
+    if N > 1:
+        updates["trans"] = {"log_table": log_A}
     for t in range(N):
         updates[f"lik{t}"] = {"log_p": log_lik[..., t, :]}
     res = prog.run(updates, check=False)

@@ -115,8 +115,9 @@ def _run(smoothing: bool, y, A, C, Q, R, m0, P0, B, u) -> tuple[np.ndarray, np.n
     updates: dict[str, dict[str, Any]] = {
         "prior": {"mean": m0, "cov": P0},
         "obs": {"matrices": (C,), "noise_cov": R},
-        "trans": {"matrices": (A,) if B is None else (A, B), "noise_cov": Q},
     }
+    if N > 1:
+        updates["trans"] = {"matrices": (A,) if B is None else (A, B), "noise_cov": Q}
     for t in range(N):
         updates[f"y{t}="] = {"value": y[..., t, :]}
         if B is not None and t < N - 1:

@@ -35,7 +35,7 @@ from fgraph import (
 )
 from fgraph.validation import check_covariance, check_finite, check_shape
 
-__all__ = ["PointMassConfig", "build_graph", "plan", "planning_schedule", "simulate"]
+__all__ = ["Plan", "PointMassConfig", "build_graph", "plan", "planning_schedule", "simulate"]
 
 
 @dataclass(frozen=True)
