@@ -14,9 +14,27 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.special import logsumexp
 
-__all__ = ["Categorical", "Support", "categorical", "gaussian_on_support", "product", "uniform"]
+__all__ = [
+    "Categorical",
+    "Support",
+    "categorical",
+    "gaussian_on_support",
+    "logsumexp",
+    "product",
+    "uniform",
+]
+
+
+def logsumexp(a, axis: int = -1, keepdims: bool = False) -> np.ndarray:
+    """``log sum exp(a)`` along ``axis``, stable; ``-inf`` entries are exact zeros (an all
+    ``-inf`` slice gives ``-inf``). A lean numpy version: scipy's costs ~100 µs per call."""
+    a = np.asarray(a, dtype=np.float64)
+    top = a.max(axis=axis, keepdims=True)
+    top = np.where(np.isfinite(top), top, 0.0)
+    with np.errstate(divide="ignore"):
+        out = np.log(np.exp(a - top).sum(axis=axis, keepdims=True)) + top
+    return out if keepdims else np.squeeze(out, axis=axis)
 
 
 class Support:

@@ -12,8 +12,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import logsumexp
 
+from fgraph.categorical import logsumexp
 from fgraph.gaussian import MomentGaussian
 from fgraph.linalg import spd_solve, symmetrize
 from fgraph.validation import check_covariance, check_finite, check_shape
