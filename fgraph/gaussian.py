@@ -23,8 +23,11 @@ import numpy as np
 
 from fgraph.linalg import (
     cho_solve_batched,
+    matmul,
+    matvec,
+    sandwich,
     solve,
-    spd_inverse,
+    spd_inverse_solve,
     spd_solve,
     symmetrize,
     try_spd_solve,
@@ -165,10 +168,10 @@ def to_canonical(g: MomentGaussian, *, name: str = "message") -> CanonicalGaussi
     Raises ``ValueError`` naming the message for a singular covariance (a point mass or
     a degenerate direction has infinite precision and no canonical form).
     """
-    prec = spd_inverse(
-        g.cov, name, "covariance", hint="; a singular covariance has no canonical form"
+    prec, eta = spd_inverse_solve(
+        g.cov, g.mean, name, "covariance", hint="; a singular covariance has no canonical form"
     )
-    return CanonicalGaussian((prec @ g.mean[..., None])[..., 0], prec)
+    return CanonicalGaussian(eta, prec)
 
 
 def to_moment(c: CanonicalGaussian, *, name: str = "message") -> MomentGaussian:
@@ -176,11 +179,11 @@ def to_moment(c: CanonicalGaussian, *, name: str = "message") -> MomentGaussian:
 
     Raises ``ValueError`` naming the message if any direction is improper (zero precision).
     """
-    cov = spd_inverse(
-        c.prec, name, "precision",
+    cov, mean = spd_inverse_solve(
+        c.prec, c.eta, name, "precision",
         hint="; the message is improper (a zero-precision direction) and has no moment form",
     )
-    return MomentGaussian((cov @ c.eta[..., None])[..., 0], cov)
+    return MomentGaussian(mean, cov)
 
 
 def as_canonical(g: MomentGaussian | CanonicalGaussian, *, name: str = "message"):
@@ -313,13 +316,13 @@ def affine(
     A = np.asarray(A, np.float64)
     if A.ndim < 2 or A.shape[-1] != g.dim:
         raise ValueError(f"affine: A has shape {A.shape}, expected (..., m, {g.dim})")
-    mean = (A @ g.mean[..., None])[..., 0]
-    cov = A @ g.cov @ np.swapaxes(A, -1, -2)
+    mean = matvec(A, g.mean)
+    cov = sandwich(A, g.cov)
     if b is not None:
         mean = mean + b
     if noise_cov is not None:
         cov = cov + noise_cov
-    return MomentGaussian(mean, symmetrize(cov))
+    return MomentGaussian(mean, cov)
 
 
 def affine_backward(
@@ -342,15 +345,14 @@ def affine_backward(
     if noise_cov is None:
         W, eta_z = L, eta
     else:
-        M = np.eye(msg_y.dim) + L @ noise_cov
+        M = matmul(L, np.asarray(noise_cov, np.float64))
+        M += np.eye(msg_y.dim)
         sol = solve(M, _append_column(L, eta))
-        W, eta_z = symmetrize(sol[..., :-1]), sol[..., -1]
-    At = np.swapaxes(A, -1, -2)
+        W, eta_z = sol[..., :-1], sol[..., -1]
+    At = A.swapaxes(-1, -2)
     if b is not None:
-        eta_z = eta_z - (W @ np.asarray(b, np.float64)[..., None])[..., 0]
-    prec_x = symmetrize(At @ W @ A)
-    eta_x = (At @ eta_z[..., None])[..., 0]
-    return CanonicalGaussian(eta_x, prec_x)
+        eta_z = eta_z - matvec(W, np.asarray(b, np.float64))
+    return CanonicalGaussian(matvec(At, eta_z), sandwich(At, W))
 
 
 def condition(

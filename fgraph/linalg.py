@@ -17,6 +17,8 @@ Two code paths, chosen by size and checked against each other in the tests:
 
 from __future__ import annotations
 
+from functools import cache
+
 import numpy as np
 
 try:  # the LAPACK kernels behind np.linalg, without the wrappers' overhead
@@ -40,6 +42,9 @@ __all__ = [
     "cho_logdet",
     "cho_solve_batched",
     "cholesky",
+    "matmul",
+    "matvec",
+    "sandwich",
     "solve",
     "spd_inverse",
     "spd_solve",
@@ -57,9 +62,57 @@ class _NotPD(Exception):
 
 def symmetrize(M: np.ndarray) -> np.ndarray:
     """Return ``(M + M^T) / 2`` over the last two axes (a new array)."""
-    S = M + np.swapaxes(M, -1, -2)
+    S = M + M.swapaxes(-1, -2)
     S *= 0.5
     return S
+
+
+def matvec(A: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``A @ v`` for ``A`` (..., m, d) and ``v`` (..., d) -> (..., m), batch dims broadcast.
+
+    An unbatched ``A`` is one GEMM over the whole batch of vectors.
+    """
+    if A.ndim == 2:
+        return v @ A.T
+    return np.einsum("...ij,...j->...i", A, v)
+
+
+def matmul(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """``X @ Y`` over leading batch dims; an unbatched ``Y`` becomes one GEMM on the
+    flattened batch (numpy's matmul would loop over the batch)."""
+    if Y.ndim == 2 and X.ndim > 2:
+        return (X.reshape(-1, X.shape[-1]) @ Y).reshape(*X.shape[:-1], Y.shape[-1])
+    return X @ Y
+
+
+@cache
+def _upper_pairs(m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Row/column indices of the upper triangle of an m x m matrix, and for every entry
+    (i, j) the position of (min, max) among them (to gather a symmetric matrix)."""
+    iu, ju = np.triu_indices(m)
+    pos = np.empty((m, m), dtype=np.intp)
+    pos[iu, ju] = np.arange(iu.size)
+    pos[ju, iu] = np.arange(iu.size)
+    return iu, ju, pos.reshape(-1)
+
+
+def sandwich(A: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """``A sym(M) A^T`` for ``A`` (..., m, d) and ``M`` (..., d, d), exactly symmetric,
+    ``sym(M) = (M + M^T) / 2`` (``M`` is a covariance or precision).
+
+    For an unbatched ``A`` and a large batch of ``M`` this is a single GEMM of the
+    flattened ``M`` (N, d*d) with the symmetrised rows of ``A ⊗ A`` for the upper-triangle
+    entries, gathered into both triangles.
+    """
+    m, d = A.shape[-2:]
+    if A.ndim == 2 and M.ndim > 2 and M.size >= SOA_MIN_BATCH * d * d:
+        iu, ju, gather = _upper_pairs(m)
+        rows = A[iu, :, None] * A[ju, None, :]  # (pairs, d, d): A_ik A_jl
+        rows = 0.5 * (rows + rows.swapaxes(-1, -2))
+        flat = M.reshape(-1, d * d) @ rows.reshape(-1, d * d).T  # (N, pairs)
+        return flat[:, gather].reshape(*M.shape[:-2], m, m)
+    return symmetrize(matmul(A @ M, A.swapaxes(-1, -2)) if A.ndim == 2 else
+                      A @ M @ A.swapaxes(-1, -2))
 
 
 def _raise_not_pd(M: np.ndarray, name: str, what: str, hint: str) -> None:
@@ -74,10 +127,10 @@ def _raise_not_pd(M: np.ndarray, name: str, what: str, hint: str) -> None:
                 np.linalg.cholesky(m)
                 continue
             except np.linalg.LinAlgError:
-                problem = "is not positive definite (Cholesky failed)"
+                problem = "is not positive definite"
         index = tuple(int(j) for j in np.unravel_index(i, batch)) if batch else ()
         where = f" at batch index {index}" if index else ""
-        raise ValueError(f"{name}: {what} {problem}{where}{hint}")
+        raise ValueError(f"{name}: {what} {problem}{where} (Cholesky failed){hint}")
     raise ValueError(f"{name}: {what} is not positive definite (Cholesky failed){hint}")
 
 
@@ -183,12 +236,24 @@ def cholesky(M: np.ndarray, name: str, what: str = "matrix", hint: str = "") -> 
     message (say what the failure means for the caller).
     """
     M = np.asarray(M, np.float64)
+    L = _try_chol_lapack(M)
+    if L is None:
+        _raise_not_pd(M, name, what, hint)
+    return L
+
+
+def _try_chol_lapack(M: np.ndarray) -> np.ndarray | None:
+    """LAPACK Cholesky, ``None`` on failure. A failed factor raises the invalid flag; NaN
+    input does not, but it always reaches the last diagonal entry, which we test."""
     with np.errstate(invalid="raise"):
         try:
-            return _chol_lapack(M)
+            L = _chol_lapack(M)
         except FloatingPointError:
-            pass
-    _raise_not_pd(M, name, what, hint)
+            return None
+    if M.ndim == 2:
+        last = L[-1, -1]
+        return None if last != last else L
+    return None if np.isnan(L[..., -1, -1]).any() else L
 
 
 def spd_inverse(M: np.ndarray, name: str, what: str = "matrix", hint: str = "") -> np.ndarray:
@@ -207,6 +272,24 @@ def spd_inverse(M: np.ndarray, name: str, what: str = "matrix", hint: str = "") 
     return symmetrize(np.swapaxes(Li, -1, -2) @ Li)
 
 
+def spd_inverse_solve(
+    M: np.ndarray, v: np.ndarray, name: str, what: str = "matrix", hint: str = ""
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(M^{-1}, M^{-1} v)`` for symmetric positive-definite ``M`` (..., d, d) and ``v``
+    (..., d), the inverse exactly symmetric (the moment <-> canonical conversions)."""
+    M = np.asarray(M, np.float64)
+    v = np.asarray(v, np.float64)
+    if _use_soa(M) and v.shape[:-1] == M.shape[:-2]:
+        try:
+            E = _spd_inverse_soa(_to_soa(M))
+        except _NotPD:
+            _raise_not_pd(M, name, what, hint)
+        x = (E * _to_soa(v[..., None])[:, 0][None]).sum(axis=1)  # (d, N)
+        return _from_soa(E, M.shape[:-2]), np.ascontiguousarray(x.T).reshape(v.shape)
+    Minv = spd_inverse(M, name, what, hint)
+    return Minv, matvec(Minv, v)
+
+
 def try_spd_solve(M: np.ndarray, B: np.ndarray, *, logdet: bool = False):
     """Solve ``M X = B`` (``B`` (..., d, k)) by Cholesky; ``None`` if ``M`` is not positive
     definite somewhere in the batch. With ``logdet=True`` returns ``(X, log det M)``."""
@@ -221,11 +304,9 @@ def try_spd_solve(M: np.ndarray, B: np.ndarray, *, logdet: bool = False):
         Bb = np.broadcast_to(B, (*batch, *B.shape[-2:]))
         X = _from_soa(np.stack(_backward_soa(L, _forward_soa(L, _to_soa(Bb)))), batch)
         return (X, _logdet_soa(L).reshape(batch)) if logdet else X
-    with np.errstate(invalid="raise"):
-        try:
-            L = _chol_lapack(M)
-        except FloatingPointError:
-            return None
+    L = _try_chol_lapack(M)
+    if L is None:
+        return None
     X = cho_solve_batched(L, B)
     return (X, cho_logdet(L)) if logdet else X
 

@@ -1,0 +1,120 @@
+"""Batched linear algebra: the structure-of-arrays (large batch) and LAPACK (small batch)
+paths agree with numpy's reference routines, detect non-definite matrices and name them."""
+
+import numpy as np
+import pytest
+
+import fgraph.gaussian as G
+import fgraph.linalg as LA
+from tests.fgraph.strategies import random_canonical, random_moment, random_spd
+
+BIG = (4, 25)  # 100 matrices: above SOA_MIN_BATCH, so the SoA kernels run
+
+
+def test_big_batch_takes_soa_path_and_small_does_not():
+    assert LA._use_soa(np.zeros((*BIG, 4, 4)))
+    assert not LA._use_soa(np.zeros((3, 4, 4)))
+    assert not LA._use_soa(np.zeros((*BIG, LA.SOA_MAX_DIM + 1, LA.SOA_MAX_DIM + 1)))
+
+
+@pytest.mark.parametrize("d", [1, 2, 3, 4, 6, 8])
+def test_spd_inverse_and_solve_match_numpy(d):
+    rng = np.random.default_rng(d)
+    M = random_spd(rng, d, BIG)
+    B = rng.standard_normal((*BIG, d, 3))
+    inv = LA.spd_inverse(M, "M")
+    np.testing.assert_allclose(inv, np.linalg.inv(M), rtol=1e-11, atol=1e-12)
+    np.testing.assert_array_equal(inv, np.swapaxes(inv, -1, -2))
+    X, logdet = LA.spd_solve(M, B, "M", logdet=True)
+    np.testing.assert_allclose(X, np.linalg.solve(M, B), rtol=1e-11, atol=1e-12)
+    np.testing.assert_allclose(logdet, np.linalg.slogdet(M)[1], rtol=1e-12, atol=1e-12)
+    v = rng.standard_normal((*BIG, d))
+    Minv, x = LA.spd_inverse_solve(M, v, "M")
+    np.testing.assert_allclose(x, np.linalg.solve(M, v[..., None])[..., 0], rtol=1e-11,
+                               atol=1e-12)
+    L = np.linalg.cholesky(M)
+    np.testing.assert_allclose(LA.cho_solve_batched(L, B), np.linalg.solve(M, B), rtol=1e-11,
+                               atol=1e-12)
+
+
+def test_soa_equals_lapack_path_elementwise():
+    rng = np.random.default_rng(0)
+    M, v = random_spd(rng, 4, BIG), rng.standard_normal((*BIG, 4))
+    big_inv, big_x = LA.spd_inverse_solve(M, v, "M")
+    for idx in np.ndindex(*BIG):
+        inv, x = LA.spd_inverse_solve(M[idx], v[idx], "M")
+        np.testing.assert_allclose(big_inv[idx], inv, rtol=1e-12, atol=1e-13)
+        np.testing.assert_allclose(big_x[idx], x, rtol=1e-12, atol=1e-13)
+
+
+@pytest.mark.parametrize("batch", [(3,), BIG])
+def test_not_positive_definite_is_named_with_batch_index(batch):
+    rng = np.random.default_rng(1)
+    M = random_spd(rng, 3, batch)
+    M[(0,) * (len(batch) - 1) + (2,)] = np.diag([1.0, -1.0, 1.0])
+    where = r"\(0, 2\)" if len(batch) == 2 else r"\(2,\)"
+    with pytest.raises(ValueError, match=rf"Q_goal: covariance is not positive definite "
+                                         rf"at batch index {where}"):
+        LA.spd_inverse(M, "Q_goal", "covariance")
+    with pytest.raises(ValueError, match=rf"Q_goal: .* at batch index {where}"):
+        LA.spd_solve(M, np.zeros((*batch, 3, 1)), "Q_goal", "covariance")
+    assert LA.try_spd_solve(M, np.zeros((*batch, 3, 1))) is None
+    M[(0,) * (len(batch) - 1) + (2,)] = np.nan
+    with pytest.raises(ValueError, match=rf"Q_goal: covariance contains NaN or inf"):
+        LA.spd_inverse(M, "Q_goal", "covariance")
+
+
+def test_sandwich_gemm_path_matches_matmul_and_is_exactly_symmetric():
+    rng = np.random.default_rng(2)
+    for m, d in [(2, 4), (4, 4), (3, 2)]:
+        A = rng.standard_normal((m, d))
+        M = random_spd(rng, d, BIG)
+        out = LA.sandwich(A, M)
+        np.testing.assert_allclose(out, A @ M @ A.T, rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(out, np.swapaxes(out, -1, -2))
+        small = LA.sandwich(A, M[0, :3])
+        np.testing.assert_allclose(small, out[0, :3], rtol=1e-12, atol=1e-12)
+    Ab = rng.standard_normal((*BIG, 2, 4))  # batched A: plain matmul path
+    np.testing.assert_allclose(LA.sandwich(Ab, M[..., :4, :4] if M.shape[-1] == 4 else
+                                           random_spd(rng, 4, BIG)).shape, (*BIG, 2, 2))
+
+
+def test_matvec_and_matmul_helpers():
+    rng = np.random.default_rng(3)
+    A, v, X = rng.standard_normal((3, 4)), rng.standard_normal((5, 4)), \
+        rng.standard_normal((5, 2, 3))
+    np.testing.assert_allclose(LA.matvec(A, v), v @ A.T, rtol=1e-14)
+    Ab = rng.standard_normal((5, 3, 4))
+    np.testing.assert_allclose(LA.matvec(Ab, v), (Ab @ v[..., None])[..., 0], rtol=1e-13)
+    np.testing.assert_allclose(LA.matmul(X, A), X @ A, rtol=1e-13)
+
+
+def test_gaussian_ops_big_batch_equal_looped():
+    """The message operations through the large-batch kernels, element by element."""
+    rng = np.random.default_rng(4)
+    g, c = random_moment(rng, 4, BIG), random_canonical(rng, 4, BIG, n_null=1)
+    A, S = rng.standard_normal((4, 4)), random_spd(rng, 4)
+    ops = [
+        (lambda: G.to_canonical(g), lambda i: G.to_canonical(G.MomentGaussian(g.mean[i],
+                                                                              g.cov[i]))),
+        (lambda: G.to_moment(G.to_canonical(g)),
+         lambda i: G.to_moment(G.to_canonical(G.MomentGaussian(g.mean[i], g.cov[i])))),
+        (lambda: G.affine(g, A, None, S),
+         lambda i: G.affine(G.MomentGaussian(g.mean[i], g.cov[i]), A, None, S)),
+        (lambda: G.affine_backward(c, A, np.ones(4), S),
+         lambda i: G.affine_backward(G.CanonicalGaussian(c.eta[i], c.prec[i]), A,
+                                     np.ones(4), S)),
+        (lambda: G.marginal(G.to_canonical(g), [0, 3]),
+         lambda i: G.marginal(G.to_canonical(G.MomentGaussian(g.mean[i], g.cov[i])), [0, 3])),
+    ]
+    for batched, single in ops:
+        out = batched()
+        for idx in np.ndindex(*BIG):
+            ref = single(idx)
+            for f in ("eta", "prec") if isinstance(ref, G.CanonicalGaussian) else ("mean", "cov"):
+                np.testing.assert_allclose(getattr(out, f)[idx], getattr(ref, f), rtol=1e-12,
+                                           atol=1e-12)
+    lp = G.logpdf(g, np.zeros(4))
+    for idx in np.ndindex(*BIG):
+        np.testing.assert_allclose(lp[idx], G.logpdf(G.MomentGaussian(g.mean[idx], g.cov[idx]),
+                                                     np.zeros(4)), rtol=1e-12)
