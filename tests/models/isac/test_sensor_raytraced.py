@@ -117,15 +117,13 @@ def test_bad_input_is_named(canyon):
 
 
 @pytest.mark.slow
-def test_registry_builds_the_sensor_with_a_trained_localizer(tmp_path):
-    """The whole chain: tiny ray-traced dataset → tiny F_loc (isac train) → sensor → (y, Σ)."""
+def test_registry_builds_the_sensor_with_a_trained_localizer():
+    """Ray tracing → noise → a trained F_loc (the learned-model tests' tiny models, shared and
+    built once per test process) → (y, Σ), through ``make_sensor("raytraced", models_dir=…)``."""
     pytest.importorskip("torch")
-    from models.isac.dataset import make_tiny_dataset
-    from models.isac.training import TrainConfig, train
+    from tests.models.isac.learned_fixtures import tiny_models
 
-    data = make_tiny_dataset(tmp_path / "data", seed=5, samples_per_src=5000).parent
-    config = TrainConfig.preset("tiny", n_delay=64, ckm_positions=16)
-    models = train(data, tmp_path / "models", config)
+    models = tiny_models()
     sensor = make_sensor("raytraced", models_dir=str(models), samples_per_src="5000")
     assert isinstance(sensor, RaytracedSensor)
     assert sensor.canyon.config.samples_per_src == 5000
