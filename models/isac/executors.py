@@ -249,7 +249,8 @@ class LocalExecutor(Executor):
     """A process pool on this machine (``workers`` processes; ``1`` runs in-process).
 
     Worker processes are started with ``spawn`` and single-threaded BLAS, so that ``workers``
-    processes use ``workers`` cores.
+    processes use ``workers`` cores. The pool lives until :meth:`close` (or the end of a
+    ``with`` block), so consecutive runs reuse warm workers.
     """
 
     name = "local"
@@ -261,6 +262,12 @@ class LocalExecutor(Executor):
         self.workers = workers or os.cpu_count() or 1
         self.retries = retries
         self.mp_context = mp_context
+        self._executor: cf.ProcessPoolExecutor | None = None
+
+    def close(self) -> None:
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=True)
+            self._executor = None
 
     def _execute(self, shards: list[Shard], completed: Callable[[str, Result], None]) -> None:
         attempts = dict.fromkeys((s.key for s in shards), 0)
@@ -278,38 +285,50 @@ class LocalExecutor(Executor):
                                                f"{attempts[shard.key]} times: {err!r}") from err
                 completed(shard.key, result)
             return
-        context = multiprocessing.get_context(self.mp_context)
-        with _env(SINGLE_THREAD_ENV):
-            while pending:
-                pending = self._one_pool(pending, attempts, context, completed)
+        while pending:
+            pending = self._on_pool(pending, attempts, completed)
 
-    def _one_pool(self, pending: list[Shard], attempts: dict[str, int], context: Any,
-                  completed: Callable[[str, Result], None]) -> list[Shard]:
-        """Runs ``pending`` on a fresh pool; returns the shards to run again on a new pool."""
+    def _pool(self) -> cf.ProcessPoolExecutor:
+        """The worker pool, started on first use and kept across runs (workers keep their
+        caches, e.g. a loaded scene) until :meth:`close` or until a worker dies."""
+        if self._executor is None:
+            context = multiprocessing.get_context(self.mp_context)
+            with _env(SINGLE_THREAD_ENV):
+                self._executor = cf.ProcessPoolExecutor(max_workers=self.workers,
+                                                        mp_context=context)
+                # spawn the workers now, while the environment holds the thread limits
+                for future in [self._executor.submit(os.getpid) for _ in range(self.workers)]:
+                    future.result()
+        return self._executor
+
+    def _on_pool(self, pending: list[Shard], attempts: dict[str, int],
+                 completed: Callable[[str, Result], None]) -> list[Shard]:
+        """Runs ``pending``; returns the shards to run again on a new pool after a crash."""
         again: list[Shard] = []
-        workers = min(self.workers, len(pending))
-        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-            futures = {pool.submit(_call, s.fn, dict(s.kwargs)): s for s in pending}
-            broken = False
-            while futures:
-                done, _ = cf.wait(futures, return_when=cf.FIRST_COMPLETED)
-                for future in done:
-                    shard = futures.pop(future)
-                    try:
-                        result = future.result()
-                    except cf.process.BrokenProcessPool as err:
-                        broken = True
-                        self._count_failure(shard, attempts, err)
+        pool = self._pool()
+        futures = {pool.submit(_call, s.fn, dict(s.kwargs)): s for s in pending}
+        broken = False
+        while futures:
+            done, _ = cf.wait(futures, return_when=cf.FIRST_COMPLETED)
+            for future in done:
+                shard = futures.pop(future)
+                try:
+                    result = future.result()
+                except cf.process.BrokenProcessPool as err:
+                    broken = True
+                    self._count_failure(shard, attempts, err)
+                    again.append(shard)
+                    continue
+                except Exception as err:
+                    self._count_failure(shard, attempts, err)
+                    if broken:
                         again.append(shard)
-                        continue
-                    except Exception as err:
-                        self._count_failure(shard, attempts, err)
-                        if broken:
-                            again.append(shard)
-                        else:
-                            futures[pool.submit(_call, shard.fn, dict(shard.kwargs))] = shard
-                        continue
-                    completed(shard.key, result)
+                    else:
+                        futures[pool.submit(_call, shard.fn, dict(shard.kwargs))] = shard
+                    continue
+                completed(shard.key, result)
+        if broken:
+            self.close()
         return again
 
     def _count_failure(self, shard: Shard, attempts: dict[str, int], err: BaseException) -> None:

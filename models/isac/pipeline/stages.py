@@ -281,8 +281,10 @@ def observation_models(ctx: StageContext) -> tuple[dict[str, Any], dict[str, Any
         return ({"name": "analytic", "kw": {"subcarriers": subcarriers}},
                 {"name": "analytic", "kw": {"subcarriers": subcarriers}})
     models = str(ctx.inputs["training"] / "models")
-    data = str(ctx.inputs["dataset"] / "channels.h5")
-    return ({"name": "raytraced", "kw": {"models_dir": models, "data_dir": data}},
+    data = dataset_settings(ctx.config)  # trace as the training data was traced
+    return ({"name": "raytraced", "kw": {"models_dir": models, "k_values": subcarriers,
+                                         "samples_per_src": data["scene"]["samples_per_src"],
+                                         "threads": data["threads"]}},
             {"factory": "models.isac.learned:load_ckm",
              "kw": {"models_dir": models, "k_values": subcarriers}})
 
