@@ -89,12 +89,13 @@ class Schedule:
             raise ValueError(f"schedule: max_iter must be >= 1, got {self.max_iter}")
         if self.tol is not None and not self.tol >= 0:
             raise ValueError(f"schedule: tol must be >= 0, got {self.tol}")
-        if self.max_iter > 1 and any(isinstance(s, Decide) for s in steps):
+        if self.iterative and any(isinstance(s, Decide) for s in steps):
             raise ValueError("schedule: Decide steps are not allowed in an iterated schedule")
 
     @property
     def iterative(self) -> bool:
-        return self.max_iter > 1
+        """Repeated sweeps from uniform messages with a convergence check (flooding)."""
+        return self.max_iter > 1 or self.tol is not None
 
     def __iter__(self) -> Iterator[Step]:
         return iter(self.steps)
