@@ -1,0 +1,90 @@
+"""Benchmark of the ISAC planning stage: ``models.isac.plan`` (the compiled planning schedule on
+the declared graph, run by fgraph's engine) against the numpy transcriptions of
+``models.isac.reference``, measured in the same run.
+
+Targets (issue 3): one plan (T = 10, |K| = 8, one agent) <= 0.5 ms; 1000 agents in one call
+<= 5 us per agent-plan. Prints every figure and the ratios.
+
+    python3 benchmarks/bench_plan.py [--repeats N] [--agents N] [--seed S]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from models.isac import IsacConfig, plan
+from models.isac import reference as ref
+
+
+def ckm(positions: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """A smooth analytic stand-in CKM: variance ∝ (200/k)² with a bump near (20, 5)."""
+    d2 = ((positions - np.array([20.0, 5.0])) ** 2).sum(-1)
+    base = (1.0 + 30.0 * np.exp(-d2 / 200.0)) * (200.0 / k) ** 2 * 0.05
+    return np.stack([base, 0.7 * base], -1)
+
+
+def random_belief(rng: np.random.Generator, batch: tuple = ()):
+    mean = np.stack([rng.uniform(-50, 50, batch), rng.normal(0, 2, batch),
+                     rng.normal(1, 0.3, batch), rng.normal(0, 0.3, batch)], -1)
+    X = rng.standard_normal((*batch, 4, 4))
+    return mean, 0.3 * (X @ np.swapaxes(X, -1, -2) / 4 + 1e-2 * np.eye(4))
+
+
+def random_desired(rng: np.random.Generator, batch: tuple = (), start=None, horizon: int = 10):
+    origin = rng.uniform(-50, 50, (*batch, 1, 2)) if start is None else np.asarray(start)
+    step = rng.normal(0, 0.15, (*batch, 1, 2)) + np.array([0.1, 0.0])
+    return origin + step * np.arange(1, horizon + 1)[:, None]
+
+
+def best_of(fn, repeats: int) -> float:
+    """Median wall time of ``fn()`` over ``repeats`` runs, in seconds (after one warm-up)."""
+    fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--agents", type=int, default=1000)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    rng = np.random.default_rng(args.seed)
+    cfg = IsacConfig()
+    print(f"T = {cfg.horizon}, |K| = {len(cfg.subcarriers)}; median of {args.repeats} runs")
+
+    mean, cov = random_belief(rng)
+    desired = random_desired(rng, start=mean[:2])
+    t_plan = best_of(lambda: plan(mean, cov, desired, ckm, cfg), args.repeats)
+    t_ref = best_of(lambda: ref.plan_looped(mean, cov, desired, ckm, cfg), args.repeats)
+    print("one agent:")
+    print(f"  fgraph plan (compiled schedule)     {t_plan * 1e3:8.3f} ms   (target <= 0.5 ms)")
+    print(f"  numpy transcription (reference)     {t_ref * 1e3:8.3f} ms")
+    print(f"  ratio plan / transcription          {t_plan / t_ref:8.2f}")
+
+    n = args.agents
+    mean, cov = random_belief(rng, (n,))
+    desired = random_desired(rng, (n,))
+    window = desired[0]
+    reps = max(3, args.repeats // 5)
+    t_b = best_of(lambda: plan(mean, cov, desired, ckm, cfg), reps)
+    t_bs = best_of(lambda: plan(mean, cov, window, ckm, cfg), reps)
+    t_bref = best_of(lambda: ref.plan_batched(mean, cov, desired, ckm, cfg), reps)
+    print(f"{n} agents in one call (per agent-plan):")
+    print(f"  fgraph plan, own desired paths      {t_b / n * 1e6:8.2f} us   (target <= 5 us)")
+    print(f"  fgraph plan, one shared window      {t_bs / n * 1e6:8.2f} us   (the closed loop's "
+          "case: backward pass once)")
+    print(f"  naively batched numpy transcription {t_bref / n * 1e6:8.2f} us")
+    print(f"  ratio plan / batched transcription  {t_b / t_bref:8.2f}")
+    print(f"  batched speed-up over one-agent plan {t_plan * n / t_b:7.1f}x")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,123 @@
+"""`AifAgent`: the paper's agent for the closed loop (Sec. III–IV), batched over runs.
+
+At each slot t the agent (i) receives the measurement (y_t, Σ̂_t) taken with k_t, (ii) updates
+its belief q(s_t) with the executed u_{t−1} (:func:`models.isac.infer`, the inference
+schedule), (iii) plans (:func:`models.isac.plan`, the planning schedule), and (iv) returns the
+plan whose ``u`` (u*_t) is sent to the ME and whose ``k`` (k*_{t+1}) configures the next
+measurement. It keeps no hidden randomness: the belief and the time index are its only state.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from .config import IsacConfig
+from .inference import check_belief, infer
+from .planning import Plan, plan
+
+__all__ = ["CIRCLED", "AifAgent", "planning_message_numbers"]
+
+CIRCLED = {i: chr(0x2460 + i - 1) for i in range(1, 11)}  # ① … ⑩
+
+
+class AifAgent:
+    """The AIF agent of the paper, holding the config, the CKM and a batch of beliefs.
+
+    Parameters
+    ----------
+    config:
+        The model (:class:`IsacConfig`); ``config.horizon`` is the planning horizon T.
+    ckm:
+        ``ckm(positions (n, 2), k (n,)) -> variances (n, 2)`` (eq. ``cov_pred``).
+    batch_shape:
+        Leading dims of the runs this agent steps together (e.g. ``(n_seeds,)``).
+    mean, cov:
+        Initial belief q(s_0); defaults to ``config.initial_belief()`` broadcast over the batch.
+
+    Examples
+    --------
+    >>> agent = AifAgent(IsacConfig(), ckm, batch_shape=(10,))   # doctest: +SKIP
+    >>> p = agent.plan()                  # u*_0, k*_1 from q(s_0)
+    >>> y, S = sensor.measure(true_positions, p.k, rng)          # doctest: +SKIP
+    >>> p = agent.step(y, S)              # infer q(s_1) with u*_0, then plan u*_1, k*_2
+    """
+
+    def __init__(self, config: IsacConfig, ckm: Callable, batch_shape: tuple[int, ...] = (),
+                 mean=None, cov=None) -> None:
+        if not callable(ckm):
+            raise ValueError(f"AifAgent: ckm must be callable, got {type(ckm).__name__}")
+        self.config = config
+        self.ckm = ckm
+        m0, P0 = config.initial_belief()
+        mean = m0 if mean is None else mean
+        cov = P0 if cov is None else cov
+        batch_shape = tuple(batch_shape)
+        mean = np.broadcast_to(np.asarray(mean, float), (*batch_shape, 4)).copy()
+        cov = np.broadcast_to(np.asarray(cov, float), (*batch_shape, 4, 4)).copy()
+        self.mean, self.cov = check_belief(mean, cov, name="AifAgent initial belief")
+        self.t = 0
+        self.last_plan: Plan | None = None
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        return self.mean.shape[:-1]
+
+    def plan(self, desired=None) -> Plan:
+        """Plan at the current slot t from q(s_t); ``desired`` defaults to the reference's
+        y^des_{t+1 … t+T} (shared by the whole batch)."""
+        if desired is None:
+            desired = self.config.desired_window(self.t)
+        self.last_plan = plan(self.mean, self.cov, desired, self.ckm, self.config)
+        return self.last_plan
+
+    def observe(self, y, obs_cov, u=None) -> None:
+        """Inference stage: q(s_{t+1}) from q(s_t), the executed control ``u`` (default: the last
+        plan's u*_t) and the measurement (y_{t+1}, Σ̂_{t+1}); advances t."""
+        if u is None:
+            if self.last_plan is None:
+                raise ValueError("AifAgent.observe: no control given and no plan made yet")
+            u = self.last_plan.u
+        self.mean, self.cov = infer(self.mean, self.cov, u, y, obs_cov, self.config)
+        self.t += 1
+
+    def step(self, y, obs_cov, u=None, desired=None) -> Plan:
+        """One closed-loop slot: :meth:`observe` then :meth:`plan`."""
+        self.observe(y, obs_cov, u)
+        return self.plan(desired)
+
+    def render(self, stage: str = "planning", horizon: int = 3, path=None, fmt: str = "svg"):
+        """Draw the agent's graph with the message numbering of the paper's Fig. 3.
+
+        ``stage="planning"``: the planning graph over ``horizon`` slices, edges labelled with the
+        backward pass's circled numbers ①–⑩ (Fig. 3(a)); ``stage="inference"``: the inference
+        slice with its schedule's order. Returns the ``graphviz`` object; with ``path``, also
+        writes the file (``fmt``: "svg", "png", "pdf" or "dot").
+        """
+        from .render import render_stage
+
+        return render_stage(self.config, stage, horizon, path, fmt)
+
+
+def planning_message_numbers(T: int) -> dict[tuple[str, str], str]:
+    """The paper's Fig. 3(a) numbering of the backward pass's messages, per slice.
+
+    Keys are (factor, variable) for factor→variable messages and (variable, factor) for the
+    implicit variable→factor ones; values are the circled numbers, suffixed by the slice's
+    time index when T > 1 (e.g. "⑤3" for the observation message to s_3).
+    """
+    out: dict[tuple[str, str], str] = {}
+    for j in range(T, 0, -1):
+        tag = str(j) if T > 1 else ""
+        nxt = "terminal" if j == T else f"transition{j}"
+        out[(f"prior_y{j}", f"y{j}")] = CIRCLED[1] + tag
+        out[(f"y{j}", f"observation{j}")] = CIRCLED[2] + tag
+        out[(f"prior_k{j}", f"k{j}")] = CIRCLED[3] + tag
+        out[(f"k{j}", f"observation{j}")] = CIRCLED[4] + tag
+        out[(f"observation{j}", f"s{j}")] = CIRCLED[5] + tag
+        out[(nxt, f"s{j}")] = CIRCLED[6] + tag
+        out[(f"s{j}", f"transition{j - 1}")] = CIRCLED[7] + tag
+        out[(f"prior_u{j - 1}", f"u{j - 1}")] = CIRCLED[9] + tag
+        out[(f"transition{j - 1}", f"s{j - 1}")] = CIRCLED[10] + tag
+    return out
