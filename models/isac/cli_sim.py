@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -68,13 +69,18 @@ def _common(p: argparse.ArgumentParser, seeds: bool = True) -> None:
 
 
 def _reporting(func):
-    """Turn a ``ValueError`` of a subcommand into a one-line message and exit code 2."""
+    """Turn a ``ValueError`` of a subcommand into a one-line message and exit code 2.
+
+    Set ``ISAC_TRACEBACK=1`` to get the full traceback instead.
+    """
 
     @functools.wraps(func)
     def wrapper(args: argparse.Namespace) -> int:
         try:
             return func(args)
         except ValueError as err:
+            if os.environ.get("ISAC_TRACEBACK"):
+                raise
             print(f"isac {args.command}: error: {err}", file=sys.stderr)
             return 2
 
