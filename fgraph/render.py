@@ -27,13 +27,10 @@ CLAMPED_FILL = "#c8c8c8"
 
 
 def circled(n: int) -> str:
-    """①…⑳ for 1…20, then ㉑…㊿ up to 50, else "(n)"."""
-    if 1 <= n <= 20:
+    """①…⑩ for 1…10 (as the paper's Fig. 3; the glyphs every common font carries),
+    "(n)" beyond."""
+    if 1 <= n <= 10:
         return chr(0x2460 + n - 1)
-    if 21 <= n <= 35:
-        return chr(0x3251 + n - 21)
-    if 36 <= n <= 50:
-        return chr(0x32B1 + n - 36)
     return f"({n})"
 
 
@@ -45,7 +42,7 @@ def _attrs(attrs: dict[str, str]) -> str:
     return "[" + ", ".join(f"{k}={_q(v)}" for k, v in sorted(attrs.items())) + "]"
 
 
-def to_dot(graph: FactorGraph, schedule: Schedule | None = None, rankdir: str = "LR") -> str:
+def to_dot(graph: FactorGraph, schedule: Schedule | None = None, rankdir: str = "TB") -> str:
     """The graph in DOT; with ``schedule``, message steps are numbered on the edges."""
     numbers: dict[tuple[str, str], list[int]] = {}
     decided: dict[str, list[int]] = {}
@@ -92,7 +89,7 @@ def render(
     path: str | os.PathLike[str],
     schedule: Schedule | None = None,
     format: str | None = None,
-    rankdir: str = "LR",
+    rankdir: str = "TB",
 ) -> Path:
     """Write the drawing to ``path`` (format from ``format`` or the suffix) atomically."""
     path = Path(path)

@@ -22,7 +22,7 @@ from fgraph.render import circled, render, to_dot
 
 EXPECTED = """\
 graph "tiny" {
-  graph [nodesep="0.3", rankdir="LR", ranksep="0.4"];
+  graph [nodesep="0.3", rankdir="TB", ranksep="0.4"];
   node [fontname="Helvetica", fontsize="11"];
   edge [fontname="Helvetica", fontsize="10"];
   "x" [label="x", shape="circle", tooltip="gaussian variable, dim 1"];
@@ -69,8 +69,8 @@ def test_decided_variables_are_marked_and_repeated_messages_list_all_steps():
 
 
 def test_circled_numbers():
-    assert [circled(i) for i in (1, 10, 20, 21, 36, 50)] == ["①", "⑩", "⑳", "㉑", "㊱", "㊿"]
-    assert circled(51) == "(51)"
+    assert [circled(i) for i in (1, 5, 10)] == ["①", "⑤", "⑩"]
+    assert circled(11) == "(11)"
 
 
 @pytest.mark.skipif(shutil.which("dot") is None, reason="Graphviz 'dot' not installed")
