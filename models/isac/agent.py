@@ -17,9 +17,10 @@ from .config import IsacConfig
 from .inference import check_belief, infer
 from .planning import Plan, plan
 
-__all__ = ["CIRCLED", "AifAgent", "planning_message_numbers"]
+__all__ = ["CIRCLED", "AifAgent", "planning_message_numbers", "render_stage"]
 
 CIRCLED = {i: chr(0x2460 + i - 1) for i in range(1, 11)}  # ① … ⑩
+_SUBSCRIPTS = str.maketrans("0123456789", "₀₁₂₃₄₅₆₇₈₉")
 
 
 class AifAgent:
@@ -95,29 +96,84 @@ class AifAgent:
         slice with its schedule's order. Returns the ``graphviz`` object; with ``path``, also
         writes the file (``fmt``: "svg", "png", "pdf" or "dot").
         """
-        from .render import render_stage
-
         return render_stage(self.config, stage, horizon, path, fmt)
+
+
+def render_stage(config: IsacConfig, stage: str = "planning", horizon: int = 3, path=None,
+                 fmt: str = "svg"):
+    """The drawing behind :meth:`AifAgent.render` (see there); returns a ``graphviz.Source``."""
+    import graphviz
+
+    from fgraph.render import to_dot
+
+    from .graph import inference_graph, inference_schedule, planning_graph
+
+    if stage == "planning":
+        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+            raise ValueError(f"render: horizon must be a positive int, got {horizon!r}")
+        graph = planning_graph(config, horizon)
+        dot = _label_edges(graph, to_dot(graph), planning_message_numbers(horizon))
+    elif stage == "inference":
+        dot = to_dot(inference_graph(config), inference_schedule())
+    else:
+        raise ValueError(f"render: stage must be 'planning' or 'inference', got {stage!r}")
+    source = graphviz.Source(dot)
+    if path is not None:
+        _write(source, path, fmt)
+    return source
+
+
+def _label_edges(graph, dot: str, labels: dict[tuple[str, str], str]) -> str:
+    """Put the paper's numbers on the (undirected) edges of fgraph's deterministic DOT text."""
+    per_edge: dict[tuple[str, str], list[str]] = {}
+    for (a, b), label in labels.items():
+        edge = (a, b) if a in graph.factors else (b, a)  # (factor, variable)
+        per_edge.setdefault(edge, []).append(label)
+    for (factor, var), items in per_edge.items():
+        plain = f'  "{factor}" -- "{var}";'
+        if plain not in dot:
+            raise ValueError(f"render: no edge {factor} -- {var} in the drawing")
+        label = " ".join(items).replace('"', '\\"')
+        dot = dot.replace(plain, f'  "{factor}" -- "{var}" [label="{label}"];')
+    return dot
+
+
+def _write(dot, path, fmt: str) -> None:
+    from pathlib import Path
+
+    path = Path(path)
+    if fmt not in ("svg", "png", "pdf", "dot"):
+        raise ValueError(f"render: fmt must be svg, png, pdf or dot, got {fmt!r}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    data = dot.source.encode() if fmt == "dot" else dot.pipe(format=fmt)  # graphviz.Source
+    tmp.write_bytes(data)
+    tmp.replace(path)  # atomic: no half-written drawing is left behind
 
 
 def planning_message_numbers(T: int) -> dict[tuple[str, str], str]:
     """The paper's Fig. 3(a) numbering of the backward pass's messages, per slice.
 
     Keys are (factor, variable) for factor→variable messages and (variable, factor) for the
-    implicit variable→factor ones; values are the circled numbers, suffixed by the slice's
-    time index when T > 1 (e.g. "⑤3" for the observation message to s_3).
+    implicit variable→factor ones; values are the circled numbers, with the slice's time index
+    as a subscript when T > 1 (e.g. "⑤₃" for the observation message to s_3).
     """
     out: dict[tuple[str, str], str] = {}
+
+    def put(key: tuple[str, str], number: int, tag: str) -> None:
+        label = CIRCLED[number] + tag
+        out[key] = f"{out[key]} {label}" if key in out else label
+
     for j in range(T, 0, -1):
-        tag = str(j) if T > 1 else ""
+        tag = str(j).translate(_SUBSCRIPTS) if T > 1 else ""
         nxt = "terminal" if j == T else f"transition{j}"
-        out[(f"prior_y{j}", f"y{j}")] = CIRCLED[1] + tag
-        out[(f"y{j}", f"observation{j}")] = CIRCLED[2] + tag
-        out[(f"prior_k{j}", f"k{j}")] = CIRCLED[3] + tag
-        out[(f"k{j}", f"observation{j}")] = CIRCLED[4] + tag
-        out[(f"observation{j}", f"s{j}")] = CIRCLED[5] + tag
-        out[(nxt, f"s{j}")] = CIRCLED[6] + tag
-        out[(f"s{j}", f"transition{j - 1}")] = CIRCLED[7] + tag
-        out[(f"prior_u{j - 1}", f"u{j - 1}")] = CIRCLED[9] + tag
-        out[(f"transition{j - 1}", f"s{j - 1}")] = CIRCLED[10] + tag
+        put((f"prior_y{j}", f"y{j}"), 1, tag)
+        put((f"y{j}", f"observation{j}"), 2, tag)
+        put((f"prior_k{j}", f"k{j}"), 3, tag)
+        put((f"k{j}", f"observation{j}"), 4, tag)
+        put((f"observation{j}", f"s{j}"), 5, tag)
+        put((nxt, f"s{j}"), 6, tag)  # ⑥ at s_j is ⑩ of slice j + 1 (the same message)
+        put((f"s{j}", f"transition{j - 1}"), 7, tag)
+        put((f"prior_u{j - 1}", f"u{j - 1}"), 9, tag)
+        put((f"transition{j - 1}", f"s{j - 1}"), 10, tag)
     return out
