@@ -204,19 +204,24 @@ def product(*msgs: CanonicalGaussian) -> CanonicalGaussian:
 
     Batch shapes broadcast. Zero-precision directions stay exact.
     """
+    if len(msgs) == 2:  # the common case, kept lean
+        a, b = msgs
+        if type(a) is CanonicalGaussian and type(b) is CanonicalGaussian and (
+            a.eta.shape[-1] == b.eta.shape[-1]
+        ):
+            return CanonicalGaussian(a.eta + b.eta, a.prec + b.prec)
     if not msgs:
         raise ValueError("product: needs at least one message")
-    first = msgs[0]
-    eta, prec = first.eta, first.prec
-    for i, m in enumerate(msgs[1:], start=1):
+    eta, prec = None, None
+    for i, m in enumerate(msgs):
         if not isinstance(m, CanonicalGaussian):
             raise ValueError(
                 f"product: message {i} is a {type(m).__name__}; convert with to_canonical"
             )
-        if m.dim != first.dim:
-            raise ValueError(f"product: message {i} has dimension {m.dim}, message 0 {first.dim}")
-        eta = eta + m.eta
-        prec = prec + m.prec
+        if m.dim != msgs[0].dim:
+            raise ValueError(f"product: message {i} has dimension {m.dim}, message 0 {msgs[0].dim}")
+        eta = m.eta if eta is None else eta + m.eta
+        prec = m.prec if prec is None else prec + m.prec
     return CanonicalGaussian(eta, prec)
 
 
@@ -236,6 +241,8 @@ def _block(M: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
 
 def _append_column(M: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``[M | v]`` for ``M`` (..., n, k) and ``v`` (..., n), broadcasting batch dims only."""
+    if M.shape[:-2] == v.shape[:-1]:
+        return np.concatenate((M, v[..., None]), axis=-1)
     batch = np.broadcast_shapes(M.shape[:-2], v.shape[:-1])
     return np.concatenate(
         (np.broadcast_to(M, (*batch, *M.shape[-2:])),

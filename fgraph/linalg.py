@@ -111,8 +111,13 @@ def sandwich(A: np.ndarray, M: np.ndarray) -> np.ndarray:
         rows = 0.5 * (rows + rows.swapaxes(-1, -2))
         flat = M.reshape(-1, d * d) @ rows.reshape(-1, d * d).T  # (N, pairs)
         return flat[:, gather].reshape(*M.shape[:-2], m, m)
-    return symmetrize(matmul(A @ M, A.swapaxes(-1, -2)) if A.ndim == 2 else
-                      A @ M @ A.swapaxes(-1, -2))
+    if A.ndim == 2 and M.ndim == 2:
+        out = A @ M @ A.T
+    else:
+        out = matmul(A @ M, A.swapaxes(-1, -2)) if A.ndim == 2 else A @ M @ A.swapaxes(-1, -2)
+    out += out.swapaxes(-1, -2)  # numpy buffers the overlapping operand
+    out *= 0.5
+    return out
 
 
 def _raise_not_pd(M: np.ndarray, name: str, what: str, hint: str) -> None:
@@ -269,7 +274,9 @@ def spd_inverse(M: np.ndarray, name: str, what: str = "matrix", hint: str = "") 
         except _NotPD:
             _raise_not_pd(M, name, what, hint)
     Li = _inv_lapack(cholesky(M, name, what, hint))
-    return symmetrize(np.swapaxes(Li, -1, -2) @ Li)
+    # numpy evaluates X^T X (two views of one buffer) with syrk: exactly symmetric, which
+    # the tests assert, so no symmetrisation pass is needed.
+    return Li.swapaxes(-1, -2) @ Li
 
 
 def spd_inverse_solve(
@@ -287,6 +294,8 @@ def spd_inverse_solve(
         x = (E * _to_soa(v[..., None])[:, 0][None]).sum(axis=1)  # (d, N)
         return _from_soa(E, M.shape[:-2]), np.ascontiguousarray(x.T).reshape(v.shape)
     Minv = spd_inverse(M, name, what, hint)
+    if Minv.ndim == 2:
+        return Minv, v @ Minv  # Minv is symmetric
     return Minv, matvec(Minv, v)
 
 

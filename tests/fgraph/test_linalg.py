@@ -37,6 +37,16 @@ def test_spd_inverse_and_solve_match_numpy(d):
                                atol=1e-12)
 
 
+@pytest.mark.parametrize("batch", [(), (3,), (2, 5)])
+def test_small_batch_inverse_is_exactly_symmetric(batch):
+    rng = np.random.default_rng(len(batch))
+    for d in range(1, 8):
+        inv = LA.spd_inverse(random_spd(rng, d, batch), "M")
+        np.testing.assert_array_equal(inv, np.swapaxes(inv, -1, -2))
+        cov = G.affine(random_moment(rng, d, batch), rng.standard_normal((3, d))).cov
+        np.testing.assert_array_equal(cov, np.swapaxes(cov, -1, -2))
+
+
 def test_soa_equals_lapack_path_elementwise():
     rng = np.random.default_rng(0)
     M, v = random_spd(rng, 4, BIG), rng.standard_normal((*BIG, 4))
