@@ -38,6 +38,8 @@ def main() -> int:
     parser.add_argument("--chunk-size", type=int, default=500)
     parser.add_argument("--samples-per-src", type=int, default=100_000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--sensor-runs", type=int, default=30,
+                        help="also time one ray-traced sensor trace for this many runs (0: skip)")
     args = parser.parse_args()
     n, chunk = args.positions, args.chunk_size
     config = replace(SceneConfig(), samples_per_src=args.samples_per_src)
@@ -82,6 +84,20 @@ def main() -> int:
     print(f"dataset (end to end) : {rate:8.1f} positions/s  ({t_data:.2f} s)")
     print(f"dataset / raw (solver + cfr) = {rate / raw:.1%}   "
           f"dataset / raw (solver only) = {rate * t_solve / n:.1%}   target >= 80%")
+    if args.sensor_runs > 0:
+        # the closed loop's sensing step: n runs along the reference line, one solver call
+        from models.isac.channels import trace_cfr
+
+        line = np.column_stack([np.linspace(-50, 50, args.sensor_runs),
+                                np.zeros(args.sensor_runs)])
+        times = []
+        for step in range(3):
+            t0 = time.perf_counter()
+            trace_cfr(canyon, line + np.array([0.1 * step, 0.0]))
+            times.append(time.perf_counter() - t0)
+        print(f"sensor trace, {args.sensor_runs} runs in one call: "
+              f"{np.median(times) * 1e3:.0f} ms (median of 3; steps "
+              f"{', '.join(f'{t * 1e3:.0f}' for t in times)} ms)")
     return 0
 
 
