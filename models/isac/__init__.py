@@ -1,12 +1,13 @@
 """The AIF closed-loop ISAC agent of the paper, declared on fgraph.
 
 Public API: ``IsacConfig``, ``plan`` / ``Plan`` (planning stage, Sec. IV-B), ``infer``
-(inference stage, Sec. IV-A), ``efe_steps`` (eq. ``efe``).
+(inference stage, Sec. IV-A), ``efe_steps`` (eq. ``efe``), ``AifAgent`` (closed-loop wrapper).
 """
 
+from .agent import AifAgent
 from .config import IsacConfig
 from .efe import efe_steps, k_index
 from .inference import infer
 from .planning import Plan, plan, query_ckm
 
-__all__ = ["IsacConfig", "Plan", "efe_steps", "infer", "k_index", "plan", "query_ckm"]
+__all__ = ["AifAgent", "IsacConfig", "Plan", "efe_steps", "infer", "k_index", "plan", "query_ckm"]

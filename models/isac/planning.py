@@ -44,20 +44,54 @@ class Plan:
     u_cov: np.ndarray  #: P^u_τ, ``(..., T, 2, 2)``
     k_horizon: np.ndarray  #: k*_{τ+1}, ``(..., T)``
     log_q_k_horizon: np.ndarray  #: log q(k_{τ+1}), ``(..., T, |K|)``
-    bw_precision: np.ndarray  #: message ⑩ (⑥) at s_τ, τ = t … t+T, ``(..., T+1, 4, 4)``
-    bw_eta: np.ndarray  #: message ⑩ (⑥) at s_τ, ``(..., T+1, 4)``
-    forward_mean: np.ndarray  #: forward belief ⑧ q(s_τ), τ = t … t+T, ``(..., T+1, 4)``
-    forward_cov: np.ndarray  #: ``(..., T+1, 4, 4)``
-    fuse_mean: np.ndarray  #: m^fuse_{τ+1} (eq. ``m_fuse``), ``(..., T, 4)``
-    fuse_cov: np.ndarray  #: P^fuse_{τ+1} (eq. ``P_fuse``), ``(..., T, 4, 4)``
-    ckm_var: np.ndarray  #: Σ̂^ckm(k) diagonals used by the forward pass, ``(..., T, |K|, 2)``
-    predicted_positions: np.ndarray  #: C ŝ^pred_{τ+1} = C (A m^f_τ + B u*_τ), ``(..., T, 2)``
+    ckm_var: np.ndarray  #: Σ̂^ckm(k) diagonals the plan used, ``(..., T, |K|, 2)``
     support: np.ndarray  #: K, ``(|K|,)``
+    _states: object = field(default=None, repr=False, compare=False)
     _backward: object = field(default=None, repr=False, compare=False)
+
+    # ---- inspection quantities, read from the engine's messages on first access ----------
+    @cached_property
+    def _state_values(self) -> dict:
+        return self._states()
 
     @cached_property
     def _tot(self) -> tuple[np.ndarray, np.ndarray]:
         return self._backward()
+
+    @property
+    def bw_precision(self) -> np.ndarray:
+        """Message ⑩ (⑥) at s_τ, τ = t … t+T, precision, ``(..., T+1, 4, 4)``."""
+        return self._state_values["bw_precision"]
+
+    @property
+    def bw_eta(self) -> np.ndarray:
+        """Message ⑩ (⑥) at s_τ, precision-weighted mean, ``(..., T+1, 4)``."""
+        return self._state_values["bw_eta"]
+
+    @property
+    def forward_mean(self) -> np.ndarray:
+        """Forward belief ⑧ q(s_τ), τ = t … t+T, mean ``(..., T+1, 4)``."""
+        return self._state_values["forward_mean"]
+
+    @property
+    def forward_cov(self) -> np.ndarray:
+        """Forward belief ⑧ q(s_τ), covariance ``(..., T+1, 4, 4)``."""
+        return self._state_values["forward_cov"]
+
+    @property
+    def fuse_mean(self) -> np.ndarray:
+        """m^fuse_{τ+1} (eq. ``m_fuse``), ``(..., T, 4)``."""
+        return self._state_values["fuse_mean"]
+
+    @property
+    def fuse_cov(self) -> np.ndarray:
+        """P^fuse_{τ+1} (eq. ``P_fuse``), ``(..., T, 4, 4)``."""
+        return self._state_values["fuse_cov"]
+
+    @property
+    def predicted_positions(self) -> np.ndarray:
+        """C ŝ^pred_{τ+1} = C (A m^f_τ + B u*_τ), ``(..., T, 2)``."""
+        return self._state_values["predicted_positions"]
 
     @property
     def tot_precision(self) -> np.ndarray:
@@ -163,22 +197,22 @@ def plan(mean, cov, desired, ckm, config: IsacConfig) -> Plan:
     program = planning_program(config, T)
     var = query_ckm(ckm, desired, config)  # (..., T, |K|, 2), one call
     result = program.run(_updates(mean, cov, desired, var), check=False)
-    out = _extract(result, T, var, config)
     if config.ckm_at == "predicted":  # option: re-plan with the CKM at the predicted positions
-        var = query_ckm(ckm, out["predicted_positions"], config)
+        var = query_ckm(ckm, _predicted_positions(result, T, _batch(result, var)), config)
         result = program.run(_updates(mean, cov, desired, var), check=False)
-        out = _extract(result, T, var, config)
-    batch = np.broadcast_shapes(mean.shape[:-1], desired.shape[:-2])
+    batch = _batch(result, var)
+    out = _extract_actions(result, T, batch)
+    var_b = np.broadcast_to(var, (*batch, *var.shape[-3:]))
     desired_b = np.broadcast_to(desired, batch + desired.shape[-2:])
     steps = efe_steps(np.broadcast_to(mean, (*batch, 4)), np.broadcast_to(cov, (*batch, 4, 4)),
                       out["u_horizon"], out["u_cov"], out["log_q_k_horizon"], desired_b,
-                      out["ckm_var"], config)
+                      var_b, config)
     return Plan(
         u=out["u_horizon"][..., 0, :], k=out["k_horizon"][..., 0],
         log_q_k=out["log_q_k_horizon"][..., 0, :], efe=steps.sum(axis=-1), efe_steps=steps,
-        support=config.K(), _backward=partial(_backward_totals, program, result, var), **out)
-
-
+        ckm_var=var_b, support=config.K(),
+        _states=partial(_extract_states, result, T, batch),
+        _backward=partial(_backward_totals, program, result, var), **out)
 
 
 def _updates(mean, cov, desired, var) -> dict:
@@ -192,50 +226,59 @@ def _updates(mean, cov, desired, var) -> dict:
     return updates
 
 
-def _extract(result, T: int, var: np.ndarray, config: IsacConfig) -> dict:
-    """The plan's quantities, read from the engine's messages and decisions."""
+def _batch(result, var: np.ndarray) -> tuple[int, ...]:
+    return np.broadcast_shapes(result.belief("s0").mean.shape[:-1], var.shape[:-3])
+
+
+def _moment(batch, *msgs):
+    g = as_moment(multiply(list(msgs)))
+    return (np.broadcast_to(g.mean, (*batch, g.mean.shape[-1])),
+            np.broadcast_to(g.cov, (*batch, *g.cov.shape[-2:])))
+
+
+def _canonical(batch, *msgs):
+    g = as_canonical(multiply(list(msgs)))
+    return (np.broadcast_to(g.eta, (*batch, g.eta.shape[-1])),
+            np.broadcast_to(g.prec, (*batch, *g.prec.shape[-2:])))
+
+
+def _extract_actions(result, T: int, batch: tuple) -> dict:
+    """The decisions and the action posteriors q(u_τ), q(k_{τ+1}), from the engine's run."""
     msg, decided = result.message, result.decisions
-    batch = np.broadcast_shapes(result.belief("s0").mean.shape[:-1], var.shape[:-3])
-
-    def moment(*msgs):
-        g = as_moment(multiply(list(msgs)))
-        return (np.broadcast_to(g.mean, (*batch, g.mean.shape[-1])),
-                np.broadcast_to(g.cov, (*batch, *g.cov.shape[-2:])))
-
-    def canonical(*msgs):
-        g = as_canonical(multiply(list(msgs)))
-        return (np.broadcast_to(g.eta, (*batch, g.eta.shape[-1])),
-                np.broadcast_to(g.prec, (*batch, *g.prec.shape[-2:])))
-
-    def stack(items, axis):
-        return np.stack(items, axis=axis)
-
-    fm, fP = zip(*([moment(msg("belief", "s0"))]
-                   + [moment(msg(f"transition{j - 1}", f"s{j}"), msg(f"observation{j}", f"s{j}"))
-                      for j in range(1, T + 1)]))
-    future = [msg(f"transition{j}", f"s{j}") for j in range(1, T)] + [msg("terminal", f"s{T}")]
-    fum, fuP = zip(*(moment(msg(f"transition{j - 1}", f"s{j}"), future[j - 1])
-                     for j in range(1, T + 1)))
-    pred = [as_moment(msg(f"transition{j - 1}", f"s{j}")).mean for j in range(1, T + 1)]
-    bw_eta, bw_prec = zip(*[canonical(msg(f"transition{j}", f"s{j}")) for j in range(T)]
-                          + [canonical(msg("terminal", f"s{T}"))])
-    u_cov = [moment(msg(f"prior_u{j}", f"u{j}"), msg(f"transition{j}", f"u{j}"))[1]
-             for j in range(T)]
-    log_q = []
-    for j in range(1, T + 1):
-        q = multiply([msg(f"prior_k{j}", f"k{j}"), msg(f"observation{j}", f"k{j}")]).normalized()
+    u_cov, log_q = [], []
+    for j in range(T):
+        u_cov.append(_moment(batch, msg(f"prior_u{j}", f"u{j}"), msg(f"transition{j}", f"u{j}"))[1])
+        q = multiply([msg(f"prior_k{j + 1}", f"k{j + 1}"),
+                      msg(f"observation{j + 1}", f"k{j + 1}")]).normalized()
         log_q.append(np.broadcast_to(q.log_p, (*batch, q.log_p.shape[-1])))
     u = [np.broadcast_to(decided[f"u{j}"], (*batch, 2)) for j in range(T)]
     k = [np.broadcast_to(decided[f"k{j}"], batch) for j in range(1, T + 1)]
-    return {
-        "u_horizon": stack(u, -2), "u_cov": stack(u_cov, -3),
-        "k_horizon": stack(k, -1).astype(np.int64), "log_q_k_horizon": stack(log_q, -2),
-        "bw_precision": stack(bw_prec, -3), "bw_eta": stack(bw_eta, -2),
-        "forward_mean": stack(fm, -2), "forward_cov": stack(fP, -3),
-        "fuse_mean": stack(fum, -2), "fuse_cov": stack(fuP, -3),
-        "ckm_var": np.broadcast_to(var, (*batch, *var.shape[-3:])),
-        "predicted_positions": np.broadcast_to(stack(pred, -2)[..., :2], (*batch, T, 2)),
-    }
+    return {"u_horizon": np.stack(u, -2), "u_cov": np.stack(u_cov, -3),
+            "k_horizon": np.stack(k, -1).astype(np.int64), "log_q_k_horizon": np.stack(log_q, -2)}
+
+
+def _predicted_positions(result, T: int, batch: tuple) -> np.ndarray:
+    """C ŝ^pred_{τ+1}: the means of the transitions' forward messages (predictions under u*)."""
+    pred = [as_moment(result.message(f"transition{j - 1}", f"s{j}")).mean[..., :2]
+            for j in range(1, T + 1)]
+    return np.stack([np.broadcast_to(p, (*batch, 2)) for p in pred], -2)
+
+
+def _extract_states(result, T: int, batch: tuple) -> dict:
+    """Forward beliefs, fused beliefs and backward messages, from the engine's messages."""
+    msg = result.message
+    fm, fP = zip(*([_moment(batch, msg("belief", "s0"))]
+                   + [_moment(batch, msg(f"transition{j - 1}", f"s{j}"),
+                              msg(f"observation{j}", f"s{j}")) for j in range(1, T + 1)]))
+    future = [msg(f"transition{j}", f"s{j}") for j in range(1, T)] + [msg("terminal", f"s{T}")]
+    fum, fuP = zip(*(_moment(batch, msg(f"transition{j - 1}", f"s{j}"), future[j - 1])
+                     for j in range(1, T + 1)))
+    bw_eta, bw_prec = zip(*[_canonical(batch, msg(f"transition{j}", f"s{j}")) for j in range(T)]
+                          + [_canonical(batch, msg("terminal", f"s{T}"))])
+    return {"bw_precision": np.stack(bw_prec, -3), "bw_eta": np.stack(bw_eta, -2),
+            "forward_mean": np.stack(fm, -2), "forward_cov": np.stack(fP, -3),
+            "fuse_mean": np.stack(fum, -2), "fuse_cov": np.stack(fuP, -3),
+            "predicted_positions": _predicted_positions(result, T, batch)}
 
 
 def _backward_totals(program, result, var: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
