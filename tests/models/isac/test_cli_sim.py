@@ -1,0 +1,82 @@
+"""``isac table | horizon | trajectory | render`` on a few steps: files and exact JSON shapes."""
+
+import json
+
+import numpy as np
+import pytest
+
+from models.isac.cli import main
+from models.isac.costs import COST_KEYS
+from models.isac.policies import METHODS
+
+
+def test_table_command(tmp_path, capsys):
+    out = tmp_path / "t"
+    assert main(["table", "--sensor", "analytic", "--seeds", "2", "--steps", "3", "--horizon",
+                 "2", "--out", str(out), "--no-progress"]) == 0
+    table = json.loads((out / "table.json").read_text())
+    assert set(table) == {"methods", "config"}
+    assert list(table["methods"]) == list(METHODS)
+    for vals in table["methods"].values():
+        assert set(vals) == set(COST_KEYS)
+        assert all(set(v) == {"mean", "std"} for v in vals.values())
+    assert table["config"]["n_steps"] == 3 and table["config"]["horizon"] == 2
+    assert table["config"]["seeds"] == [0, 1] and table["config"]["sensor"] == "analytic"
+    assert "| aif |" in (out / "table.md").read_text()
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_table_seed_base_and_methods(tmp_path):
+    out = tmp_path / "t"
+    assert main(["table", "--seeds", "1", "--seed-base", "5", "--steps", "2", "--horizon", "1",
+                 "--methods", "aif,fixed_k_50", "--out", str(out), "--no-progress"]) == 0
+    table = json.loads((out / "table.json").read_text())
+    assert list(table["methods"]) == ["aif", "fixed_k_50"]
+    assert table["config"]["seeds"] == [5]
+    assert table["methods"]["fixed_k_50"]["J_sens"]["mean"] == pytest.approx(2 * 0.5e-6 * 2500)
+
+
+def test_horizon_command(tmp_path):
+    out = tmp_path / "h"
+    assert main(["horizon", "--sensor", "analytic", "--horizons", "1,3", "--seeds", "2",
+                 "--steps", "3", "--methods", "aif,prior_k_aif_u", "--out", str(out),
+                 "--no-progress"]) == 0
+    res = json.loads((out / "horizon.json").read_text())
+    assert res["horizons"] == [1, 3]
+    assert set(res["methods"]) == {"aif", "prior_k_aif_u"}
+    for vals in res["methods"].values():
+        assert set(vals) == {"avg_cost"} and len(vals["avg_cost"]) == 2
+        assert all(set(v) == {"mean", "std"} for v in vals["avg_cost"])
+    assert (out / "horizon.png").stat().st_size > 0 and (out / "horizon.pdf").stat().st_size > 0
+
+
+def test_trajectory_command(tmp_path):
+    out = tmp_path / "tr"
+    assert main(["trajectory", "--sensor", "analytic", "--steps", "5", "--out", str(out),
+                 "--no-progress"]) == 0
+    for name in ("trajectory.png", "trajectory.pdf", "trajectory.npz", "trajectory.json"):
+        assert (out / name).stat().st_size > 0
+    data = np.load(out / "trajectory.npz")
+    assert data["states"].shape == (6, 4) and data["k"].shape == (5,)
+    summary = json.loads((out / "trajectory.json").read_text())
+    assert sum(summary["k_counts"].values()) == 5
+
+
+def test_render_command(tmp_path):
+    pytest.importorskip("models.isac.agent")
+    out = tmp_path / "planning.svg"
+    assert main(["render", "--stage", "planning", "--horizon", "3", "--out", str(out)]) == 0
+    assert "<svg" in out.read_text()
+
+
+@pytest.mark.parametrize(
+    ("argv", "match"),
+    [(["horizon", "--horizons", "1,x"], "--horizons"),
+     (["table", "--seeds", "0"], "--seeds"),
+     (["table", "--methods", "aif,nope"], "unknown method"),
+     (["table", "--sensor", "nosuch"], "unknown sensor"),
+     (["table", "--sensor-opt", "diagonal"], "KEY=VALUE")],
+)
+def test_bad_arguments_give_a_named_error(tmp_path, capsys, argv, match):
+    assert main([*argv, "--steps", "1", "--out", str(tmp_path / "x"), "--no-progress"]) == 2
+    assert match in capsys.readouterr().err
