@@ -153,15 +153,12 @@ def generate_dataset(out_dir: str | os.PathLike, sizes: dict[str, int], seed: in
     done = [j for j, _ in enumerate(starts) if (work / f"chunk_{j:05d}.npy").exists()]
     bar = tqdm(total=total, unit="pos", desc="tracing", disable=not progress,
                initial=sum(min(chunk_size, total - j * chunk_size) for j in done))
-    t_trace = 0.0
     for j, start in enumerate(starts):
         path = work / f"chunk_{j:05d}.npy"
         if path.exists():
             continue
         stop = min(start + chunk_size, total)
-        t0 = time.perf_counter()
         cfr = trace_cfr(canyon, positions[start:stop])
-        t_trace += time.perf_counter() - t0
         if not np.all(np.isfinite(cfr.view(np.float32))):
             bad = start + int(np.flatnonzero(~np.isfinite(cfr).all(axis=(1, 2)))[0])
             raise ValueError(f"traced CFR of position {bad} ({positions[bad].tolist()}) "
@@ -241,6 +238,10 @@ def _assemble(final: Path, work: Path, positions: np.ndarray, plan: dict[str, An
             offset += n
         for j, path in enumerate(chunk_files):
             block = np.load(path)
+            expected = (min(chunk, total - j * chunk), NUM_BS_ANTENNAS, NUM_SUBCARRIERS)
+            if block.shape != expected or block.dtype != np.complex64:
+                raise ValueError(f"{path}: chunk has shape {block.shape} {block.dtype}, "
+                                 f"expected {expected} complex64; delete it and rerun")
             lo, hi = j * chunk, j * chunk + block.shape[0]
             for split_offset, dset in datasets.values():
                 a, b = max(lo, split_offset), min(hi, split_offset + dset.shape[0])
