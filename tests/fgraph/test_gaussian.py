@@ -517,3 +517,16 @@ def test_as_forms_pass_through():
     assert G.as_moment(m) is m
     np.testing.assert_allclose(G.as_canonical(m).prec, c.prec, rtol=1e-10)
     assert random_psd(np.random.default_rng(0), 3, 1).shape == (3, 3)
+
+
+def test_messages_doc_snippets_run(capsys):
+    """docs/concepts/messages.md: every python block runs, in order, as one script."""
+    import pathlib
+    import re
+
+    doc = pathlib.Path(__file__).resolve().parents[2] / "docs" / "concepts" / "messages.md"
+    code = "\n".join(re.findall(r"```python\n(.*?)```", doc.read_text(), re.S))
+    exec(compile(code, str(doc), "exec"), {})
+    out = capsys.readouterr().out
+    assert "sigma^2 = 1e+06: max |prec - exact| = 1.0e-06" in out
+    assert "goal prior on y (cov): covariance is not positive semi-definite" in out
