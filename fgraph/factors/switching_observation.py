@@ -150,6 +150,14 @@ class SwitchingGaussianObservation(Factor):
         }
 
     def prepare(self, params: dict[str, Any], check: bool = True) -> SimpleNamespace:
+        base = getattr(self, "prepared", None)
+        if (not check and base is not None and not callable(params["covariance"])
+                and params["C"] is self.params["C"]
+                and params["nullspace_variance"] == self.params["nullspace_variance"]):
+            # a new table only, validated by the caller: reuse C and the nullspace precision
+            return SimpleNamespace(name=self.name, C=base.C, support=base.support,
+                                   table=np.asarray(params["covariance"], np.float64),
+                                   null_prec=base.null_prec)
         where = f"factor '{self.name}'"
         y, x, k = self.roles["y"], self.roles["x"], self.roles["k"]
         C = check_finite(params["C"], f"{where}: C")
