@@ -11,6 +11,7 @@ Targets (issue 3): one plan (T = 10, |K| = 8, one agent) <= 0.5 ms; 1000 agents 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -40,13 +41,17 @@ def random_desired(rng: np.random.Generator, batch: tuple = (), start=None, hori
 
 
 def best_of(fn, repeats: int) -> float:
-    """Median wall time of ``fn()`` over ``repeats`` runs, in seconds (after one warm-up)."""
+    """Median CPU time of ``fn()`` over ``repeats`` runs, in seconds (after one warm-up).
+
+    Process CPU time rather than wall time: on a shared machine (load ≫ cores) wall time
+    mostly measures the other processes. Everything here is single-threaded numpy.
+    """
     fn()
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     return float(np.median(times))
 
 
@@ -58,7 +63,8 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     cfg = IsacConfig()
-    print(f"T = {cfg.horizon}, |K| = {len(cfg.subcarriers)}; median of {args.repeats} runs")
+    print(f"T = {cfg.horizon}, |K| = {len(cfg.subcarriers)}; median CPU time of {args.repeats} "
+          f"runs; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
     mean, cov = random_belief(rng)
     desired = random_desired(rng, start=mean[:2])

@@ -71,7 +71,8 @@ def planning_graph(config: IsacConfig, horizon: int | None = None) -> FactorGrap
     """
     T = config.horizon if horizon is None else int(horizon)
     A, B, Q, C = config.A(), config.B(), config.Q(), config.C()
-    R_goal, Q_goal = config.R_goal(), config.Q_goal()
+    R_goal = config.R_goal()
+    Qg_inv = np.linalg.inv(config.Q_goal())  # p_y = N(y^des, Q_goal⁻¹) in moment form (eq. prior_y)
     graph = FactorGraph(f"isac_planning_T{T}")
     s0 = GaussianVariable("s0", 4)
     graph.add(GaussianPrior("belief", s0, np.zeros(4), np.eye(4)))
@@ -88,7 +89,7 @@ def planning_graph(config: IsacConfig, horizon: int | None = None) -> FactorGrap
             SwitchingGaussianObservation(f"observation{j + 1}", y, s_next, k, C,
                                          _placeholder_table(config),
                                          nullspace_variance=config.sigma2),
-            GaussianPrior(f"prior_y{j + 1}", y, np.zeros(2), precision=Q_goal),
+            GaussianPrior(f"prior_y{j + 1}", y, np.zeros(2), Qg_inv),
         )
         return s_next
 
