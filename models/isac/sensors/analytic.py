@@ -22,6 +22,10 @@ numbers are in ``docs/isac/analytic-sensor.md``):
    BS–ME ray by the buildings of Sionna's ``simple_street_canyon`` (``b = 1 − exp(−ℓ/r_F)``,
    ``ℓ`` the ray's length inside buildings and ``r_F`` the first-Fresnel-zone radius), so the
    shadow edge is diffraction-softened instead of a step.
+5. **Street prior.** The answer is confined to the street, so the covariance is combined with
+   the precision of a uniform position on it (a Bayesian / Van Trees bound):
+   ``Σ = (Σ_excess⁻¹ + diag(12/L_x², 12/L_y²))⁻¹``. It only matters where the geometry is
+   ill-conditioned (near the array's axis line y = 12 m, deep shadows).
 
 The sensor samples ``y ~ N(true position, Σ)``. By default ``Σ`` is the diagonal of ``Σ_xy``
 (the paper's localization model outputs ``diag(σ_x², σ_y²)``, eq. ``loc_model``), so the
@@ -75,6 +79,8 @@ class AnalyticSensorModel:
         default=SIMPLE_STREET_CANYON_BUILDINGS
     )
     min_array_offset: float = 0.5
+    street_x: tuple[float, float] | None = (-60.0, 60.0)
+    street_y: tuple[float, float] | None = (-8.61, 9.57)
 
     @property
     def wavelength(self) -> float:
@@ -146,7 +152,26 @@ class AnalyticSensorModel:
         cov = np.einsum("nij,nj,nkj->nik", inv, np.stack([var_d, var_u], -1), inv)
         loss_db = self.implementation_loss_db + self.blockage(positions) * self.nlos_loss_db
         cov = cov * (10.0 ** (loss_db / 10.0))[:, None, None]
-        return 0.5 * (cov + np.swapaxes(cov, -1, -2))
+        cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
+        prior = self.prior_precision()
+        if prior is not None:  # Van Trees: (Σ⁻¹ + Λ_prior)⁻¹ = (I + Σ Λ_prior)⁻¹ Σ
+            cov = np.linalg.solve(np.eye(2) + cov * prior[None, None, :], cov)
+            cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
+        return cov
+
+    def prior_precision(self) -> np.ndarray | None:
+        """Precision diag(12/L_x², 12/L_y²) of a uniform position prior on the street, or None.
+
+        The localizer's answer is confined to the street (``street_x`` × ``street_y``), so its
+        error is bounded by the spread of a uniform position there: combining it with the
+        Fisher information (the Bayesian / Van Trees bound) caps the variances where the
+        geometry is ill-conditioned (near the array's axis line, behind buildings).
+        """
+        if self.street_x is None or self.street_y is None:
+            return None
+        lengths = np.array([self.street_x[1] - self.street_x[0],
+                            self.street_y[1] - self.street_y[0]])
+        return 12.0 / lengths**2
 
 
 class AnalyticSensor:

@@ -21,8 +21,8 @@ def test_analytic_ckm_is_the_sensor_map():
 
 def test_ckm_fields_reach_the_model():
     pos, k = np.array([[0.0, 0.0]]), np.array([100])
-    louder = AnalyticCkm(implementation_loss_db=35.0)(pos, k)
-    np.testing.assert_allclose(AnalyticCkm()(pos, k) / louder, 10.0, rtol=1e-12)
+    louder = AnalyticCkm(implementation_loss_db=35.0, street_x=None)(pos, k)
+    np.testing.assert_allclose(AnalyticCkm(street_x=None)(pos, k) / louder, 10.0, rtol=1e-12)
     with pytest.raises(ValueError, match="not both"):
         AnalyticCkm(AnalyticSensor(), implementation_loss_db=1.0)
 

@@ -57,7 +57,7 @@ def test_snr_link_budget_by_hand():
 
 
 def test_covariance_is_the_jacobian_map_of_the_range_angle_crlb():
-    model = AnalyticSensorModel(buildings=(), implementation_loss_db=0.0)
+    model = AnalyticSensorModel(buildings=(), implementation_loss_db=0.0, street_x=None)
     pos = np.array([[10.0, -3.0]])
     bx, by, bz = model.bs_position
 
@@ -76,10 +76,21 @@ def test_covariance_is_the_jacobian_map_of_the_range_angle_crlb():
 
 
 def test_loss_factors_scale_the_crlb():
-    base = AnalyticSensorModel(buildings=(), implementation_loss_db=0.0)
-    lossy = AnalyticSensorModel(buildings=(), implementation_loss_db=30.0)
+    base = AnalyticSensorModel(buildings=(), implementation_loss_db=0.0, street_y=None)
+    lossy = AnalyticSensorModel(buildings=(), implementation_loss_db=30.0, street_y=None)
     pos, k = np.array([[0.0, 0.0]]), np.array([100])
     np.testing.assert_allclose(lossy.covariance(pos, k), 1e3 * base.covariance(pos, k), rtol=1e-12)
+
+
+def test_street_prior_is_added_in_information_form():
+    free = AnalyticSensorModel(street_x=None)
+    bounded = AnalyticSensorModel()
+    pos = np.array([[40.0, 9.0], [0.0, -2.0]])  # ill-conditioned near the array line; benign
+    k = np.array([50, 200])
+    prior = np.diag(12.0 / np.array([120.0, 9.57 + 8.61]) ** 2)
+    expected = np.linalg.inv(np.linalg.inv(free.covariance(pos, k)) + prior)
+    np.testing.assert_allclose(bounded.covariance(pos, k), expected, rtol=1e-9)
+    assert bounded.covariance(pos, k)[0, 1, 1] < (9.57 + 8.61) ** 2 / 12
 
 
 def test_blockage_zero_in_los_large_behind_and_inside_buildings():
@@ -92,7 +103,9 @@ def test_blockage_zero_in_los_large_behind_and_inside_buildings():
     assert indoors[0] > 0.99
     where = np.array([[30.0, 8.0]])
     nlos = AnalyticSensor(model).variances(where, [200])
-    los = AnalyticSensor(AnalyticSensorModel(buildings=())).variances(where, [200])
+    no_prior = AnalyticSensorModel(street_x=None)
+    nlos = AnalyticSensor(no_prior).variances(where, [200])
+    los = AnalyticSensor(AnalyticSensorModel(buildings=(), street_x=None)).variances(where, [200])
     np.testing.assert_allclose(nlos / los, 10 ** (model.nlos_loss_db * shadow[0] / 10), rtol=1e-9)
 
 
