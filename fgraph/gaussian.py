@@ -32,7 +32,13 @@ from fgraph.linalg import (
     symmetrize,
     try_spd_solve,
 )
-from fgraph.validation import check_covariance, check_finite, check_precision, check_shape
+from fgraph.validation import (
+    PSD_RTOL,
+    check_covariance,
+    check_finite,
+    check_precision,
+    check_shape,
+)
 
 __all__ = [
     "CanonicalGaussian",
@@ -286,26 +292,27 @@ def _pinv_solve_decoupled(prec_bb, prec_ab, rhs, prec, idx, rest, name) -> np.nd
     """``pinv(prec_bb) @ rhs`` for a singular ``prec_bb`` (improper directions among the
     integrated-out dims).
 
-    For a PSD precision a null vector ``v`` of ``prec_bb`` is decoupled, ``prec_ab v = 0``
-    (``|prec_ab v|^2 <= (v^T prec_bb v) lambda_max``), so the pseudo-inverse gives the exact
-    ``sigma^2 -> infinity`` limit of the regularised Schur complement. A coupled null
-    direction means the precision is indefinite: the integral is ill-posed and we raise.
+    For a PSD precision, a null vector ``v`` of ``prec_bb`` is decoupled from the kept dims:
+    ``[u; t v]^T prec [u; t v] >= 0`` for all ``t`` forces ``(u^T prec_ab v)^2 <= (v^T prec_bb
+    v)(u^T prec_aa u) = 0``. So the pseudo-inverse gives the exact ``sigma^2 -> infinity``
+    limit of the regularised Schur complement. A negative eigenvalue, or a coupled null
+    direction, beyond the PSD tolerance of :func:`fgraph.validation.check_precision` means
+    the precision is indefinite: the integral is ill-posed and we raise.
     """
     w, V = np.linalg.eigh(prec_bb)
     top = np.maximum(np.abs(prec).max(axis=(-2, -1)), np.finfo(np.float64).tiny)[..., None]
     null = w <= _NULL_RTOL * top
     coupling = np.linalg.norm(prec_ab @ V, axis=-2)  # (..., n_b), one per eigenvector
-    coupled = null & (coupling**2 > np.maximum(w, 0.0) * top * prec_bb.shape[-1] + (
-        _NULL_RTOL * top) ** 2)
-    if np.any(coupled):
-        where = np.argwhere(coupled)[0]
+    allowed = (np.maximum(w, 0.0) + PSD_RTOL * top) * top * prec.shape[-1]
+    bad = (w < -PSD_RTOL * top) | (null & (coupling**2 > allowed))
+    if np.any(bad):
+        where = np.argwhere(bad)[0]
         batch = tuple(int(i) for i in where[:-1])
         at = f" at batch index {batch}" if batch else ""
         raise ValueError(
-            f"marginal of {name}: integrating out dims {rest.tolist()} is ill-posed{at}: a "
-            f"zero-precision (improper) direction among them is coupled to the kept dims "
-            f"{idx.tolist()}, which no positive semi-definite precision allows; the "
-            "message's precision is indefinite"
+            f"marginal of {name}: integrating out dims {rest.tolist()} is ill-posed{at}: the "
+            "precision is indefinite (a negative or a zero-precision direction among them "
+            f"coupled to the kept dims {idx.tolist()}), so the integral diverges"
         )
     inv_w = np.where(null, 0.0, 1.0 / np.where(null, 1.0, w))
     return V @ (inv_w[..., None] * (np.swapaxes(V, -1, -2) @ rhs))

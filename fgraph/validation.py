@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "PSD_RTOL",
+    "SYMMETRY_RTOL",
     "check_covariance",
     "check_finite",
     "check_precision",

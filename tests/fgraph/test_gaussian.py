@@ -385,9 +385,17 @@ def test_improper_limit_marginal_with_singular_integrated_block():
 
 
 def test_marginal_of_coupled_improper_direction_is_an_error():
+    """Coupling a zero-precision direction to the kept dims needs an indefinite precision."""
     bad = G.CanonicalGaussian(np.zeros(2), np.array([[1.0, 0.5], [0.5, 0.0]]))
-    with pytest.raises(ValueError, match=r"marginal of belief on s: integrating out dims \[1\]"):
+    with pytest.raises(ValueError, match=r"marginal of belief on s: integrating out dims \[1\] "
+                                         r"is ill-posed: the precision is indefinite"):
         G.marginal(bad, [0], name="belief on s")
+    negative = G.CanonicalGaussian(np.zeros((2, 3)), np.stack([np.eye(3), np.diag([1, 1, -1.0])]))
+    with pytest.raises(ValueError, match=r"ill-posed at batch index \(1,\)"):
+        G.marginal(negative, [0], name="belief on s")
+    # within rounding of PSD, a tiny coupling is accepted and treated as zero
+    tiny = G.CanonicalGaussian(np.zeros(2), np.array([[1.0, 1e-12], [1e-12, 0.0]]))
+    np.testing.assert_allclose(G.marginal(tiny, [0]).prec, [[1.0]])
 
 
 # --------------------------------------------------------------------------- batching
