@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from models.isac.learn_data import add_noise, load_split, noise_variance
+from models.isac.learn_data import load_split, noise_variance
 from models.isac.training import TrainConfig, _prepare, _stage1, build_localizer, frozen_outputs
 
 VARIANTS = {
@@ -35,20 +35,22 @@ def main() -> None:
     parser.add_argument("--width", type=int, default=16)
     parser.add_argument("--limit", type=int, default=None, help="use the first N stage-1 samples")
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS))
+    parser.add_argument("--threads", type=int, default=2, help="torch threads (1 on a busy host)")
     args = parser.parse_args()
-    torch.set_num_threads(2)
+    torch.set_num_threads(args.threads)
     stage1 = load_split(args.data, "stage1", limit=args.limit)
     test = load_split(args.data, "test")
     noise_var = noise_variance(args.data)
     rows = []
     for name in args.variants:
         config = TrainConfig.preset("quick", epochs=args.epochs, width=args.width,
-                                    **VARIANTS[name])
+                                    num_threads=args.threads, **VARIANTS[name])
         torch.manual_seed(config.seed)
         with tempfile.TemporaryDirectory() as tmp:
             run = _prepare(Path(args.data), Path(tmp), config, stage1)
             model = build_localizer(config, run.features)
             start = time.perf_counter()
+            torch.set_num_threads(args.threads)
             _stage1(run, model, stage1)
             seconds = time.perf_counter() - start
             rng = np.random.default_rng(1234)

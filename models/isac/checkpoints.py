@@ -36,9 +36,9 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         raise
 
 
-def save_json(path: Path, obj: dict[str, Any]) -> None:
+def save_json(path: Path, obj: dict[str, Any], sort_keys: bool = True) -> None:
     """Atomically write ``obj`` as indented JSON."""
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
+    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=sort_keys) + "\n").encode())
 
 
 def load_json(path: Path) -> dict[str, Any]:

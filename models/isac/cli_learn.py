@@ -29,6 +29,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     t.add_argument("--lr", type=float, default=None, help="Adam learning rate")
     t.add_argument("--seed", type=int, default=None, help="seed (default 0)")
     t.add_argument("--device", default=None, help="auto (default), cpu or cuda")
+    t.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads (default 2; 1 is faster on a busy shared host)")
     t.set_defaults(func=run_train)
 
     e = subparsers.add_parser(
@@ -53,7 +55,7 @@ def run_train(args: argparse.Namespace) -> int:
         TrainConfig.preset(args.preset), epochs=args.epochs, stage2_epochs=args.stage2_epochs,
         ckm_epochs=args.ckm_epochs, width=args.width, backbone_depth=args.backbone_depth,
         representation=args.representation, k_channel=args.k_channel, lr=args.lr,
-        seed=args.seed, device=args.device)
+        seed=args.seed, device=args.device, num_threads=args.threads)
     out = train(args.data, args.out, config)
     print(f"trained models in {out}")
     return 0

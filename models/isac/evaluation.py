@@ -80,7 +80,7 @@ def evaluate(data_dir: Path | str, models_dir: Path | str, out_dir: Path | str,
         var_by_k[k] = var
     result = {"per_k": per_k, "ckm": regression_scores(np.stack(lv_ckm), np.stack(lv_loc))}
     out.mkdir(parents=True, exist_ok=True)
-    save_json(out / "evaluation.json", result)
+    save_json(out / "evaluation.json", result, sort_keys=False)  # k in increasing order
     atomic_write_bytes(out / "evaluation.md", summary_markdown(result, len(test)).encode())
     for k in map_ks:
         if int(k) not in var_by_k:

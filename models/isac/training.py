@@ -86,8 +86,9 @@ class TrainConfig:
         """``quick`` (ResNet-18, width 16, minutes on 2 CPU cores), ``paper`` or ``tiny``."""
         presets = {
             "paper": {},
-            "quick": dict(backbone_depth=18, width=16, epochs=40, stage2_epochs=8,
-                          head_passes=4, ckm_epochs=60, ckm_positions=4000, lr=1e-3),
+            "quick": dict(backbone_depth=18, width=16, epochs=15, stage2_epochs=4,
+                          head_passes=4, ckm_epochs=60, ckm_positions=3000, ckm_noise_draws=1,
+                          lr=1e-3),
             "tiny": dict(backbone_depth=18, width=4, epochs=1, stage2_epochs=1,
                          head_passes=1, ckm_epochs=2, ckm_positions=40, batch_size=8),
         }

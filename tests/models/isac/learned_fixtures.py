@@ -13,7 +13,8 @@ TINY_SIZES = {"stage1": 24, "stage2": 12, "test": 10}
 
 
 def tiny_config(**overrides) -> TrainConfig:
-    return TrainConfig.preset("tiny", n_delay=64, ckm_positions=16, **overrides)
+    # one thread: on a busy shared host two OpenMP threads wait on each other (≈10× slower)
+    return TrainConfig.preset("tiny", n_delay=64, ckm_positions=16, num_threads=1, **overrides)
 
 
 @functools.cache
