@@ -123,3 +123,75 @@ def test_bad_beliefs_are_named():
         plan(mean, cov, desired[:, :1], ckm, CFG)
     with pytest.raises(ValueError, match="desired batch"):
         plan(np.stack([mean] * 3), np.stack([cov] * 3), np.stack([desired] * 2), ckm, CFG)
+
+
+def _joint_gaussian_u(mean, cov, desired, lam_obs, config, clamp_u=()):
+    """Brute force: the exact marginal mean of every u_j in the joint Gaussian of the planning
+    model — q(s_t), the transitions, p_u, a Gaussian observation message per step
+    N([y^des; 0]; s_j, diag(Λ_j, σ² I)) and the terminal prior — built as one precision matrix
+    over (s_0, u_0, s_1, …, s_T) and solved directly. ``clamp_u`` fixes u_0 … u_{m-1}."""
+    A, B, Q = config.A(), config.B(), config.Q()
+    R = config.R_goal()
+    T = len(desired)
+    n = 4 * (T + 1) + 2 * T
+
+    def s_idx(j):
+        return slice(6 * j, 6 * j + 4)
+
+    def u_idx(j):
+        return slice(6 * j + 4, 6 * j + 6)
+
+    J, h = np.zeros((n, n)), np.zeros(n)
+
+    def add(rows, M, b, prec):
+        # a factor N(b; M x_rows, prec⁻¹): adds Mᵀ prec M and Mᵀ prec b
+        J[np.ix_(rows, rows)] += M.T @ prec @ M
+        h[rows] += M.T @ prec @ b
+
+    P_inv = np.linalg.inv(cov)
+    add(np.r_[s_idx(0)], np.eye(4), mean, P_inv)
+    Q_inv = np.linalg.inv(Q)
+    for j in range(T):
+        rows = np.r_[np.arange(n)[s_idx(j)], np.arange(n)[u_idx(j)], np.arange(n)[s_idx(j + 1)]]
+        add(rows, np.hstack([A, B, -np.eye(4)]), np.zeros(4), Q_inv)  # s' − A s − B u ~ N(0, Q)
+        add(np.arange(n)[u_idx(j)], np.eye(2), np.zeros(2), R)
+        obs_prec = np.zeros((4, 4))
+        obs_prec[:2, :2] = np.linalg.inv(lam_obs[j])
+        obs_prec[2:, 2:] = np.eye(2) / config.sigma2
+        add(np.arange(n)[s_idx(j + 1)], np.eye(4), np.r_[desired[j], 0.0, 0.0], obs_prec)
+    add(np.arange(n)[s_idx(T)], np.eye(4), np.zeros(4), np.eye(4) / config.sigma0_2)
+    free = np.ones(n, bool)
+    x_fixed = np.zeros(n)
+    for j, u in enumerate(clamp_u):
+        free[u_idx(j)] = False
+        x_fixed[u_idx(j)] = u
+    h_c = h[free] - J[np.ix_(free, ~free)] @ x_fixed[~free]
+    x = np.linalg.solve(J[np.ix_(free, free)], h_c)
+    full = x_fixed.copy()
+    full[free] = x
+    return np.stack([full[u_idx(j)] for j in range(T)])
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_controls_are_exact_marginals_of_the_joint_gaussian(seed):
+    """u*_t is the exact marginal mean of u_t in the whole horizon's joint Gaussian (with the
+    moment-matched observation messages); u*_{t+1} is the same after clamping u*_t and using
+    the observation message under k*_{t+1} (the documented forward propagation)."""
+    rng = np.random.default_rng(200 + seed)
+    mean, cov = random_belief(rng)
+    desired = random_desired(rng, start=mean[:2], horizon=5)
+    cfg = CFG.replace(horizon=5, sigma2=1e3, sigma0_2=1e3)
+    ckm = CountingCkm(scale=rng.uniform(0.5, 3.0))
+    p = plan(mean, cov, desired, ckm, cfg)
+    w = np.exp(cfg.log_prior_k())
+    Qg_inv = np.linalg.inv(cfg.Q_goal())
+    lam_bar = Qg_inv + np.einsum("k,tkd,de->tde", w, p.ckm_var, np.eye(2))
+    u_joint = _joint_gaussian_u(mean, cov, desired, lam_bar, cfg)
+    # relative to the vector's size: the joint solve's conditioning (~1e7) limits the oracle
+    assert _rel(p.u, u_joint[0]) < 1e-9
+    # step 1: u_0 clamped at u*_0 and the message at s_1 under the decided k*_1
+    idx = np.searchsorted(cfg.K(), p.k_horizon[0])
+    lam_1 = lam_bar.copy()
+    lam_1[0] = Qg_inv + np.diag(p.ckm_var[0, idx])
+    u_joint_1 = _joint_gaussian_u(mean, cov, desired, lam_1, cfg, clamp_u=[p.u])
+    assert _rel(p.u_horizon[1], u_joint_1[1]) < 1e-8
