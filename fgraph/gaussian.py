@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fgraph.linalg import (
+    append_column,
     cho_solve_batched,
     matmul,
     matvec,
@@ -245,18 +246,6 @@ def _block(M: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
     return M[..., rows[:, None], cols]
 
 
-def _append_column(M: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``[M | v]`` for ``M`` (..., n, k) and ``v`` (..., n), broadcasting batch dims only."""
-    if M.shape[:-2] == v.shape[:-1]:
-        return np.concatenate((M, v[..., None]), axis=-1)
-    batch = np.broadcast_shapes(M.shape[:-2], v.shape[:-1])
-    return np.concatenate(
-        (np.broadcast_to(M, (*batch, *M.shape[-2:])),
-         np.broadcast_to(v[..., None], (*batch, v.shape[-1], 1))),
-        axis=-1,
-    )
-
-
 def marginal(g, dims: Sequence[int], *, name: str = "message"):
     """Marginal onto ``dims`` (in that order), for either form.
 
@@ -279,7 +268,7 @@ def marginal(g, dims: Sequence[int], *, name: str = "message"):
         return CanonicalGaussian(eta_a, prec_aa)
     prec_ab = _block(g.prec, idx, rest)
     prec_bb = _block(g.prec, rest, rest)
-    rhs = _append_column(np.swapaxes(prec_ab, -1, -2), eta_b)
+    rhs = append_column(np.swapaxes(prec_ab, -1, -2), eta_b)
     sol = try_spd_solve(prec_bb, rhs)
     if sol is None:  # improper directions among the integrated-out dims
         sol = _pinv_solve_decoupled(prec_bb, prec_ab, rhs, g.prec, idx, rest, name)
@@ -361,7 +350,7 @@ def affine_backward(
     else:
         M = matmul(L, np.asarray(noise_cov, np.float64))
         M += np.eye(msg_y.dim)
-        sol = solve(M, _append_column(L, eta))
+        sol = solve(M, append_column(L, eta))
         W, eta_z = sol[..., :-1], sol[..., -1]
     At = A.swapaxes(-1, -2)
     if b is not None:
@@ -385,7 +374,7 @@ def condition(
         )
     P_ab = _block(g.cov, keep, obs)
     resid = value - g.mean[..., obs]
-    rhs = _append_column(np.swapaxes(P_ab, -1, -2), resid)
+    rhs = append_column(np.swapaxes(P_ab, -1, -2), resid)
     sol = spd_solve(
         _block(g.cov, obs, obs), rhs, f"condition of {name}", "covariance of the observed dims"
     )

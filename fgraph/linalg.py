@@ -10,9 +10,8 @@ Two code paths, chosen by size and checked against each other in the tests:
 * small batches call numpy's LAPACK gufuncs directly (``numpy.linalg._umath_linalg``,
   the kernels behind ``np.linalg.cholesky``/``solve``), skipping the public wrappers'
   per-call overhead, which dominates at d <= 4;
-* large batches of small matrices (d <= ``SOA_MAX_DIM``) run an unrolled Cholesky and
-  substitution in structure-of-arrays layout, one vectorised numpy operation per matrix
-  entry across the whole batch, which beats one LAPACK call per matrix.
+* large batches of small matrices (d <= ``SOA_MAX_DIM``) run the structure-of-arrays
+  kernels of :mod:`fgraph.soa`; congruences ``A M A^T`` with a shared ``A`` are one GEMM.
 """
 
 from __future__ import annotations
@@ -20,6 +19,20 @@ from __future__ import annotations
 from functools import cache
 
 import numpy as np
+
+from fgraph.soa import (
+    SOA_MAX_DIM,
+    SOA_MIN_BATCH,
+    NotPositiveDefinite,
+    backward_soa,
+    chol_soa,
+    forward_soa,
+    from_soa,
+    logdet_soa,
+    spd_inverse_soa,
+    to_soa,
+    use_soa,
+)
 
 try:  # the LAPACK kernels behind np.linalg, without the wrappers' overhead
     from numpy.linalg import _umath_linalg as _ul
@@ -39,6 +52,7 @@ except (ImportError, AttributeError):  # pragma: no cover - other numpy builds
 __all__ = [
     "SOA_MAX_DIM",
     "SOA_MIN_BATCH",
+    "append_column",
     "cho_logdet",
     "cho_solve_batched",
     "cholesky",
@@ -47,18 +61,11 @@ __all__ = [
     "sandwich",
     "solve",
     "spd_inverse",
+    "spd_inverse_solve",
     "spd_solve",
     "symmetrize",
     "try_spd_solve",
 ]
-
-SOA_MAX_DIM = 6
-SOA_MIN_BATCH = 48
-
-
-class _NotPD(Exception):
-    """Internal: a Cholesky factorisation failed somewhere in the batch."""
-
 
 def symmetrize(M: np.ndarray) -> np.ndarray:
     """Return ``(M + M^T) / 2`` over the last two axes (a new array)."""
@@ -139,97 +146,6 @@ def _raise_not_pd(M: np.ndarray, name: str, what: str, hint: str) -> None:
     raise ValueError(f"{name}: {what} is not positive definite (Cholesky failed){hint}")
 
 
-# --------------------------------------------------------------------------- SoA kernels
-
-
-def _use_soa(M: np.ndarray) -> bool:
-    d = M.shape[-1]
-    return M.ndim > 2 and 0 < d <= SOA_MAX_DIM and M.size >= SOA_MIN_BATCH * d * d
-
-
-def _to_soa(M: np.ndarray) -> np.ndarray:
-    """(..., r, c) -> (r, c, N) contiguous, N = prod(batch)."""
-    r, c = M.shape[-2:]
-    return np.ascontiguousarray(np.moveaxis(M.reshape(-1, r, c), 0, -1))
-
-
-def _from_soa(E: np.ndarray, batch: tuple[int, ...]) -> np.ndarray:
-    return np.ascontiguousarray(np.moveaxis(E, -1, 0)).reshape(*batch, *E.shape[:2])
-
-
-def _chol_soa(E: np.ndarray) -> list[list[np.ndarray]]:
-    """Unrolled Cholesky of SoA matrices ``E[i, j]`` (N,); lower factor as nested lists,
-    with the reciprocal diagonal in ``L[j][j]`` (what the substitutions need)."""
-    d = E.shape[0]
-    L: list[list[np.ndarray]] = [[None] * d for _ in range(d)]  # type: ignore[list-item]
-    for j in range(d):
-        s = E[j, j]
-        for k in range(j):
-            s = s - L[j][k] * L[j][k]
-        if not np.all(s > 0.0):  # also catches NaN
-            raise _NotPD
-        inv_r = 1.0 / np.sqrt(s)
-        L[j][j] = inv_r
-        for i in range(j + 1, d):
-            t = E[i, j]
-            for k in range(j):
-                t = t - L[i][k] * L[j][k]
-            L[i][j] = t * inv_r
-    return L
-
-
-def _forward_soa(L, B: np.ndarray) -> list[np.ndarray]:
-    """Solve ``L Y = B`` for SoA ``B`` (d, k, N); rows of ``Y`` as a list of (k, N)."""
-    d = B.shape[0]
-    Y: list[np.ndarray] = []
-    for i in range(d):
-        t = B[i]
-        for k in range(i):
-            t = t - L[i][k] * Y[k]
-        Y.append(t * L[i][i])
-    return Y
-
-
-def _backward_soa(L, Y: list[np.ndarray]) -> list[np.ndarray]:
-    """Solve ``L^T X = Y``; rows of ``X`` as a list."""
-    d = len(Y)
-    X: list[np.ndarray] = [None] * d  # type: ignore[list-item]
-    for i in range(d - 1, -1, -1):
-        t = Y[i]
-        for k in range(i + 1, d):
-            t = t - L[k][i] * X[k]
-        X[i] = t * L[i][i]
-    return X
-
-
-def _spd_inverse_soa(E: np.ndarray) -> np.ndarray:
-    """Exactly symmetric inverse of SoA SPD matrices via ``L^{-T} L^{-1}``."""
-    d, N = E.shape[0], E.shape[-1]
-    L = _chol_soa(E)
-    Li: list[list[np.ndarray]] = [[None] * d for _ in range(d)]  # type: ignore[list-item]
-    for i in range(d):
-        Li[i][i] = L[i][i]
-        for j in range(i):
-            t = L[i][j] * Li[j][j]
-            for k in range(j + 1, i):
-                t = t + L[i][k] * Li[k][j]
-            Li[i][j] = -t * L[i][i]
-    out = np.empty((d, d, N))
-    for a in range(d):
-        for b in range(a + 1):
-            t = Li[a][a] * Li[a][b]
-            for k in range(a + 1, d):
-                t = t + Li[k][a] * Li[k][b]
-            out[a, b] = t
-            out[b, a] = t
-    return out
-
-
-def _logdet_soa(L) -> np.ndarray:
-    """``log det`` from the SoA factor (its diagonal holds reciprocals)."""
-    return -2.0 * sum(np.log(L[j][j]) for j in range(len(L)))
-
-
 # --------------------------------------------------------------------------- public API
 
 
@@ -268,10 +184,10 @@ def spd_inverse(M: np.ndarray, name: str, what: str = "matrix", hint: str = "") 
     The factorisation is the definiteness check: a ``ValueError`` names ``name`` otherwise.
     """
     M = np.asarray(M, np.float64)
-    if _use_soa(M):
+    if use_soa(M):
         try:
-            return _from_soa(_spd_inverse_soa(_to_soa(M)), M.shape[:-2])
-        except _NotPD:
+            return from_soa(spd_inverse_soa(to_soa(M)), M.shape[:-2])
+        except NotPositiveDefinite:
             _raise_not_pd(M, name, what, hint)
     Li = _inv_lapack(cholesky(M, name, what, hint))
     # numpy evaluates X^T X (two views of one buffer) with syrk: exactly symmetric, which
@@ -286,13 +202,13 @@ def spd_inverse_solve(
     (..., d), the inverse exactly symmetric (the moment <-> canonical conversions)."""
     M = np.asarray(M, np.float64)
     v = np.asarray(v, np.float64)
-    if _use_soa(M) and v.shape[:-1] == M.shape[:-2]:
+    if use_soa(M) and v.shape[:-1] == M.shape[:-2]:
         try:
-            E = _spd_inverse_soa(_to_soa(M))
-        except _NotPD:
+            E = spd_inverse_soa(to_soa(M))
+        except NotPositiveDefinite:
             _raise_not_pd(M, name, what, hint)
-        x = (E * _to_soa(v[..., None])[:, 0][None]).sum(axis=1)  # (d, N)
-        return _from_soa(E, M.shape[:-2]), np.ascontiguousarray(x.T).reshape(v.shape)
+        x = (E * to_soa(v[..., None])[:, 0][None]).sum(axis=1)  # (d, N)
+        return from_soa(E, M.shape[:-2]), np.ascontiguousarray(x.T).reshape(v.shape)
     Minv = spd_inverse(M, name, what, hint)
     if Minv.ndim == 2:
         return Minv, v @ Minv  # Minv is symmetric
@@ -305,14 +221,14 @@ def try_spd_solve(M: np.ndarray, B: np.ndarray, *, logdet: bool = False):
     M = np.asarray(M, np.float64)
     batch = np.broadcast_shapes(M.shape[:-2], B.shape[:-2])
     Mb = np.broadcast_to(M, (*batch, *M.shape[-2:])) if batch else M
-    if _use_soa(Mb):
+    if use_soa(Mb):
         try:
-            L = _chol_soa(_to_soa(Mb))
-        except _NotPD:
+            L = chol_soa(to_soa(Mb))
+        except NotPositiveDefinite:
             return None
         Bb = np.broadcast_to(B, (*batch, *B.shape[-2:]))
-        X = _from_soa(np.stack(_backward_soa(L, _forward_soa(L, _to_soa(Bb)))), batch)
-        return (X, _logdet_soa(L).reshape(batch)) if logdet else X
+        X = from_soa(np.stack(backward_soa(L, forward_soa(L, to_soa(Bb)))), batch)
+        return (X, logdet_soa(L).reshape(batch)) if logdet else X
     L = _try_chol_lapack(M)
     if L is None:
         return None
@@ -351,6 +267,18 @@ def cho_solve_batched(L: np.ndarray, B: np.ndarray) -> np.ndarray:
 def solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """Solve the general square system ``A X = B`` (LU with pivoting), ``B`` (..., d, k)."""
     return _solve_lapack(A, B)
+
+
+def append_column(M: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``[M | v]`` for ``M`` (..., n, k) and ``v`` (..., n), broadcasting batch dims only."""
+    if M.shape[:-2] == v.shape[:-1]:
+        return np.concatenate((M, v[..., None]), axis=-1)
+    batch = np.broadcast_shapes(M.shape[:-2], v.shape[:-1])
+    return np.concatenate(
+        (np.broadcast_to(M, (*batch, *M.shape[-2:])),
+         np.broadcast_to(v[..., None], (*batch, v.shape[-1], 1))),
+        axis=-1,
+    )
 
 
 def cho_logdet(L: np.ndarray) -> np.ndarray:

@@ -12,9 +12,9 @@ BIG = (4, 25)  # 100 matrices: above SOA_MIN_BATCH, so the SoA kernels run
 
 
 def test_big_batch_takes_soa_path_and_small_does_not():
-    assert LA._use_soa(np.zeros((*BIG, 4, 4)))
-    assert not LA._use_soa(np.zeros((3, 4, 4)))
-    assert not LA._use_soa(np.zeros((*BIG, LA.SOA_MAX_DIM + 1, LA.SOA_MAX_DIM + 1)))
+    assert LA.use_soa(np.zeros((*BIG, 4, 4)))
+    assert not LA.use_soa(np.zeros((3, 4, 4)))
+    assert not LA.use_soa(np.zeros((*BIG, LA.SOA_MAX_DIM + 1, LA.SOA_MAX_DIM + 1)))
 
 
 @pytest.mark.parametrize("d", [1, 2, 3, 4, 6, 8])
@@ -30,6 +30,7 @@ def test_spd_inverse_and_solve_match_numpy(d):
     np.testing.assert_allclose(logdet, np.linalg.slogdet(M)[1], rtol=1e-12, atol=1e-12)
     v = rng.standard_normal((*BIG, d))
     Minv, x = LA.spd_inverse_solve(M, v, "M")
+    np.testing.assert_array_equal(Minv, inv)
     np.testing.assert_allclose(x, np.linalg.solve(M, v[..., None])[..., 0], rtol=1e-11,
                                atol=1e-12)
     L = np.linalg.cholesky(M)
@@ -70,7 +71,7 @@ def test_not_positive_definite_is_named_with_batch_index(batch):
         LA.spd_solve(M, np.zeros((*batch, 3, 1)), "Q_goal", "covariance")
     assert LA.try_spd_solve(M, np.zeros((*batch, 3, 1))) is None
     M[(0,) * (len(batch) - 1) + (2,)] = np.nan
-    with pytest.raises(ValueError, match=rf"Q_goal: covariance contains NaN or inf"):
+    with pytest.raises(ValueError, match=r"Q_goal: covariance contains NaN or inf"):
         LA.spd_inverse(M, "Q_goal", "covariance")
 
 
