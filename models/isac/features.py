@@ -33,6 +33,11 @@ Normalisation (documented contract, keeps the information that makes the varianc
   first peak is the range.
 * The log-magnitude channel is ``(log10(|·| + 1e-3) + 3) / 3`` (a floor 60 dB below ``ref``), so
   the weak multipath structure and the noise floor are visible next to the LOS peak.
+* ``window="hann"`` tapers the band with a Hann window of length ``k`` before the inverse FFT
+  (normalised by its sum, so the coherent peak height is still ``k``-independent). Without it
+  the full band (k = 400) is *critically* sampled on the 10 ns grid: a path between two bins
+  shows up as scalloped, alternating sinc samples, a different picture from the smooth,
+  oversampled profiles of narrow bands. The taper makes every k's profile smooth.
 * Optionally a third channel holds ``k / 400`` as a constant plane (``k_channel=True``), which
   conditions the backbone on ``k`` (issue 4 option; compared in the docs).
 """
@@ -46,6 +51,7 @@ import numpy as np
 N_ANTENNAS = 16
 N_SUBCARRIERS = 400
 REPRESENTATIONS = ("raw", "angle_delay")
+WINDOWS = ("none", "hann")
 
 
 def band_slice(k: int, n_subcarriers: int = N_SUBCARRIERS) -> slice:
@@ -83,6 +89,7 @@ class FeatureConfig:
     n_delay: int = 128
     ref: float = 1.0
     k_channel: bool = False
+    window: str = "none"
 
     def __post_init__(self) -> None:
         if self.representation not in REPRESENTATIONS:
@@ -91,6 +98,8 @@ class FeatureConfig:
             )
         if not 0 < self.n_delay <= N_SUBCARRIERS:
             raise ValueError(f"n_delay must be in 1..{N_SUBCARRIERS}, got {self.n_delay}")
+        if self.window not in WINDOWS:
+            raise ValueError(f"window must be one of {WINDOWS}, got {self.window!r}")
         if not (np.isfinite(self.ref) and self.ref > 0):
             raise ValueError(f"ref (the amplitude unit) must be finite and > 0, got {self.ref}")
 
@@ -105,6 +114,16 @@ class FeatureConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def band_window(k: np.ndarray) -> np.ndarray:
+    """Per-sample Hann taper over each band, zero outside, each row summing to 1: ``(n, 400)``."""
+    k = np.asarray(k)
+    out = np.zeros((k.shape[0], N_SUBCARRIERS), dtype=np.float32)
+    for value in np.unique(k):
+        w = np.hanning(int(value) + 2)[1:-1]
+        out[k == value, band_slice(int(value))] = w / w.sum()
+    return out
 
 
 def check_cfr(cfr: np.ndarray, name: str = "cfr") -> np.ndarray:
@@ -153,9 +172,14 @@ def make_features(cfr_noisy: np.ndarray, k: np.ndarray, config: FeatureConfig) -
     else:
         beams = np.fft.fft(band, axis=1)  # angle bins (16-point DFT over the ULA)
         beams = np.fft.fftshift(beams, axes=1) / np.float32(N_ANTENNAS)
-        # delay profile on the fixed 10 ns grid, coherent average over the band's k subcarriers
-        delay = np.fft.ifft(beams, n=N_SUBCARRIERS, axis=2)[:, :, : config.n_delay]
-        delay *= (N_SUBCARRIERS / k.astype(np.float32))[:, None, None]
+        # delay profile on the fixed 10 ns grid: a weighted average over the band's k
+        # subcarriers with weights summing to 1 (flat 1/k, or the Hann taper)
+        if config.window == "hann":
+            weights = band_window(k)
+        else:
+            weights = mask.astype(np.float32) / k.astype(np.float32)[:, None]
+        delay = np.fft.ifft(beams * weights[:, None, :], n=N_SUBCARRIERS, axis=2)
+        delay = delay[:, :, : config.n_delay] * N_SUBCARRIERS
         mag = np.abs(delay)
         log_mag = (np.log10(mag + _LOG_FLOOR) + _LOG_SHIFT) * _LOG_SCALE
         planes = [mag, log_mag]

@@ -9,6 +9,7 @@ from models.isac.features import (
     FeatureConfig,
     band_mask,
     band_slice,
+    band_window,
     make_features,
     reference_amplitude,
 )
@@ -60,11 +61,12 @@ def test_nothing_outside_the_band_leaks_in(representation):
     assert np.array_equal(make_features(h, k, cfg), make_features(g, k, cfg))
 
 
+@pytest.mark.parametrize("window", ["none", "hann"])
 @pytest.mark.parametrize("k", [50, 200, 400])
-def test_delay_peak_at_the_absolute_delay_with_k_independent_height(k):
+def test_delay_peak_at_the_absolute_delay_with_k_independent_height(k, window):
     """Closed form: one path of amplitude a at delay τ → peak a in bin τ / 10 ns, beam 8."""
     tau, a = 370e-9, 0.5
-    x = make_features(single_path(tau, a), np.array([k]), FeatureConfig())
+    x = make_features(single_path(tau, a), np.array([k]), FeatureConfig(window=window))
     mag = x[0, 0]
     beam, delay_bin = np.unravel_index(np.argmax(mag), mag.shape)
     assert beam == 8  # broadside is the centre of the fft-shifted angle axis
@@ -72,15 +74,21 @@ def test_delay_peak_at_the_absolute_delay_with_k_independent_height(k):
     assert mag[beam, delay_bin] == pytest.approx(a, rel=1e-4)
 
 
-def test_noise_floor_falls_as_one_over_k():
-    """Monte Carlo: E|map|² of CN(0, σ²) noise is σ²/(16 k) (antenna and band averages)."""
+@pytest.mark.parametrize("window", ["none", "hann"])
+def test_noise_floor_falls_as_one_over_k(window):
+    """Monte Carlo: E|map|² of CN(0, σ²) noise is σ² Σw²/16 (antenna and weighted band means).
+
+    Flat weights w = 1/k give σ²/(16 k); the Hann taper gives ≈ 1.5 σ²/(16 k).
+    """
     rng = np.random.default_rng(1)
     n, sigma2 = 200, 2.0
     w = np.sqrt(sigma2 / 2) * (rng.standard_normal((n, 16, 400))
                                + 1j * rng.standard_normal((n, 16, 400)))
     for k in (50, 400):
-        power = make_features(w.astype(np.complex64), np.full(n, k), FeatureConfig())[:, 0] ** 2
-        expected = sigma2 / (16 * k)
+        cfg = FeatureConfig(window=window)
+        power = make_features(w.astype(np.complex64), np.full(n, k), cfg)[:, 0] ** 2
+        weights = band_window(np.array([k]))[0] if window == "hann" else np.full(k, 1 / k)
+        expected = sigma2 * np.sum(weights**2) / 16
         # |map|² of complex Gaussian noise is exponential: SE of the mean = mean / sqrt(N_eff);
         # beams are independent, delay bins are correlated over 400 / k bins of the 128 kept
         n_eff = n * 16 * 128 * k / 400
@@ -99,6 +107,8 @@ def test_bad_input_is_refused_by_name():
         make_features(single_path(1e-7, n=2), np.array([50]), cfg)
     with pytest.raises(ValueError, match="representation"):
         FeatureConfig("spectrogram")
+    with pytest.raises(ValueError, match="window"):
+        FeatureConfig(window="kaiser")
     with pytest.raises(ValueError, match="ref"):
         FeatureConfig(ref=0.0)
     with pytest.raises(ValueError, match="cfr"):
