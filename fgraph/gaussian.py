@@ -32,7 +32,9 @@ from fgraph.linalg import (
     spd_solve,
     symmetrize,
     try_spd_solve,
+    whitened_gain,
 )
+from fgraph.soa import use_soa
 from fgraph.validation import (
     PSD_RTOL,
     check_covariance,
@@ -348,10 +350,15 @@ def affine_backward(
     if noise_cov is None:
         W, eta_z = L, eta
     else:
-        M = matmul(L, np.asarray(noise_cov, np.float64))
-        M += np.eye(msg_y.dim)
-        sol = solve(M, append_column(L, eta))
-        W, eta_z = sol[..., :-1], sol[..., -1]
+        noise_cov = np.asarray(noise_cov, np.float64)
+        gain = whitened_gain(L, eta, noise_cov) if noise_cov.ndim == 2 and use_soa(L) else None
+        if gain is not None:  # large batch, one PD noise: symmetric SoA system
+            W, eta_z = gain
+        else:
+            M = matmul(L, noise_cov)
+            M += np.eye(msg_y.dim)
+            sol = solve(M, append_column(L, eta))
+            W, eta_z = sol[..., :-1], sol[..., -1]
     At = A.swapaxes(-1, -2)
     if b is not None:
         eta_z = eta_z - matvec(W, np.asarray(b, np.float64))

@@ -65,6 +65,7 @@ __all__ = [
     "spd_solve",
     "symmetrize",
     "try_spd_solve",
+    "whitened_gain",
 ]
 
 def symmetrize(M: np.ndarray) -> np.ndarray:
@@ -267,6 +268,31 @@ def cho_solve_batched(L: np.ndarray, B: np.ndarray) -> np.ndarray:
 def solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """Solve the general square system ``A X = B`` (LU with pivoting), ``B`` (..., d, k)."""
     return _solve_lapack(A, B)
+
+
+def whitened_gain(
+    L: np.ndarray, eta: np.ndarray, noise_cov: np.ndarray
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """``((I + L Σ)^{-1} L, (I + L Σ)^{-1} eta)`` for a large batch of PSD ``L`` (..., m, m)
+    and one positive-definite ``Σ`` (m, m); ``None`` if ``Σ`` is not positive definite.
+
+    With ``Σ = S S^T`` and ``G = S^T L S``, ``(I + L Σ)^{-1} = S^{-T} (I + G)^{-1} S^T``, so
+    both results come from one symmetric positive-definite system ``(I + G) X = [G | S^T
+    eta]`` (``I + G >= I``, factorised by the SoA Cholesky): ``W = S^{-T} X_G S^{-1}``,
+    ``eta_z = S^{-T} X_eta``. Unlike the Woodbury form ``L - L S (I+G)^{-1} S^T L`` nothing
+    cancels, for ``L`` large or zero.
+    """
+    S = _try_chol_lapack(noise_cov)
+    if S is None:
+        return None
+    m = S.shape[-1]
+    G = sandwich(S.T, L)
+    K = G + np.eye(m)
+    X = try_spd_solve(K, append_column(G, matvec(S.T, eta)))
+    if X is None:  # only NaN input can get here: I + G >= I
+        return None
+    Sinv_T = _inv_lapack(S).T
+    return sandwich(Sinv_T, X[..., :m]), matvec(Sinv_T, X[..., m])
 
 
 def append_column(M: np.ndarray, v: np.ndarray) -> np.ndarray:

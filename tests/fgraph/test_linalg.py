@@ -129,3 +129,30 @@ def test_gaussian_ops_big_batch_equal_looped():
     for idx in np.ndindex(*BIG):
         np.testing.assert_allclose(lp[idx], G.logpdf(G.MomentGaussian(g.mean[idx], g.cov[idx]),
                                                      np.zeros(4)), rtol=1e-12)
+
+
+@pytest.mark.parametrize("scale", [0.0, 1e-6, 1.0, 1e8])
+@pytest.mark.parametrize("noise", [1e-6, 1.0, 1e4])
+def test_whitened_gain_matches_lu_form_for_extreme_scales(scale, noise):
+    """(I + L S)^{-1} [L | eta] by the symmetric SoA system = by LU, relative to |result|,
+    from a zero message to a near point mass, and for tiny to large noise."""
+    rng = np.random.default_rng(5)
+    L = scale * LA.symmetrize(random_spd(rng, 4, BIG))
+    L[..., :, 3] = L[..., 3, :] = 0.0  # an exactly improper direction
+    eta = scale * rng.standard_normal((*BIG, 4))
+    eta[..., 3] = 0.0
+    S = noise * random_spd(rng, 4)
+    W, eta_z = LA.whitened_gain(L, eta, S)
+    M = np.eye(4) + L @ S
+    W_ref = np.linalg.solve(M, L)
+    z_ref = np.linalg.solve(M, eta[..., None])[..., 0]
+    for got, ref in ((W, W_ref), (eta_z, z_ref)):
+        size = np.abs(ref).max(axis=tuple(range(ref.ndim))[len(BIG):], keepdims=True)
+        np.testing.assert_allclose(got / np.maximum(size, 1e-300), ref / np.maximum(size, 1e-300),
+                                   atol=1e-9)
+    if scale == 0.0:
+        np.testing.assert_array_equal(W, 0.0)
+        np.testing.assert_array_equal(eta_z, 0.0)
+    diag = LA.whitened_gain(L, eta, np.diag([1.0, 2.0, 3.0, 4.0]) * noise)[0]
+    np.testing.assert_array_equal(diag[..., 3, :], 0.0)  # diagonal noise keeps zeros exact
+    assert LA.whitened_gain(L, eta, np.diag([1.0, 0.0, 1.0, 1.0])) is None  # singular noise
