@@ -106,10 +106,11 @@ def plot_trajectory(
     pts = np.column_stack([X.ravel(), Y.ravel()])
     var = sensor.variances(pts, np.full(len(pts), int(map_k))).mean(axis=1).reshape(X.shape)
 
-    fig, ax = plt.subplots(figsize=(8.0, 3.4))
+    fig, ax = plt.subplots(figsize=(10.0, 3.8))
     mesh = ax.pcolormesh(X, Y, var, shading="auto", cmap="viridis",
                          norm=LogNorm(vmin=var.min(), vmax=var.max()))
-    fig.colorbar(mesh, ax=ax, pad=0.01).set_label(f"½(σx² + σy²) at k = {map_k} [m²]")
+    fig.colorbar(mesh, ax=ax, pad=0.01, fraction=0.03).set_label(
+        f"½(σx² + σy²) at k = {map_k} [m²]", fontsize=8)
     for bx0, by0, bx1, by1, _h in getattr(model, "buildings", ()):
         ax.add_patch(Rectangle((bx0, by0), bx1 - bx0, by1 - by0, color="0.75", zorder=2))
     if model is not None:
@@ -119,7 +120,8 @@ def plot_trajectory(
                              [support[-1] + 25]])
     norm = BoundaryNorm(bounds, plt.get_cmap("plasma").N)
     sc = ax.scatter(states[1:, 0], states[1:, 1], c=k, cmap="plasma", norm=norm, s=4, zorder=3)
-    fig.colorbar(sc, ax=ax, pad=0.01, ticks=support).set_label("selected k")
+    fig.colorbar(sc, ax=ax, orientation="horizontal", pad=0.18, fraction=0.06, aspect=60,
+                 ticks=support).set_label("selected k", fontsize=8)
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
     ax.set_aspect("equal")
