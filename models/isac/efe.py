@@ -73,7 +73,8 @@ def efe_steps(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
     # KL[N(m, P) ‖ N(0, R⁻¹)] = ½ (tr(R P) + mᵀ R m − d − log det(R P))
     tr_RP = np.einsum("de,...ed->...", R, u_cov)
     mRm = np.einsum("...d,de,...e->...", u_mean, R, u_mean)
-    logdet_RP = np.linalg.slogdet(R @ u_cov)[1]
+    det_P = u_cov[..., 0, 0] * u_cov[..., 1, 1] - u_cov[..., 0, 1] * u_cov[..., 1, 0]
+    logdet_RP = np.log(np.linalg.det(R)) + np.log(det_P)  # 2x2 determinant in closed form
     kl_u = 0.5 * (tr_RP + mRm - 2.0 - logdet_RP)
     kl_k = _kl_categorical(log_q_k, log_pk)
     # risk: E[−log p_y(y_{τ+1})] under the open-loop chain of q_t
