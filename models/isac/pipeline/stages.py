@@ -355,29 +355,51 @@ class _CkmMap:
         return self.ckm(positions, k)
 
 
+def trajectory_shard(isac: Mapping[str, Any], seed: int, method: str,
+                     sensor: Mapping[str, Any], ckm: Mapping[str, Any]) -> dict[str, Any]:
+    """Shard function: one recorded closed-loop run (true states and selected k)."""
+    from models.isac.config import IsacConfig
+    from models.isac.experiments import run_trajectory as record_run
+    from models.isac.pipeline.hashing import canonical_json
+    from models.isac.sweep import _component, _tuples
+
+    config = IsacConfig(**{k: _tuples(v) for k, v in isac.items()})
+    result = record_run(config, _component("sensor", canonical_json(sensor)),
+                        _component("ckm", canonical_json(ckm)), seed=int(seed), method=method)
+    return {"states": result.states[0], "k": result.k[0], "n_steps": result.n_steps,
+            **{key: float(v[0]) for key, v in result.costs.items()}}
+
+
 def run_trajectory(ctx: StageContext) -> dict[str, Any]:
-    """Fig. 2: one recorded AIF run over the variance map at ``map_k`` (``trajectory.png``)."""
+    """Fig. 2: one recorded AIF run over the variance map at ``map_k`` (``trajectory.png``).
+
+    The map is the sensor's own variance map where it has one (analytic), else the CKM's.
+    """
     import numpy as np
 
-    from models.isac.experiments import run_trajectory as record_run
+    from models.isac.executors import Shard
     from models.isac.figures import plot_trajectory
     from models.isac.pipeline.hashing import canonical_json
     from models.isac.sweep import _component
 
     section, config = ctx.config["trajectory"], isac_config(ctx.config)
     sensor_spec, ckm_spec = observation_models(ctx)
-    sensor = _component("sensor", canonical_json(sensor_spec))
-    ckm = _component("ckm", canonical_json(ckm_spec))
-    result = record_run(config, sensor, ckm, seed=int(section["seed"]), method=section["method"])
-    states, k = result.states[0], result.k[0]
-    the_map = sensor if hasattr(sensor, "variances") else _CkmMap(ckm)
+    shard = Shard("trajectory", trajectory_shard,
+                  {"isac": ctx.config["isac"], "seed": int(section["seed"]),
+                   "method": section["method"], "sensor": sensor_spec, "ckm": ckm_spec})
+    result = ctx.run_shards([shard])["trajectory"]
+    states, k = result["states"], result["k"]
+    if sensor_spec.get("name") == "analytic":
+        the_map, what = _component("sensor", canonical_json(sensor_spec)), "sensor variances"
+    else:
+        the_map, what = _CkmMap(_component("ckm", canonical_json(ckm_spec))), "CKM variances"
     plot_trajectory(states, k, the_map, config, ctx.work_dir / "trajectory",
                     map_k=int(section["map_k"]))
     counts = {int(v): int((k == v).sum()) for v in config.subcarriers}
     write_summary(ctx, "trajectory.json", {
-        "seed": int(section["seed"]), "method": section["method"], "n_steps": result.n_steps,
-        "k_counts": counts, **{key: float(v[0]) for key, v in result.costs.items()},
-        "map": "sensor variances" if the_map is sensor else "CKM variances"})
+        "seed": int(section["seed"]), "method": section["method"],
+        "n_steps": int(result["n_steps"]), "k_counts": counts,
+        **{key: result[key] for key in ("J_est", "J_ctrl", "J_sens", "J", "efe")}, "map": what})
     np.savez(ctx.work_dir / "trajectory.npz", states=states, k=k)
     ctx.progress(1, 1)
     return {"seeds": {"trajectory run seed": int(section["seed"])}}

@@ -253,3 +253,97 @@ def test_killed_mid_stage_resumes_to_the_same_result(tmp_path: Path) -> None:
     for name in FINAL_JSON:
         assert (killed / name).read_bytes() == (tmp_path / "clean" / name).read_bytes(), name
     assert "table" in resumed.stdout and "skipped" in resumed.stdout  # dataset etc. skipped
+
+
+# --------------------------------------------------------------------------- the real pipeline
+
+
+def _real_stages_available() -> bool:
+    import importlib.util
+
+    needed = ("sionna.rt", "torch", "h5py", "models.isac.sensors.raytraced",
+              "models.isac.evaluation", "models.isac.training", "models.isac.experiments")
+    try:
+        return all(importlib.util.find_spec(m) is not None for m in needed)
+    except ModuleNotFoundError:
+        return False
+
+
+def _real_cli(out: Path) -> list[str]:
+    return [sys.executable, "-m", "models.isac.cli", "reproduce", "--preset", "tiny",
+            "--out", str(out), "--workers", "2", "--no-progress"]
+
+
+def _format(stat: dict, digits: int = 2) -> str:
+    return f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _real_stages_available(), reason="needs sionna-rt, torch and h5py")
+def test_tiny_reproduce_end_to_end(tmp_path: Path) -> None:
+    """`isac reproduce --preset tiny`: ray tracing, training, evaluation, closed loop, report;
+    a rerun skips everything; a run killed inside the table stage resumes to the same JSON."""
+    import shutil
+
+
+    clean = tmp_path / "clean"
+    first = subprocess.run(_real_cli(clean), cwd=REPO, capture_output=True, text=True,
+                           timeout=600)
+    assert first.returncode == 0, first.stderr[-3000:]
+    for name in ("table.json", "horizon.json", "evaluation.json", "trajectory.png",
+                 "report.md", "report.html", "report_horizon.png", "report_trajectory.png"):
+        assert (clean / name).is_file() and (clean / name).stat().st_size > 0, name
+    config = presets.preset("tiny")
+    table = json.loads((clean / "table.json").read_text())
+    horizon = json.loads((clean / "horizon.json").read_text())
+    evaluation = json.loads((clean / "evaluation.json").read_text())
+    assert list(table["methods"]) == config["table"]["methods"]
+    assert table["config"]["n_steps"] == config["isac"]["n_steps"]
+    assert table["config"]["sensor"] == "raytraced"
+    assert horizon["horizons"] == config["horizon"]["horizons"]
+    assert sorted(map(int, evaluation["per_k"])) == list(range(50, 401, 50))
+    for method in table["methods"].values():
+        assert all(np.isfinite(method[k]["mean"]) for k in ("J_est", "J_ctrl", "J_sens", "J"))
+        assert method["J_est"]["mean"] > 0  # measured positions are never exact
+    # the report is built from these very files
+    md = (clean / "report.md").read_text()
+    from models.isac.report import SECTIONS
+
+    for section in SECTIONS:
+        assert f"## {section}" in md
+    for method in table["methods"].values():
+        assert _format(method["J_est"]) in md and _format(method["efe"], 3) in md
+    for k, metrics in evaluation["per_k"].items():
+        assert f"| {k} | {metrics['rmse']:.3f} |" in md
+    assert _format(horizon["methods"]["aif"]["avg_cost"][0], 3) in md
+    stages_dir = clean / "stages"
+    dataset_manifest = json.loads(next(stages_dir.glob("dataset/*/MANIFEST.json")).read_text())
+    assert dataset_manifest["summary"]["sizes"] == {"stage1": 16, "stage2": 8, "test": 8}
+    # a second run skips every stage and changes nothing
+    before = {n: (clean / n).read_bytes() for n in FINAL_JSON}
+    second = subprocess.run(_real_cli(clean), cwd=REPO, capture_output=True, text=True,
+                            timeout=600)
+    assert second.returncode == 0, second.stderr[-3000:]
+    assert second.stdout.count("skipped") == 7 and " ran " not in second.stdout
+    assert {n: (clean / n).read_bytes() for n in FINAL_JSON} == before
+    # kill a run inside the table stage, then resume it: the same final JSON
+    shutil.rmtree(stages_dir / "table")
+    (clean / "table.json").unlink()
+    proc = subprocess.Popen(_real_cli(clean), cwd=REPO, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and proc.poll() is None:
+        if list((stages_dir / "table").glob("*/shards/*.npz")):
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert not (clean / "table.json").exists(), "the kill came too late"
+    survivors = {p: p.stat().st_mtime_ns for p in (stages_dir / "table").glob("*/shards/*.npz")}
+    resumed = subprocess.run(_real_cli(clean), cwd=REPO, capture_output=True, text=True,
+                             timeout=600)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "table       ran" in resumed.stdout and resumed.stdout.count("skipped") == 6
+    assert {p: p.stat().st_mtime_ns for p in survivors} == survivors  # kept, not redone
+    for name in FINAL_JSON:
+        assert (clean / name).read_bytes() == before[name], name
