@@ -23,6 +23,7 @@ def test_plan_matches_reference(seed, ckm_at):
     desired = random_desired(rng, start=mean[:2])
     ckm = CountingCkm(scale=rng.uniform(0.2, 5.0))
     got = plan(mean, cov, desired, ckm, cfg)
+    assert ckm.calls == (1 if ckm_at == "desired" else 2)  # all T × |K| queries in one call
     want = ref.plan_looped(mean, cov, desired, ckm, cfg)
     assert _rel(got.u, want["u"]) < 1e-9
     assert got.k == want["k"]
@@ -66,6 +67,21 @@ def test_batched_equals_looped_and_broadcast_desired():
     batched_ref = ref.plan_batched(mean, cov, desired, ckm, CFG)
     np.testing.assert_allclose(batched_ref["u"], want["u"], rtol=1e-9, atol=1e-12)
     assert np.array_equal(batched_ref["k_horizon"], want["k_horizon"])
+
+
+@pytest.mark.parametrize("which", ["both", "sigma2", "sigma0_2"])
+def test_each_exact_limit_is_the_limit_of_its_constant(which):
+    rng = np.random.default_rng(7)
+    mean, cov = random_belief(rng)
+    desired = random_desired(rng, start=mean[:2])
+    ckm = CountingCkm()
+    names = ["sigma2", "sigma0_2"] if which == "both" else [which]
+    exact = plan(mean, cov, desired, ckm, CFG.replace(**dict.fromkeys(names)))
+    errors = []
+    for big in (1e4, 1e6, 1e8):
+        finite = plan(mean, cov, desired, ckm, CFG.replace(**dict.fromkeys(names, big)))
+        errors.append(np.abs(finite.u_horizon - exact.u_horizon).max())
+    assert errors[1] < errors[0] / 10 and errors[2] < errors[1] / 10 and errors[2] < 1e-6
 
 
 @pytest.mark.parametrize("seed", range(3))
