@@ -84,6 +84,18 @@ def best_of(fn, repeats: int) -> float:
     return min(times)
 
 
+def interleaved(fns, repeats: int) -> list[float]:
+    """Best-of-``repeats`` times of several functions, run alternately so that load
+    changes on a shared machine hit them alike."""
+    best = [float("inf")] * len(fns)
+    for _ in range(repeats):
+        for i, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            fn()
+            best[i] = min(best[i], time.perf_counter() - t0)
+    return best
+
+
 class _Copy(Factor):
     family = "Copy"
 
@@ -111,7 +123,7 @@ def main() -> None:
     ap.add_argument("--chains", type=int, default=1000)
     ap.add_argument("--loop-chains", type=int, default=20,
                     help="chains smoothed one by one to measure the looped throughput")
-    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--repeats", type=int, default=15)
     args = ap.parse_args()
     N = args.steps
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
@@ -123,8 +135,8 @@ def main() -> None:
     ms, Ps = lgssm.smooth(y, A, C, Q, R, m0, P0)
     first = time.perf_counter() - t0
     err = max(np.abs(ms - ms_ref).max(), np.abs(Ps - Ps_ref).max())
-    t_np = best_of(lambda: numpy_kf_rts(y, A, C, Q, R, m0, P0), args.repeats)
-    t_fg = best_of(lambda: lgssm.smooth(y, A, C, Q, R, m0, P0), args.repeats)
+    t_np, t_fg = interleaved([lambda: numpy_kf_rts(y, A, C, Q, R, m0, P0),
+                              lambda: lgssm.smooth(y, A, C, Q, R, m0, P0)], args.repeats)
     print(f"[1] smoothing N={N}, 4-D state, 2-D obs (best of {args.repeats}):")
     print(f"    hand-written numpy KF + RTS : {t_np * 1e3:8.2f} ms")
     print(f"    fgraph graph + schedule     : {t_fg * 1e3:8.2f} ms  "
@@ -135,11 +147,10 @@ def main() -> None:
 
     yb = problem(N, seed=1, chains=args.chains)[0]
     n_loop = min(args.loop_chains, args.chains)
-    t_loop = best_of(
-        lambda: [lgssm.smooth(yb[i], A, C, Q, R, m0, P0) for i in range(n_loop)],
-        max(1, args.repeats // 3),
-    ) / n_loop
-    t_batch = best_of(lambda: lgssm.smooth(yb, A, C, Q, R, m0, P0), max(1, args.repeats // 3))
+    t_loop, t_batch = interleaved(
+        [lambda: [lgssm.smooth(yb[i], A, C, Q, R, m0, P0) for i in range(n_loop)],
+         lambda: lgssm.smooth(yb, A, C, Q, R, m0, P0)], max(1, args.repeats // 3))
+    t_loop /= n_loop
     msb, _ = lgssm.smooth(yb, A, C, Q, R, m0, P0)
     loop_check = np.abs(msb[3] - lgssm.smooth(yb[3], A, C, Q, R, m0, P0)[0]).max()
     per_chain = t_batch / args.chains

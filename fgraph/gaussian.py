@@ -22,12 +22,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from fgraph.linalg import (
-    append_column,
     cho_solve_batched,
     matmul,
     matvec,
     sandwich,
     solve,
+    solve_augmented,
     spd_inverse_solve,
     spd_solve,
     symmetrize,
@@ -270,17 +270,17 @@ def marginal(g, dims: Sequence[int], *, name: str = "message"):
         return CanonicalGaussian(eta_a, prec_aa)
     prec_ab = _block(g.prec, idx, rest)
     prec_bb = _block(g.prec, rest, rest)
-    rhs = append_column(np.swapaxes(prec_ab, -1, -2), eta_b)
-    sol = try_spd_solve(prec_bb, rhs)
+    prec_ba = np.swapaxes(prec_ab, -1, -2)
+    sol = solve_augmented(try_spd_solve, prec_bb, prec_ba, eta_b)
     if sol is None:  # improper directions among the integrated-out dims
-        sol = _pinv_solve_decoupled(prec_bb, prec_ab, rhs, g.prec, idx, rest, name)
-    prec = symmetrize(prec_aa - prec_ab @ sol[..., :-1])
-    eta = eta_a - (prec_ab @ sol[..., -1:])[..., 0]
-    return CanonicalGaussian(eta, prec)
+        pinv = _pinv_decoupled(prec_bb, prec_ab, g.prec, idx, rest, name)
+        sol = pinv @ prec_ba, matvec(pinv, eta_b)
+    prec = symmetrize(prec_aa - prec_ab @ sol[0])
+    return CanonicalGaussian(eta_a - matvec(prec_ab, sol[1]), prec)
 
 
-def _pinv_solve_decoupled(prec_bb, prec_ab, rhs, prec, idx, rest, name) -> np.ndarray:
-    """``pinv(prec_bb) @ rhs`` for a singular ``prec_bb`` (improper directions among the
+def _pinv_decoupled(prec_bb, prec_ab, prec, idx, rest, name) -> np.ndarray:
+    """``pinv(prec_bb)`` for a singular ``prec_bb`` (improper directions among the
     integrated-out dims).
 
     For a PSD precision, a null vector ``v`` of ``prec_bb`` is decoupled from the kept dims:
@@ -306,7 +306,7 @@ def _pinv_solve_decoupled(prec_bb, prec_ab, rhs, prec, idx, rest, name) -> np.nd
             f"coupled to the kept dims {idx.tolist()}), so the integral diverges"
         )
     inv_w = np.where(null, 0.0, 1.0 / np.where(null, 1.0, w))
-    return V @ (inv_w[..., None] * (np.swapaxes(V, -1, -2) @ rhs))
+    return (V * inv_w[..., None, :]) @ np.swapaxes(V, -1, -2)
 
 
 def affine(
@@ -357,8 +357,7 @@ def affine_backward(
         else:
             M = matmul(L, noise_cov)
             M += np.eye(msg_y.dim)
-            sol = solve(M, append_column(L, eta))
-            W, eta_z = sol[..., :-1], sol[..., -1]
+            W, eta_z = solve_augmented(solve, M, L, eta)
     At = A.swapaxes(-1, -2)
     if b is not None:
         eta_z = eta_z - matvec(W, np.asarray(b, np.float64))
@@ -381,13 +380,12 @@ def condition(
         )
     P_ab = _block(g.cov, keep, obs)
     resid = value - g.mean[..., obs]
-    rhs = append_column(np.swapaxes(P_ab, -1, -2), resid)
-    sol = spd_solve(
-        _block(g.cov, obs, obs), rhs, f"condition of {name}", "covariance of the observed dims"
+    X_ba, x = solve_augmented(
+        lambda M, B: spd_solve(M, B, f"condition of {name}", "covariance of the observed dims"),
+        _block(g.cov, obs, obs), np.swapaxes(P_ab, -1, -2), resid,
     )
-    mean = g.mean[..., keep] + (P_ab @ sol[..., -1:])[..., 0]
-    cov = symmetrize(_block(g.cov, keep, keep) - P_ab @ sol[..., :-1])
-    return MomentGaussian(mean, cov)
+    mean = g.mean[..., keep] + matvec(P_ab, x)
+    return MomentGaussian(mean, symmetrize(_block(g.cov, keep, keep) - P_ab @ X_ba))
 
 
 # --------------------------------------------------------------------------- normalisers

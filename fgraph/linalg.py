@@ -60,6 +60,7 @@ __all__ = [
     "matvec",
     "sandwich",
     "solve",
+    "solve_augmented",
     "spd_inverse",
     "spd_inverse_solve",
     "spd_solve",
@@ -293,6 +294,25 @@ def whitened_gain(
         return None
     Sinv_T = _inv_lapack(S).T
     return sandwich(Sinv_T, X[..., :m]), matvec(Sinv_T, X[..., m])
+
+
+def solve_augmented(solver, M: np.ndarray, Mat: np.ndarray, v: np.ndarray):
+    """``(M^{-1} Mat, M^{-1} v)`` with one call of ``solver(M, B)`` (``None`` passes through).
+
+    ``Mat`` is (..., n, k), ``v`` (..., n). When ``M`` and ``Mat`` are unbatched but ``v``
+    is not (a covariance shared across a batch of means), the batch of ``v`` is folded into
+    right-hand-side columns: one factorisation, and ``M^{-1} Mat`` stays unbatched.
+    """
+    if M.ndim == 2 and Mat.ndim == 2 and v.ndim > 1:
+        n, k = Mat.shape
+        X = solver(M, np.concatenate([Mat, v.reshape(-1, n).T], axis=1))
+        if X is None:
+            return None
+        return X[:, :k], np.ascontiguousarray(X[:, k:].T).reshape(v.shape)
+    X = solver(M, append_column(Mat, v))
+    if X is None:
+        return None
+    return X[..., :-1], X[..., -1]
 
 
 def append_column(M: np.ndarray, v: np.ndarray) -> np.ndarray:

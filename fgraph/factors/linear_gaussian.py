@@ -54,7 +54,9 @@ def to_output(p: SimpleNamespace, *inputs: Any) -> MomentGaussian:
     offset, noise = _absorb(p, inputs, skip=0) if len(inputs) > 1 else (p.offset, p.noise_cov)
     g = as_moment(inputs[0])
     A = p.matrices[0]
-    mean = (A @ g.mean[..., None])[..., 0] + offset
+    mean = (A @ g.mean[..., None])[..., 0]
+    if offset is not _ZERO_OFFSET.get(offset.shape[-1]):
+        mean = mean + offset
     return MomentGaussian(mean, sym(A @ g.cov @ A.swapaxes(-1, -2)) + noise)
 
 
@@ -83,7 +85,9 @@ def _pull_back_point(p: SimpleNamespace, msg_y: PointMass, A: Any) -> CanonicalG
         G = L_inv @ A
         kernel = p.cache["point"] = (L_inv, G.swapaxes(-1, -2), sym(G.swapaxes(-1, -2) @ G))
     L_inv, Gt, prec = kernel
-    white = (L_inv @ (msg_y.mean - p.offset)[..., None])
+    resid = msg_y.mean if p.offset is _ZERO_OFFSET.get(p.offset.shape[-1]) else (
+        msg_y.mean - p.offset)
+    white = L_inv @ resid[..., None]
     return CanonicalGaussian((Gt @ white)[..., 0], prec)
 
 
@@ -96,9 +100,26 @@ def _pull_back_canonical(
     lam = msg_y.prec
     M_inv = inv_nonsingular(eye(lam.shape[-1]) + lam @ noise)
     W = M_inv @ lam
-    e = M_inv @ (msg_y.eta - (lam @ offset[..., None])[..., 0])[..., None]
+    if offset is _ZERO_OFFSET.get(offset.shape[-1]):
+        e = M_inv @ msg_y.eta[..., None]
+    else:
+        e = M_inv @ (msg_y.eta - (lam @ offset[..., None])[..., 0])[..., None]
     At = A.swapaxes(-1, -2)
-    return CanonicalGaussian((At @ e)[..., 0], sym(At @ W @ A))
+    # Aᵀ W A is symmetric in exact arithmetic (W = Λ (I + Σ Λ)⁻¹); the asymmetry from rounding
+    # does not grow along a chain and beliefs are symmetrised, so it is not re-symmetrised.
+    return CanonicalGaussian((At @ e)[..., 0], At @ W @ A)
+
+
+_ZERO_OFFSET: dict[int, np.ndarray] = {}
+
+
+def _zero_offset(d: int) -> np.ndarray:
+    """A shared read-only zero offset; rules skip the offset terms when they see it."""
+    z = _ZERO_OFFSET.get(d)
+    if z is None:
+        z = _ZERO_OFFSET[d] = np.zeros(d)
+        z.flags.writeable = False
+    return z
 
 
 def _pull_back_moment(
@@ -164,7 +185,7 @@ class LinearGaussian(Factor):
                 name=self.name, cache={},
                 matrices=tuple(np.asarray(A, dtype=np.float64) for A in matrices),
                 noise_cov=np.asarray(params["noise_cov"], dtype=np.float64),
-                offset=np.zeros(y.dim) if offset is None else np.asarray(offset, np.float64),
+                offset=_zero_offset(y.dim) if offset is None else np.asarray(offset, np.float64),
             )
         if len(matrices) != len(inputs):
             raise ValueError(
@@ -183,7 +204,7 @@ class LinearGaussian(Factor):
         noise = check_covariance(params["noise_cov"], f"{where}: noise_cov")
         check_shape(noise, (..., y.dim, y.dim), f"{where}: noise_cov (variable '{y.name}')")
         offset = params["offset"]
-        offset = np.zeros(y.dim) if offset is None else check_finite(offset, f"{where}: offset")
+        offset = _zero_offset(y.dim) if offset is None else check_finite(offset, f"{where}: offset")
         check_shape(offset, (..., y.dim), f"{where}: offset (variable '{y.name}')")
         return SimpleNamespace(
             name=self.name, cache={}, matrices=tuple(mats), noise_cov=noise, offset=offset
