@@ -461,6 +461,33 @@ def test_batch_dims_broadcast():
     assert G.diffuse(3, (2, 5)).batch_shape == (2, 5)
 
 
+def test_shared_covariance_stays_unbatched_and_equals_broadcast():
+    """A covariance/precision shared by a batch of means is factorised once and the result's
+    covariance stays unbatched (the data-independent recursion is computed once)."""
+    rng = np.random.default_rng(16)
+    cov, means = random_spd(rng, 3), rng.standard_normal((7, 3))
+    prec = np.linalg.inv(cov)
+    full = np.broadcast_to(cov, (7, 3, 3))
+    shared_m, full_m = G.MomentGaussian(means, cov), G.MomentGaussian(means, full)
+    shared_c = G.CanonicalGaussian(means, prec)
+    full_c = G.CanonicalGaussian(means, np.broadcast_to(prec, (7, 3, 3)))
+    A, S = rng.standard_normal((3, 3)), random_spd(rng, 3)
+    pairs = [
+        (G.to_canonical(shared_m), G.to_canonical(full_m)),
+        (G.marginal(shared_c, [0, 2]), G.marginal(full_c, [0, 2])),
+        (G.affine_backward(shared_c, A, np.ones(3), S),
+         G.affine_backward(full_c, A, np.ones(3), S)),
+        (G.condition(shared_m, [1], means[:, :1]), G.condition(full_m, [1], means[:, :1])),
+        (G.affine(shared_m, A, None, S), G.affine(full_m, A, None, S)),
+    ]
+    for shared, ref in pairs:
+        a, b = _leaves(shared), _leaves(ref)
+        assert a[1].ndim == 2, type(shared)  # covariance / precision not broadcast
+        np.testing.assert_allclose(a[0], b[0], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(np.broadcast_to(a[1], b[1].shape), b[1], rtol=1e-12,
+                                   atol=1e-12)
+
+
 # --------------------------------------------------------------------------- bad input
 
 
