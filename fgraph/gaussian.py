@@ -37,6 +37,7 @@ from fgraph.linalg import (
 from fgraph.soa import use_soa
 from fgraph.validation import (
     PSD_RTOL,
+    as_float_array,
     check_covariance,
     check_finite,
     check_precision,
@@ -45,6 +46,7 @@ from fgraph.validation import (
 
 __all__ = [
     "CanonicalGaussian",
+    "Gaussian",
     "MomentGaussian",
     "affine",
     "affine_backward",
@@ -125,7 +127,9 @@ def _check_pair(vec: np.ndarray, mat: np.ndarray, vec_name: str, mat_name: str) 
         ) from None
 
 
-def moment(mean, cov, *, name: str = "message", check: bool = True) -> MomentGaussian:
+def moment(
+    mean: np.ndarray, cov: np.ndarray, *, name: str = "message", check: bool = True
+) -> MomentGaussian:
     """Validated :class:`MomentGaussian`: finite mean, symmetric PSD covariance.
 
     ``check=False`` only converts to float64 arrays.
@@ -133,13 +137,15 @@ def moment(mean, cov, *, name: str = "message", check: bool = True) -> MomentGau
     if not check:
         return MomentGaussian(np.asarray(mean, np.float64), np.asarray(cov, np.float64))
     mean = check_finite(mean, f"{name} (mean)")
-    cov = np.asarray(cov, np.float64)
+    cov = as_float_array(cov, f"{name} (cov)")
     _check_pair(mean, cov, f"{name} (mean)", f"{name} (cov)")
     cov = check_covariance(cov, f"{name} (cov)")
     return MomentGaussian(mean, cov)
 
 
-def canonical(eta, prec, *, name: str = "message", check: bool = True) -> CanonicalGaussian:
+def canonical(
+    eta: np.ndarray, prec: np.ndarray, *, name: str = "message", check: bool = True
+) -> CanonicalGaussian:
     """Validated :class:`CanonicalGaussian`: finite eta, symmetric PSD precision.
 
     Zero eigenvalues of ``prec`` (improper directions) are allowed.
@@ -147,7 +153,7 @@ def canonical(eta, prec, *, name: str = "message", check: bool = True) -> Canoni
     if not check:
         return CanonicalGaussian(np.asarray(eta, np.float64), np.asarray(prec, np.float64))
     eta = check_finite(eta, f"{name} (eta)")
-    prec = np.asarray(prec, np.float64)
+    prec = as_float_array(prec, f"{name} (prec)")
     _check_pair(eta, prec, f"{name} (eta)", f"{name} (prec)")
     prec = check_precision(prec, f"{name} (prec)")
     return CanonicalGaussian(eta, prec)
@@ -160,7 +166,7 @@ def diffuse(dim: int, batch_shape: tuple[int, ...] = ()) -> CanonicalGaussian:
     return CanonicalGaussian(np.zeros((*batch_shape, dim)), np.zeros((*batch_shape, dim, dim)))
 
 
-def point_mass(value) -> MomentGaussian:
+def point_mass(value: np.ndarray) -> MomentGaussian:
     """A point mass at ``value`` (..., d): zero covariance (a clamped variable)."""
     value = np.asarray(value, np.float64)
     if value.ndim == 0:
@@ -195,12 +201,15 @@ def to_moment(c: CanonicalGaussian, *, name: str = "message") -> MomentGaussian:
     return MomentGaussian(mean, cov)
 
 
-def as_canonical(g: MomentGaussian | CanonicalGaussian, *, name: str = "message"):
+Gaussian = MomentGaussian | CanonicalGaussian  # type alias (Python >= 3.10)
+
+
+def as_canonical(g: Gaussian, *, name: str = "message") -> CanonicalGaussian:
     """``g`` in canonical form (converted if it is in moment form)."""
     return g if isinstance(g, CanonicalGaussian) else to_canonical(g, name=name)
 
 
-def as_moment(g: MomentGaussian | CanonicalGaussian, *, name: str = "message"):
+def as_moment(g: Gaussian, *, name: str = "message") -> MomentGaussian:
     """``g`` in moment form (converted if it is in canonical form)."""
     return g if isinstance(g, MomentGaussian) else to_moment(g, name=name)
 
@@ -248,7 +257,7 @@ def _block(M: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
     return M[..., rows[:, None], cols]
 
 
-def marginal(g, dims: Sequence[int], *, name: str = "message"):
+def marginal(g: Gaussian, dims: Sequence[int], *, name: str = "message") -> Gaussian:
     """Marginal onto ``dims`` (in that order), for either form.
 
     Moment form selects the sub-vector and sub-matrix. Canonical form takes the Schur
@@ -279,7 +288,10 @@ def marginal(g, dims: Sequence[int], *, name: str = "message"):
     return CanonicalGaussian(eta_a - matvec(prec_ab, sol[1]), prec)
 
 
-def _pinv_decoupled(prec_bb, prec_ab, prec, idx, rest, name) -> np.ndarray:
+def _pinv_decoupled(
+    prec_bb: np.ndarray, prec_ab: np.ndarray, prec: np.ndarray, idx: np.ndarray,
+    rest: np.ndarray, name: str,
+) -> np.ndarray:
     """``pinv(prec_bb)`` for a singular ``prec_bb`` (improper directions among the
     integrated-out dims).
 
@@ -365,7 +377,7 @@ def affine_backward(
 
 
 def condition(
-    g: MomentGaussian, observed_dims: Sequence[int], value, *, name: str = "message"
+    g: MomentGaussian, observed_dims: Sequence[int], value: np.ndarray, *, name: str = "message"
 ) -> MomentGaussian:
     """Condition on ``x[observed_dims] = value``; returns the Gaussian over the other dims
     (in increasing order): ``m_a + P_ab P_bb^{-1} (v - m_b)``, ``P_aa - P_ab P_bb^{-1} P_ba``.
@@ -404,7 +416,7 @@ def log_normalizer(c: CanonicalGaussian, *, name: str = "message") -> np.ndarray
     return 0.5 * (np.sum(c.eta * m[..., 0], axis=-1) + c.dim * _LOG_2PI - logdet)
 
 
-def logpdf(g: MomentGaussian, x, *, name: str = "message") -> np.ndarray:
+def logpdf(g: MomentGaussian, x: np.ndarray, *, name: str = "message") -> np.ndarray:
     """``log N(x; mean, cov)`` for ``x`` (..., d) broadcasting against the batch -> (...)."""
     x = np.asarray(x, np.float64)
     if x.ndim == 0 or x.shape[-1] != g.dim:

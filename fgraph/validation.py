@@ -19,6 +19,7 @@ import numpy as np
 __all__ = [
     "PSD_RTOL",
     "SYMMETRY_RTOL",
+    "as_float_array",
     "check_covariance",
     "check_finite",
     "check_precision",
@@ -33,7 +34,8 @@ SYMMETRY_RTOL = 1e-8
 PSD_RTOL = 1e-10
 
 
-def _as_float_array(x: Any, name: str) -> np.ndarray:
+def as_float_array(x: Any, name: str) -> np.ndarray:
+    """``x`` as a float64 array; ``ValueError`` naming ``name`` if it cannot be read as one."""
     try:
         arr = np.asarray(x, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -55,7 +57,7 @@ def check_finite(x: Any, name: str) -> np.ndarray:
 
     Returns ``x`` as a float64 array.
     """
-    arr = _as_float_array(x, name)
+    arr = as_float_array(x, name)
     finite = np.isfinite(arr)
     if not finite.all():
         flat = int(np.argmax(~finite.ravel()))
