@@ -108,7 +108,7 @@ def plot_trajectory(
 
     fig, ax = plt.subplots(figsize=(10.0, 3.8))
     mesh = ax.pcolormesh(X, Y, var, shading="auto", cmap="viridis",
-                         norm=LogNorm(vmin=var.min(), vmax=var.max()))
+                         norm=LogNorm(vmin=var.min(), vmax=var.max()), rasterized=True)
     fig.colorbar(mesh, ax=ax, pad=0.01, fraction=0.03).set_label(
         f"½(σx² + σy²) at k = {map_k} [m²]", fontsize=8)
     for bx0, by0, bx1, by1, _h in getattr(model, "buildings", ()):
