@@ -361,3 +361,22 @@ def make_tiny_dataset(out_dir: str | os.PathLike, seed: int = 0,
     config = replace(SceneConfig(), samples_per_src=int(samples_per_src))
     return generate_dataset(out_dir, sizes or get_preset("tiny").sizes, seed, config=config,
                             chunk_size=chunk_size, progress=False, threads=1)
+
+
+def scene_config_from_metadata(path: str | os.PathLike) -> SceneConfig:
+    """The :class:`SceneConfig` a dataset was traced with (so a sensor can trace the same way)."""
+    import dataclasses
+
+    from models.isac.scene import SamplingRegion
+
+    meta = read_metadata(path)
+    values: dict[str, Any] = {}
+    for f in dataclasses.fields(SceneConfig):
+        key = f"scene_{f.name}"
+        if key not in meta:
+            raise ValueError(f"dataset {path}: metadata lacks {key!r}")
+        values[f.name] = meta[key]
+    values["region"] = SamplingRegion(*values["region"])
+    for name in ("bs_position", "bs_orientation"):
+        values[name] = tuple(float(v) for v in values[name])
+    return SceneConfig(**values)

@@ -18,7 +18,7 @@ run (the channel is undefined there).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -102,13 +102,15 @@ class RaytracedSensor:
 
 
 def make(models_dir: str | Path | None = None, localizer: Localizer | None = None,
-         samples_per_src: int | None = None, threads: int | None = None,
-         k_values: tuple[int, ...] | None = None, device: str = "cpu",
-         **_: Any) -> RaytracedSensor:
-    """Registry factory: ``make_sensor("raytraced", models_dir=DIR)``.
+         data_dir: str | Path | None = None, samples_per_src: int | None = None,
+         threads: int | None = None, k_values: tuple[int, ...] | None = None,
+         device: str = "cpu", **_: Any) -> RaytracedSensor:
+    """Registry factory: ``make_sensor("raytraced", models_dir=DIR[, data_dir=DATA])``.
 
-    ``localizer`` overrides loading ``F_loc`` from ``models_dir``; ``samples_per_src`` sets the
-    PathSolver rays (default 1e5, as the dataset); ``threads`` the LLVM threads.
+    ``localizer`` overrides loading ``F_loc`` from ``models_dir``. ``data_dir`` (recommended)
+    traces with the solver settings stored in that dataset, the ones ``F_loc`` was trained on;
+    otherwise the defaults (``SceneConfig()``, 1e5 rays). ``samples_per_src`` overrides the
+    rays; ``threads`` sets the LLVM threads.
     """
     samples_per_src = None if samples_per_src is None else int(float(samples_per_src))
     threads = None if threads is None else int(threads)
@@ -128,6 +130,12 @@ def make(models_dir: str | Path | None = None, localizer: Localizer | None = Non
     else:
         support = SUBCARRIER_COUNTS
     set_rt_threads(threads)
-    config = SceneConfig() if samples_per_src is None else SceneConfig(
-        samples_per_src=samples_per_src)
+    if data_dir is not None:
+        from models.isac.dataset import scene_config_from_metadata
+
+        config = scene_config_from_metadata(data_dir)
+    else:
+        config = SceneConfig()
+    if samples_per_src is not None:
+        config = replace(config, samples_per_src=samples_per_src)
     return RaytracedSensor(localizer, config=config, support=support)

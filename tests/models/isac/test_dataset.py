@@ -24,6 +24,7 @@ from models.isac.dataset import (  # noqa: E402
     load_split,
     make_tiny_dataset,
     read_metadata,
+    scene_config_from_metadata,
     split_size,
 )
 from models.isac.dataset_presets import PRESETS, SPLITS, get_preset  # noqa: E402
@@ -94,6 +95,8 @@ def test_metadata_is_complete(reference):
     for pkg in ("sionna-rt", "mitsuba", "drjit", "numpy", "h5py"):
         assert meta["package_versions"][pkg] not in ("", "not installed")
     assert meta["rt_variant"].endswith("mono_polarized")
+    config = scene_config_from_metadata(reference)
+    assert config == replace(SceneConfig(), samples_per_src=SPP)
 
 
 def _kill_after_first_chunk(out: Path) -> None:

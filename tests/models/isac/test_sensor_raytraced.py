@@ -117,15 +117,20 @@ def test_bad_input_is_named(canyon):
 
 
 @pytest.mark.slow
-def test_registry_builds_the_sensor_with_a_trained_localizer():
+def test_registry_builds_the_sensor_with_a_trained_localizer(tmp_path):
     """Ray tracing → noise → a trained F_loc (the learned-model tests' tiny models, shared and
     built once per test process) → (y, Σ), through ``make_sensor("raytraced", models_dir=…)``."""
     pytest.importorskip("torch")
+    from models.isac.dataset import make_tiny_dataset
     from tests.models.isac.learned_fixtures import tiny_models
 
     models = tiny_models()
-    sensor = make_sensor("raytraced", models_dir=str(models), samples_per_src="5000")
+    data = make_tiny_dataset(tmp_path, sizes={"stage1": 1, "stage2": 1, "test": 1},
+                             samples_per_src=3000)
+    sensor = make_sensor("raytraced", models_dir=str(models), data_dir=str(data.parent))
     assert isinstance(sensor, RaytracedSensor)
+    assert sensor.canyon.config == SceneConfig(samples_per_src=3000)  # traced like the data
+    sensor = make_sensor("raytraced", models_dir=str(models), samples_per_src="5000")
     assert sensor.canyon.config.samples_per_src == 5000
     y, cov = sensor.measure(POSITIONS, K, np.random.default_rng(3))
     assert y.shape == (5, 2) and cov.shape == (5, 2, 2)
