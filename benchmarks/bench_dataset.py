@@ -38,9 +38,13 @@ def main() -> int:
     parser.add_argument("--chunk-size", type=int, default=500)
     parser.add_argument("--samples-per-src", type=int, default=100_000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--convergence", type=int, default=0, metavar="N",
+                        help="instead: ray-count convergence on N positions (1e5, 1e6 vs 3e6)")
     parser.add_argument("--sensor-runs", type=int, default=30,
                         help="also time one ray-traced sensor trace for this many runs (0: skip)")
     args = parser.parse_args()
+    if args.convergence:
+        return convergence(args.convergence, args.seed)
     n, chunk = args.positions, args.chunk_size
     config = replace(SceneConfig(), samples_per_src=args.samples_per_src)
     sizes = {"stage1": n - 2 * (n // 10), "stage2": n // 10, "test": n // 10}
@@ -98,6 +102,39 @@ def main() -> int:
         print(f"sensor trace, {args.sensor_runs} runs in one call: "
               f"{np.median(times) * 1e3:.0f} ms (median of 3; steps "
               f"{', '.join(f'{t * 1e3:.0f}' for t in times)} ms)")
+    return 0
+
+
+def convergence(n: int, seed: int) -> int:
+    """NMSE and path-gain error of 1e5 / 1e6 rays (and a second solver seed) vs 3e6 rays."""
+    from models.isac.channels import trace_cfr
+    from models.isac.scene import default_footprints
+
+    pos = sample_outdoor_positions(n, np.random.default_rng(seed), default_footprints())
+    runs = [(100_000, 42), (100_000, 7), (1_000_000, 42), (1_000_000, 7), (3_000_000, 42)]
+    cfr = {}
+    for rays, solver_seed in runs:
+        canyon = StreetCanyon(SceneConfig(samples_per_src=rays, solver_seed=solver_seed))
+        t0 = time.perf_counter()
+        cfr[rays, solver_seed] = trace_cfr(canyon, pos).astype(np.complex128)
+        print(f"traced {n} positions, {rays:.0e} rays, seed {solver_seed}: "
+              f"{time.perf_counter() - t0:.1f} s", flush=True)
+
+    def compare(a: tuple[int, int], b: tuple[int, int]) -> None:
+        ref = cfr[b]
+        power = np.sum(np.abs(ref) ** 2, axis=(1, 2))
+        nmse = np.sum(np.abs(cfr[a] - ref) ** 2, axis=(1, 2)) / power
+        gain = np.abs(10 * np.log10(np.sum(np.abs(cfr[a]) ** 2, axis=(1, 2)) / power))
+        p_nmse = 10 * np.log10(np.percentile(nmse, [50, 95]) + 1e-30)
+        p_gain = np.percentile(gain, [50, 95, 100])
+        print(f"{a[0]:.0e} (seed {a[1]}) vs {b[0]:.0e} (seed {b[1]}): NMSE p50/p95 "
+              f"{p_nmse[0]:.1f}/{p_nmse[1]:.1f} dB, path-gain error p50/p95/max "
+              f"{p_gain[0]:.2f}/{p_gain[1]:.2f}/{p_gain[2]:.2f} dB")
+
+    compare((100_000, 42), (3_000_000, 42))
+    compare((1_000_000, 42), (3_000_000, 42))
+    compare((1_000_000, 7), (1_000_000, 42))
+    compare((100_000, 7), (100_000, 42))
     return 0
 
 
