@@ -52,6 +52,8 @@ class CategoricalPrior(Factor):
         k = self.roles["k"]
         where = f"factor '{self.name}': log_p of '{k.name}'"
         log_p = np.asarray(params["log_p"], dtype=np.float64)
+        if not check:  # the caller validated log_p
+            return SimpleNamespace(message=Categorical(k.support, log_p))
         if np.isnan(log_p).any() or np.isposinf(log_p).any():
             raise ValueError(f"{where}: contains NaN or +inf")
         check_shape(log_p, (..., len(k.support)), where)

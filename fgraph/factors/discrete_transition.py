@@ -55,6 +55,8 @@ class DiscreteTransition(Factor):
         x, y = self.roles["x"], self.roles["y"]
         where = f"factor '{self.name}': log_table p('{y.name}' | '{x.name}')"
         T = np.asarray(params["log_table"], dtype=np.float64)
+        if not check:  # the caller validated the table
+            return SimpleNamespace(log_table=T, support_x=x.support, support_y=y.support)
         if np.isnan(T).any() or np.isposinf(T).any():
             raise ValueError(f"{where}: contains NaN or +inf")
         check_shape(T, (..., len(x.support), len(y.support)), where)

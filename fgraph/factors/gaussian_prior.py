@@ -49,9 +49,13 @@ class GaussianPrior(Factor):
         d = self.roles["x"].dim
         where = f"factor '{self.name}'"
         cov, prec = params["cov"], params["precision"]
-        if not check and cov is not None:
-            return SimpleNamespace(message=MomentGaussian(
-                np.asarray(params["mean"], np.float64), np.asarray(cov, np.float64)))
+        if not check:  # the caller validated the parameters
+            mean = np.asarray(params["mean"], np.float64)
+            if cov is not None:
+                return SimpleNamespace(message=MomentGaussian(mean, np.asarray(cov, np.float64)))
+            prec = np.asarray(prec, np.float64)
+            return SimpleNamespace(
+                message=CanonicalGaussian((prec @ mean[..., None])[..., 0], prec))
         mean = check_finite(params["mean"], f"{where}: mean")
         check_shape(mean, (..., d), f"{where}: mean (variable '{self.roles['x'].name}')")
         if (cov is None) == (prec is None):

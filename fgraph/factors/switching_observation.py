@@ -160,6 +160,12 @@ class SwitchingGaussianObservation(Factor):
                                    null_prec=base.null_prec)
         where = f"factor '{self.name}'"
         y, x, k = self.roles["y"], self.roles["x"], self.roles["k"]
+        if not check:  # the caller validated C, the table and the variance
+            C = np.asarray(params["C"], dtype=np.float64)
+            cov = params["covariance"]
+            table = cov(np.asarray(k.support.labels)) if callable(cov) else cov
+            return SimpleNamespace(name=self.name, C=C, table=np.asarray(table, np.float64),
+                                   support=k.support, null_prec=self._null_prec(C, params))
         C = check_finite(params["C"], f"{where}: C")
         check_shape(C, (y.dim, x.dim), f"{where}: C mapping '{x.name}' to '{y.name}'")
         cov = params["covariance"]
@@ -170,15 +176,17 @@ class SwitchingGaussianObservation(Factor):
         check_shape(table, (..., len(labels), y.dim, y.dim),
                     f"{what} (K={len(labels)} labels of '{k.name}', dy={y.dim})")
         s2 = params["nullspace_variance"]
-        null_prec = None
-        if s2 is not None:
-            s2 = float(s2)
-            if not np.isfinite(s2) or s2 <= 0:
-                raise ValueError(f"{where}: nullspace_variance must be finite and > 0, got {s2}")
-            null_prec = (np.eye(x.dim) - np.linalg.pinv(C) @ C) / s2
-            null_prec = symmetrize(null_prec)
+        if s2 is not None and not (np.isfinite(float(s2)) and float(s2) > 0):
+            raise ValueError(f"{where}: nullspace_variance must be finite and > 0, got {s2}")
         return SimpleNamespace(name=self.name, C=C, table=table, support=k.support,
-                               null_prec=null_prec)
+                               null_prec=self._null_prec(C, params))
+
+    def _null_prec(self, C: np.ndarray, params: dict[str, Any]) -> np.ndarray | None:
+        """σ⁻² (I − C⁺C): the diffuse prior's precision on the nullspace of C (or None)."""
+        s2 = params["nullspace_variance"]
+        if s2 is None:
+            return None
+        return symmetrize((np.eye(C.shape[-1]) - np.linalg.pinv(C) @ C) / float(s2))
 
     def log_density(self, values: dict[str, Any]) -> np.ndarray:
         v = self._values(values)

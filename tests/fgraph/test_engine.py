@@ -167,3 +167,40 @@ def test_ties_must_join_one_family():
     g.factor("obs").tied("shared")
     with pytest.raises(ValueError, match=r"tie 'shared': ties factors of different families"):
         compile(g, tree_schedule(g))
+
+
+def _switching_graph(table):
+    from fgraph import SwitchingGaussianObservation
+    from fgraph.categorical import Support
+
+    s, y = GaussianVariable("s", 4), GaussianVariable("y", 2)
+    k = DiscreteVariable("k", Support((50, 100, 200)))
+    C = np.hstack([np.eye(2), np.zeros((2, 2))])
+    g = FactorGraph("isac-like")
+    g.add(GaussianPrior("belief", s, np.zeros(4), np.eye(4)),
+          GaussianPrior("goal", y, np.ones(2), precision=np.eye(2) * 0.5),
+          CategoricalPrior.gaussian("pk", k, 0.0, 1e-5),
+          SwitchingGaussianObservation("obs", y, s, k, C, table))
+    return g
+
+
+def test_new_callback_tables_in_updates_match_a_fresh_graph_checked_or_not():
+    base = np.stack([np.eye(2) * v for v in (1.0, 0.5, 0.25)])
+    new = np.stack([np.eye(2) * v for v in (2.0, 0.3, 0.1)])
+    sched = Schedule((Message("goal", "y"), Message("pk", "k"), Message("obs", "s"),
+                      Message("belief", "s"), Message("obs", "k"), Decide("k")))
+    prog = compile(_switching_graph(base), sched)
+    fresh = run(_switching_graph(new), sched)
+    calls = []
+
+    def callback(labels):
+        calls.append(labels)
+        return new
+
+    for upd, check in (({"obs": {"covariance": new}}, True),
+                       ({"obs": {"covariance": callback}}, False)):
+        res = prog.run(upd, check=check)
+        np.testing.assert_allclose(res.belief("s").mean, fresh.belief("s").mean, atol=1e-14)
+        np.testing.assert_allclose(res.belief("k").log_p, fresh.belief("k").log_p, atol=1e-14)
+        assert res.decisions == fresh.decisions
+    assert len(calls) == 1  # the callback is called once per run, for all k

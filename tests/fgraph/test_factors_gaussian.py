@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy import integrate
 
 from fgraph.factors import Evidence, GaussianPrior, LinearGaussian
@@ -156,3 +158,25 @@ def test_rule_for_a_missing_edge_lists_the_defined_rules():
     prior = GaussianPrior("prior", x, np.zeros(1), np.eye(1))
     with pytest.raises(ValueError, match=r"no edge to variable 'y'"):
         prior.rule("y")
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), dy=st.integers(1, 3), dx=st.integers(1, 3),
+       batch=st.sampled_from([(), (3,), (2, 2)]))
+def test_property_pull_back_matches_affine_backward_and_batches(seed, dy, dx, batch):
+    rng = np.random.default_rng(seed)
+    y, x = GaussianVariable("y", dy), GaussianVariable("x", dx)
+    A = rng.standard_normal((dy, dx))
+    b = rng.standard_normal(dy)
+    S = random_spd(rng, dy)
+    f = LinearGaussian("lg", y, [x], [A], S, offset=b)
+    n_null = int(rng.integers(0, dy))  # some exactly improper directions
+    V = np.linalg.qr(rng.standard_normal((dy, dy)))[0]
+    eig = np.concatenate([np.zeros(n_null), rng.uniform(0.1, 5, dy - n_null)])
+    lam = np.broadcast_to((V * eig) @ V.T, (*batch, dy, dy))
+    eta = rng.standard_normal((*batch, dy))
+    msg = CanonicalGaussian(eta, 0.5 * (lam + np.swapaxes(lam, -1, -2)))
+    got = f.message("x", {"y": msg})
+    ref = affine_backward(msg, A, b, S)
+    np.testing.assert_allclose(got.prec, ref.prec, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(got.eta, ref.eta, rtol=1e-9, atol=1e-10)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from models import lgssm
 from tests.fgraph.strategies import random_spd
@@ -117,3 +119,15 @@ def test_bad_input_names_the_argument():
         lgssm.filter(bad, A, C, Q, R, m0, P0)
     with pytest.raises(ValueError, match=r"lgssm: give both B and u"):
         lgssm.filter(y, A, C, Q, R, m0, P0, B=np.eye(3))
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), N=st.integers(1, 6), d=st.integers(1, 3),
+       dy=st.integers(1, 2))
+def test_property_smoother_equals_the_joint_solve(seed, N, d, dy):
+    args = problem(np.random.default_rng(seed), N=N, d=d, dy=dy)
+    m, P = lgssm.smooth(*args)
+    m_ref, P_ref = joint_posterior(*args)
+    scale = 1 + np.abs(m_ref).max()
+    np.testing.assert_allclose(m, m_ref, rtol=0, atol=1e-8 * scale)
+    np.testing.assert_allclose(P, P_ref, rtol=0, atol=1e-8 * (1 + np.abs(P_ref).max()))
