@@ -251,7 +251,10 @@ def sample_outdoor_positions(n: int, rng: np.random.Generator, footprints: Footp
         raise ValueError(f"n must be >= 0, got {n}")
     region = region or SamplingRegion()
     out = np.empty((0, 2))
+    proposed = 0
     while out.shape[0] < n:
+        if proposed >= 100_000 and out.shape[0] == 0:
+            raise ValueError(f"sampling region {region} lies entirely inside buildings")
         need = n - out.shape[0]
         batch = max(64, int(need * 1.6))
         prop = np.column_stack([
@@ -259,8 +262,7 @@ def sample_outdoor_positions(n: int, rng: np.random.Generator, footprints: Footp
             rng.uniform(region.y_min, region.y_max, batch),
         ])
         out = np.concatenate([out, prop[~footprints.contains(prop)]])
-        if out.shape[0] == 0 and batch > 10_000:
-            raise ValueError(f"sampling region {region} lies entirely inside buildings")
+        proposed += batch
     return out[:n]
 
 
@@ -326,10 +328,18 @@ class StreetCanyon:
         """BS element positions relative to the array centre, world frame ``(16, 3)`` (m)."""
         wavelength = 299_792_458.0 / self.config.carrier_frequency_hz
         local = np.asarray(self.scene.tx_array.positions(wavelength).numpy()).T
-        yaw = self.config.bs_orientation[0]
-        rot = np.array([[math.cos(yaw), -math.sin(yaw), 0.0],
-                        [math.sin(yaw), math.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
-        return local @ rot.T
+        return local @ _rotation(*self.config.bs_orientation).T
+
+
+def _rotation(yaw: float, pitch: float, roll: float) -> np.ndarray:
+    """Sionna's orientation convention: R = R_z(yaw) R_y(pitch) R_x(roll)."""
+    cz, sz = math.cos(yaw), math.sin(yaw)
+    cy, sy = math.cos(pitch), math.sin(pitch)
+    cx, sx = math.cos(roll), math.sin(roll)
+    rz = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])
+    ry = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, cx, -sx], [0.0, sx, cx]])
+    return rz @ ry @ rx
 
 
 def _rx_name(i: int) -> str:

@@ -106,6 +106,9 @@ def test_bad_positions_are_named():
         check_outdoor(np.array([[np.nan, 0.0]]), fp)
     with pytest.raises(ValueError, match=r"shape \(n, 2\)"):
         check_outdoor(np.zeros((3, 3)), fp)
+    with pytest.raises(ValueError, match="entirely inside buildings"):
+        sample_outdoor_positions(5, np.random.default_rng(0), fp,
+                                 SamplingRegion(-10.0, 10.0, 15.0, 30.0))  # in building_4
     with pytest.raises(ValueError, match="x_min < x_max"):
         SamplingRegion(x_min=1.0, x_max=0.0)
     with pytest.raises(ValueError, match="samples_per_src"):
