@@ -88,19 +88,21 @@ class AifAgent:
         self.observe(y, obs_cov, u)
         return self.plan(desired)
 
-    def render(self, stage: str = "planning", horizon: int = 3, path=None, fmt: str = "svg"):
+    def render(self, stage: str = "planning", horizon: int = 3, path=None, fmt: str = "svg",
+               panel: str = "a"):
         """Draw the agent's graph with the message numbering of the paper's Fig. 3.
 
         ``stage="planning"``: the planning graph over ``horizon`` slices, edges labelled with the
-        backward pass's circled numbers ①–⑩ (Fig. 3(a)); ``stage="inference"``: the inference
-        slice with its schedule's order. Returns the ``graphviz`` object; with ``path``, also
-        writes the file (``fmt``: "svg", "png", "pdf" or "dot").
+        circled numbers of Fig. 3 ``panel`` "a" (backward pass ①–⑩), "b" (forward pass for u*)
+        or "c" (forward pass for k*), subscripted by the slice; ``stage="inference"``: the
+        inference slice numbered in its schedule's order. Returns a ``graphviz.Source``; with
+        ``path``, also writes the file atomically (``fmt``: "svg", "png", "pdf" or "dot").
         """
-        return render_stage(self.config, stage, horizon, path, fmt)
+        return render_stage(self.config, stage, horizon, path, fmt, panel)
 
 
 def render_stage(config: IsacConfig, stage: str = "planning", horizon: int = 3, path=None,
-                 fmt: str = "svg"):
+                 fmt: str = "svg", panel: str = "a"):
     """The drawing behind :meth:`AifAgent.render` (see there); returns a ``graphviz.Source``."""
     import graphviz
 
@@ -112,7 +114,7 @@ def render_stage(config: IsacConfig, stage: str = "planning", horizon: int = 3, 
         if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
             raise ValueError(f"render: horizon must be a positive int, got {horizon!r}")
         graph = planning_graph(config, horizon)
-        dot = _label_edges(graph, to_dot(graph), planning_message_numbers(horizon))
+        dot = _label_edges(graph, to_dot(graph), planning_message_numbers(horizon, panel))
     elif stage == "inference":
         dot = to_dot(inference_graph(config), inference_schedule())
     else:
@@ -151,13 +153,21 @@ def _write(dot, path, fmt: str) -> None:
     tmp.replace(path)  # atomic: no half-written drawing is left behind
 
 
-def planning_message_numbers(T: int) -> dict[tuple[str, str], str]:
-    """The paper's Fig. 3(a) numbering of the backward pass's messages, per slice.
+def planning_message_numbers(T: int, panel: str = "a") -> dict[tuple[str, str], str]:
+    """The paper's Fig. 3 numbering of the planning messages, per slice.
 
-    Keys are (factor, variable) for factor→variable messages and (variable, factor) for the
-    implicit variable→factor ones; values are the circled numbers, with the slice's time index
-    as a subscript when T > 1 (e.g. "⑤₃" for the observation message to s_3).
+    ``panel`` "a": the backward pass (①–④ goal priors into the observation factor, ⑤ its
+    message to s, ⑥ the message from the future, ⑦ = ⑤ × ⑥ into the transition, ⑨ the control
+    prior, ⑩ the transition's message back); "b": the forward pass for u* (⑧ forward belief,
+    ⑦ backward total, ⑩ the transition's message to u, ⑨ the prior); "c": the forward pass
+    for k* (①–③ belief, decided control and prediction, ④ the backward message, ⑤ the fused
+    message into the observation factor, ⑥ the observation goal prior, ⑧ the evidence on k,
+    ⑨ the sensing prior). Keys are (factor, variable) for factor→variable messages and
+    (variable, factor) for the implicit variable→factor ones; values are the circled numbers,
+    subscripted by the slice's time index when T > 1 (e.g. "⑤₃" for the message to s_3).
     """
+    if panel not in ("a", "b", "c"):
+        raise ValueError(f"render: panel must be 'a', 'b' or 'c' (Fig. 3), got {panel!r}")
     out: dict[tuple[str, str], str] = {}
 
     def put(key: tuple[str, str], number: int, tag: str) -> None:
@@ -167,13 +177,28 @@ def planning_message_numbers(T: int) -> dict[tuple[str, str], str]:
     for j in range(T, 0, -1):
         tag = str(j).translate(_SUBSCRIPTS) if T > 1 else ""
         nxt = "terminal" if j == T else f"transition{j}"
-        put((f"prior_y{j}", f"y{j}"), 1, tag)
-        put((f"y{j}", f"observation{j}"), 2, tag)
-        put((f"prior_k{j}", f"k{j}"), 3, tag)
-        put((f"k{j}", f"observation{j}"), 4, tag)
-        put((f"observation{j}", f"s{j}"), 5, tag)
-        put((nxt, f"s{j}"), 6, tag)  # ⑥ at s_j is ⑩ of slice j + 1 (the same message)
-        put((f"s{j}", f"transition{j - 1}"), 7, tag)
-        put((f"prior_u{j - 1}", f"u{j - 1}"), 9, tag)
-        put((f"transition{j - 1}", f"s{j - 1}"), 10, tag)
+        if panel == "a":
+            put((f"prior_y{j}", f"y{j}"), 1, tag)
+            put((f"y{j}", f"observation{j}"), 2, tag)
+            put((f"prior_k{j}", f"k{j}"), 3, tag)
+            put((f"k{j}", f"observation{j}"), 4, tag)
+            put((f"observation{j}", f"s{j}"), 5, tag)
+            put((nxt, f"s{j}"), 6, tag)  # ⑥ at s_j is ⑩ of slice j + 1 (the same message)
+            put((f"s{j}", f"transition{j - 1}"), 7, tag)
+            put((f"prior_u{j - 1}", f"u{j - 1}"), 9, tag)
+            put((f"transition{j - 1}", f"s{j - 1}"), 10, tag)
+        elif panel == "b":
+            put((f"s{j - 1}", f"transition{j - 1}"), 8, tag)
+            put((f"s{j}", f"transition{j - 1}"), 7, tag)
+            put((f"transition{j - 1}", f"u{j - 1}"), 10, tag)
+            put((f"prior_u{j - 1}", f"u{j - 1}"), 9, tag)
+        else:
+            put((f"s{j - 1}", f"transition{j - 1}"), 1, tag)
+            put((f"u{j - 1}", f"transition{j - 1}"), 2, tag)
+            put((f"transition{j - 1}", f"s{j}"), 3, tag)
+            put((nxt, f"s{j}"), 4, tag)
+            put((f"s{j}", f"observation{j}"), 5, tag)
+            put((f"prior_y{j}", f"y{j}"), 6, tag)
+            put((f"observation{j}", f"k{j}"), 8, tag)
+            put((f"prior_k{j}", f"k{j}"), 9, tag)
     return out

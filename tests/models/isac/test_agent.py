@@ -67,3 +67,16 @@ def test_render_inference_numbers_its_schedule(tmp_path):
     assert text == src.source
     assert '"belief" -- "s_prev" [label="①"]' in text
     assert '"observation" -- "s" [label="③"]' in text
+
+
+def test_render_forward_panels(tmp_path):
+    agent = AifAgent(CFG, CountingCkm())
+    dot_b = agent.render(horizon=2, panel="b").source
+    assert '"transition0" -- "u0" [label="⑩₁"]' in dot_b
+    assert '"transition0" -- "s0" [label="⑧₁"]' in dot_b
+    dot_c = agent.render(horizon=2, panel="c", path=tmp_path / "c.pdf", fmt="pdf").source
+    assert '"observation1" -- "k1" [label="⑧₁"]' in dot_c
+    assert '"transition0" -- "s1" [label="③₁"]' in dot_c
+    assert (tmp_path / "c.pdf").read_bytes().startswith(b"%PDF")
+    with pytest.raises(ValueError, match="panel"):
+        agent.render(panel="d")
