@@ -24,6 +24,7 @@ __all__ = [
     "random_spd",
     "rngs",
     "seeds",
+    "spd_matrices",
 ]
 
 
@@ -103,3 +104,11 @@ def canonical_gaussians(draw, d=dims, batch_shape=batch_shapes, n_null=0) -> Can
     bs = draw(batch_shape) if isinstance(batch_shape, st.SearchStrategy) else batch_shape
     k = draw(n_null) if isinstance(n_null, st.SearchStrategy) else n_null
     return random_canonical(draw(rngs), d, bs, n_null=min(k, d))
+
+
+@st.composite
+def spd_matrices(draw, d=dims, batch_shape=batch_shapes, min_eig=0.1, max_eig=10.0):
+    """Symmetric positive-definite matrices (..., d, d), eigenvalues in [min_eig, max_eig]."""
+    d = draw(d) if isinstance(d, st.SearchStrategy) else d
+    bs = draw(batch_shape) if isinstance(batch_shape, st.SearchStrategy) else batch_shape
+    return random_spd(draw(rngs), d, bs, min_eig=min_eig, max_eig=max_eig)

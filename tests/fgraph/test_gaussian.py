@@ -118,6 +118,29 @@ def test_affine_backward_zero_noise_is_pullback():
     np.testing.assert_allclose(lhs - lhs[0], rhs - rhs[0], atol=1e-10)
 
 
+def test_affine_backward_singular_noise():
+    """Rank-deficient noise S: exact against A^T (L^{-1} + S)^{-1} A for a proper message,
+    and the limit of S + eps I (error ∝ eps) for an improper one."""
+    rng = np.random.default_rng(17)
+    u = rng.standard_normal((3, 1))
+    S = u @ u.T  # rank 1
+    A, b = rng.standard_normal((3, 2)), rng.standard_normal(3)
+    msg = G.to_canonical(random_moment(rng, 3))
+    out = G.affine_backward(msg, A, b, S)
+    K = np.linalg.inv(np.linalg.inv(msg.prec) + S)
+    m = np.linalg.solve(msg.prec, msg.eta)
+    np.testing.assert_allclose(out.prec, A.T @ K @ A, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(out.eta, A.T @ K @ (m - b), rtol=1e-9, atol=1e-12)
+    improper = random_canonical(rng, 3, n_null=1)
+    exact = G.affine_backward(improper, A, b, S)
+    errs = []
+    for eps in 1.0 / SIGMA2:
+        approx = G.affine_backward(improper, A, b, S + eps * np.eye(3))
+        errs.append(max(np.abs(approx.prec - exact.prec).max(),
+                        np.abs(approx.eta - exact.eta).max()))
+    _assert_converges_as_inverse_sigma2(errs)
+
+
 def test_paper_backward_recursion():
     """Sec. subsubsec:backwd_msg: P_bw = (A^T S^{-1} A)^{-1}, m_bw = P_bw A^T S^{-1} m_tot,
     S = P_tot + Q + B R^{-1} B^T, is affine_backward through A with noise Q + B R^{-1} B^T."""

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
 
 from fgraph.validation import (
     check_covariance,
@@ -10,7 +11,7 @@ from fgraph.validation import (
     check_shape,
     check_symmetric,
 )
-from tests.fgraph.strategies import random_psd, random_spd
+from tests.fgraph.strategies import random_psd, random_spd, spd_matrices
 
 
 def test_check_finite_passes_and_returns_float64():
@@ -106,3 +107,9 @@ def test_check_symmetric_is_scale_invariant():
     check_symmetric(M, "big")  # relative asymmetry 1e-12
     with pytest.raises(ValueError, match="small: not symmetric"):
         check_symmetric(np.array([[1.0, 0.3], [0.3 + 1e-6, 2.0]]), "small")
+
+
+@settings(max_examples=30, deadline=None)
+@given(spd_matrices())
+def test_random_spd_matrices_pass_the_strict_check(M):
+    check_covariance(M, "P", allow_singular=False)
