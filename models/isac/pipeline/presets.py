@@ -48,7 +48,7 @@ _PAPER: dict[str, Any] = {
     "isac": {"n_steps": 1000, "horizon": 10},
     # models.isac.dataset_presets (split sizes, chunk size, rays) + overrides; threads=None: all
     "dataset": {"preset": "paper", "positions": None, "samples_per_src": None,
-                "chunk_size": None, "threads": None},
+                "chunk_size": None, "threads": None, "scene": {}},
     # models.isac.training.TrainConfig.preset(...) + TrainConfig field overrides
     "training": {"preset": "paper"},
     "evaluation": {"seed": 1234, "map_ks": [50, 200, 400]},
@@ -62,13 +62,11 @@ _QUICK: dict[str, Any] = copy.deepcopy(_PAPER)
 _QUICK.update(
     name="quick",
     isac={"n_steps": 300, "horizon": 10},
-    dataset={**_PAPER["dataset"], "preset": "quick", "positions": 3000,
-             "samples_per_src": 20000},
-    training={"preset": "quick", "epochs": 12, "stage2_epochs": 4, "ckm_epochs": 40,
-              "ckm_positions": 2000},
-    table={"seeds": 5, "methods": list(METHODS), "shard_runs": 25},
-    horizon={"horizons": [1, 5, 10, 15, 20], "seeds": 3, "methods": list(PAPER_METHODS),
-             "n_steps": 200, "shard_runs": 9},
+    dataset={**_PAPER["dataset"], "preset": "quick"},
+    training={"preset": "quick"},
+    table={"seeds": 3, "methods": list(METHODS), "shard_runs": 8},
+    horizon={"horizons": [1, 5, 10, 15, 20], "seeds": 2, "methods": list(PAPER_METHODS),
+             "n_steps": 100, "shard_runs": 15},
 )
 
 _TINY: dict[str, Any] = copy.deepcopy(_PAPER)
@@ -152,6 +150,20 @@ def _allowed_keys(section: str) -> set[str] | None:
     return set(_PAPER[section])
 
 
+def _known_method(key: Any) -> bool:
+    if key in METHODS:
+        return True
+    try:
+        from models.isac.policies import make_policy
+    except ImportError:
+        return False
+    try:
+        make_policy(key)
+    except (ValueError, TypeError):
+        return False
+    return True
+
+
 def validate(config: Mapping[str, Any], *, source: str = "config") -> None:
     """Checks the values every stage relies on.
 
@@ -165,10 +177,10 @@ def validate(config: Mapping[str, Any], *, source: str = "config") -> None:
         raise ValueError(f"{source}: sensor must be one of {SENSORS}, got {config.get('sensor')!r}")
     for section in ("table", "horizon"):
         methods = config[section].get("methods", [])
-        bad = [m for m in methods if m not in METHODS]
+        bad = [m for m in methods if not _known_method(m)]
         if bad or not methods:
-            raise ValueError(f"{source}: {section}.methods {methods!r} must be a non-empty subset "
-                             f"of {list(METHODS)}")
+            raise ValueError(f"{source}: {section}.methods {methods!r} must be a non-empty list of "
+                             f"policy keys such as {list(METHODS)}")
         seeds = config[section].get("seeds")
         if not isinstance(seeds, int) or seeds < 1:
             raise ValueError(f"{source}: {section}.seeds must be a positive integer, got {seeds!r}")

@@ -62,7 +62,13 @@ def _isac_settings(config: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def dataset_settings(config: Mapping[str, Any]) -> dict[str, Any]:
-    """Sizes, scene/solver settings, chunk size, seed and threads of the dataset stage."""
+    """Sizes, scene/solver settings, chunk size, seed and threads of the dataset stage.
+
+    ``dataset.scene`` overrides :class:`~models.isac.scene.SceneConfig` fields (another Sionna
+    scene, BS position, array size …); the ray-traced sensor of the closed loop then reads the
+    same settings back from the dataset's metadata.
+    """
+    import dataclasses
     from dataclasses import replace
 
     from models.isac.dataset_presets import get_preset
@@ -72,7 +78,14 @@ def dataset_settings(config: Mapping[str, Any]) -> dict[str, Any]:
     base = get_preset(section["preset"])
     sizes = base.sizes if section.get("positions") is None else base.scaled(section["positions"])
     spp = section.get("samples_per_src") or base.samples_per_src
-    scene = replace(SceneConfig(), samples_per_src=int(spp))
+    fields = {f.name for f in dataclasses.fields(SceneConfig)} - {"region"}
+    unknown = sorted(set(section.get("scene") or {}) - fields)
+    if unknown:
+        raise ValueError(f"dataset.scene: unknown SceneConfig fields {unknown}; "
+                         f"known: {sorted(fields)}")
+    overrides = {k: (tuple(v) if isinstance(v, list) else v)
+                 for k, v in (section.get("scene") or {}).items()}
+    scene = replace(SceneConfig(), **overrides, samples_per_src=int(spp))
     return {"seed": config["seed"], "sizes": sizes, "scene": scene.to_metadata(),
             "chunk_size": int(section.get("chunk_size") or base.chunk_size),
             "threads": section.get("threads")}
@@ -281,10 +294,11 @@ def observation_models(ctx: StageContext) -> tuple[dict[str, Any], dict[str, Any
         return ({"name": "analytic", "kw": {"subcarriers": subcarriers}},
                 {"name": "analytic", "kw": {"subcarriers": subcarriers}})
     models = str(ctx.inputs["training"] / "models")
-    data = dataset_settings(ctx.config)  # trace as the training data was traced
+    threads = dataset_settings(ctx.config)["threads"]
+    # data_dir: trace with the scene and solver settings the training data was traced with
     return ({"name": "raytraced", "kw": {"models_dir": models, "k_values": subcarriers,
-                                         "samples_per_src": data["scene"]["samples_per_src"],
-                                         "threads": data["threads"]}},
+                                         "data_dir": str(ctx.inputs["dataset"]),
+                                         "threads": threads}},
             {"factory": "models.isac.learned:load_ckm",
              "kw": {"models_dir": models, "k_values": subcarriers}})
 
