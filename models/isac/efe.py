@@ -68,8 +68,18 @@ def efe_steps(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
     Qg, R = config.Q_goal(), config.R_goal()
     log_pk = config.log_prior_k()
     u_mean, u_cov = np.asarray(u_mean, float), np.asarray(u_cov, float)
-    log_q_k = np.asarray(log_q_k, float)
-    T = u_mean.shape[-2]
+    log_q_k, desired = np.asarray(log_q_k, float), np.asarray(desired, float)
+    ckm_var = np.asarray(ckm_var, float)
+    if u_mean.ndim < 2 or u_mean.shape[-1] != 2:
+        raise ValueError(f"efe_steps: u_mean must have shape (..., T, 2), got {u_mean.shape}")
+    T, nK = u_mean.shape[-2], len(config.subcarriers)
+    for name, arr, core in (("u_cov", u_cov, (T, 2, 2)), ("log_q_k", log_q_k, (T, nK)),
+                            ("desired", desired, (T, 2)), ("ckm_var", ckm_var, (T, nK, 2))):
+        if arr.shape[arr.ndim - len(core):] != core:
+            raise ValueError(f"efe_steps: {name} must have shape (..., {', '.join(map(str, core))})"
+                             f" for T={T}, |K|={nK}, got {arr.shape}")
+    if np.any(np.isnan(log_q_k)) or np.any(log_q_k > 1e-9):
+        raise ValueError("efe_steps: log_q_k must be normalised log-probabilities (<= 0, no NaN)")
     # KL[N(m, P) ‖ N(0, R⁻¹)] = ½ (tr(R P) + mᵀ R m − d − log det(R P))
     tr_RP = np.einsum("de,...ed->...", R, u_cov)
     mRm = np.einsum("...d,de,...e->...", u_mean, R, u_mean)

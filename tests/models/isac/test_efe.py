@@ -86,3 +86,20 @@ def test_efe_for_decided_actions_and_baselines():
 def test_k_outside_support_is_named():
     with pytest.raises(ValueError, match="k=75 is not in K"):
         k_index(np.array([50, 75]), CFG)
+
+
+def test_efe_bad_shapes_are_named():
+    rng = np.random.default_rng(0)
+    mean, cov = random_belief(rng)
+    desired = random_desired(rng, start=mean[:2])
+    p = plan(mean, cov, desired, CountingCkm(), CFG)
+    args = [mean, cov, p.u_horizon, p.u_cov, p.log_q_k_horizon, desired, p.ckm_var, CFG]
+    for i, name in ((3, "u_cov"), (4, "log_q_k"), (5, "desired"), (6, "ckm_var")):
+        bad = list(args)
+        bad[i] = bad[i][..., :1]
+        with pytest.raises(ValueError, match=name):
+            efe_steps(*bad)
+    bad = list(args)
+    bad[4] = np.full_like(p.log_q_k_horizon, 0.5)
+    with pytest.raises(ValueError, match="log_q_k must be normalised"):
+        efe_steps(*bad)
