@@ -77,6 +77,7 @@ def plot_horizon(horizon: dict[str, Any], stem: str | os.PathLike,
         if paper and m in PAPER_FIG4:
             ax.plot(PAPER_FIG4["horizons"], PAPER_FIG4[m], ls="--", lw=0.8, alpha=0.6,
                     color=style.get("color", "gray"), label=f"{METHOD_LABELS.get(m, m)} (paper)")
+    ax.set_xticks(hs)
     ax.set_xlabel("Planning horizon length T")
     ax.set_ylabel("Average AIF cost J / N")
     ax.set_yscale("log")
