@@ -53,6 +53,7 @@ __all__ = [
     "SOA_MAX_DIM",
     "SOA_MIN_BATCH",
     "append_column",
+    "cho_inverse",
     "cho_logdet",
     "cho_solve_batched",
     "cholesky",
@@ -191,10 +192,9 @@ def spd_inverse(M: np.ndarray, name: str, what: str = "matrix", hint: str = "") 
             return from_soa(spd_inverse_soa(to_soa(M)), M.shape[:-2])
         except NotPositiveDefinite:
             _raise_not_pd(M, name, what, hint)
-    Li = _inv_lapack(cholesky(M, name, what, hint))
     # numpy evaluates X^T X (two views of one buffer) with syrk: exactly symmetric, which
     # the tests assert, so no symmetrisation pass is needed.
-    return Li.swapaxes(-1, -2) @ Li
+    return cho_inverse(cholesky(M, name, what, hint))
 
 
 def spd_inverse_solve(
@@ -264,6 +264,13 @@ def cho_solve_batched(L: np.ndarray, B: np.ndarray) -> np.ndarray:
     ``B`` is (..., d, k) (pass ``v[..., None]`` for vectors). Batch dimensions broadcast.
     """
     return _solve_lapack(np.swapaxes(L, -1, -2), _solve_lapack(L, B))
+
+
+def cho_inverse(L: np.ndarray) -> np.ndarray:
+    """``(L L^T)^{-1}`` from the lower Cholesky factor ``L`` (..., d, d), exactly symmetric
+    (``X^T X`` of one buffer is evaluated by syrk)."""
+    Li = _inv_lapack(L)
+    return Li.swapaxes(-1, -2) @ Li
 
 
 def solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:

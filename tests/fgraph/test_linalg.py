@@ -156,3 +156,13 @@ def test_whitened_gain_matches_lu_form_for_extreme_scales(scale, noise):
     diag = LA.whitened_gain(L, eta, np.diag([1.0, 2.0, 3.0, 4.0]) * noise)[0]
     np.testing.assert_array_equal(diag[..., 3, :], 0.0)  # diagonal noise keeps zeros exact
     assert LA.whitened_gain(L, eta, np.diag([1.0, 0.0, 1.0, 1.0])) is None  # singular noise
+
+
+def test_cho_inverse_and_cholesky_named_errors():
+    rng = np.random.default_rng(6)
+    M = random_spd(rng, 3, (4,))
+    inv = LA.cho_inverse(np.linalg.cholesky(M))
+    np.testing.assert_allclose(inv, np.linalg.inv(M), rtol=1e-11, atol=1e-12)
+    np.testing.assert_array_equal(inv, np.swapaxes(inv, -1, -2))
+    with pytest.raises(ValueError, match=r"R: noise is not positive definite at batch index"):
+        LA.cholesky(np.stack([np.eye(2), -np.eye(2)]), "R", "noise")
