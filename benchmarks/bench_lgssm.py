@@ -7,7 +7,9 @@ Prints, on this machine, measured in the same run:
 2. the same figure against RxInfer's published 91 ms (Julia, Apple M4 Max);
 3. the throughput of batched smoothing of 1000 independent chains against the looped
    single-chain run (target: at least 20x per chain);
-4. the engine's per-step overhead: a compiled program of trivial rules.
+4. the engine's per-step overhead: a compiled program of trivial rules;
+5. a planning schedule (the point-mass AIF model, horizon 10): time per plan, single and
+   batched over 1000 agents.
 
 Run: ``nice python3 benchmarks/bench_lgssm.py [--repeats 7] [--chains 1000]``.
 """
@@ -25,7 +27,7 @@ from fgraph import FactorGraph, Schedule, compile
 from fgraph.factors import Factor, Rule
 from fgraph.schedule import Message
 from fgraph.variables import GaussianVariable
-from models import lgssm
+from models import lgssm, point_mass
 
 RXINFER_MS = 91.0
 
@@ -160,6 +162,15 @@ def main() -> None:
           f"max |diff| {loop_check:.1e})")
     ov = engine_overhead(2000, args.repeats)
     print(f"[4] engine overhead per compiled step (identity rules): {ov * 1e6:.2f} us")
+    T = 10
+    n_steps = len(point_mass._program(T, point_mass.PointMassConfig()).steps)
+    mean, cov = np.array([0.0, 0.0]), 1e-4 * np.eye(2)
+    means = np.random.default_rng(2).standard_normal((1000, 2))
+    t_one, t_many = interleaved([lambda: point_mass.plan(mean, cov, 1.0, T=T),
+                                 lambda: point_mass.plan(means, cov, 1.0, T=T)], args.repeats)
+    print(f"[5] point-mass AIF plan, T={T} ({n_steps} message/decision steps): "
+          f"{t_one * 1e3:.3f} ms per plan; 1000 agents batched {t_many * 1e3:.2f} ms = "
+          f"{t_many / 1000 * 1e6:.2f} us per agent")
 
 
 if __name__ == "__main__":

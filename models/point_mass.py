@@ -130,8 +130,9 @@ def plan(mean: Any, cov: Any, goal: Any, T: int = 10,
     res = _program(T, config).run({
         "belief": {"mean": mean, "cov": cov},
         "goal": {"mean": goal[..., None]},
-    })
-    u = np.stack([res.decisions[f"u{t}"][..., 0] for t in range(T)], axis=-1)
+    }, check=False)  # validated above
+    decisions = res.decisions
+    u = np.stack([decisions[f"u{t}"][..., 0] for t in range(T)], axis=-1)
     predicted = np.stack(
         [np.broadcast_to(mean, (*u.shape[:-1], 2))]
         + [res.message(f"trans{t}", f"s{t + 1}").mean for t in range(T)], axis=-2)

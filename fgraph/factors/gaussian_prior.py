@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from fgraph.factors.base import Factor, Rule
-from fgraph.gaussian import CanonicalGaussian, MomentGaussian, logpdf
+from fgraph.gaussian import CanonicalGaussian, MomentGaussian, logpdf, to_moment
 from fgraph.validation import check_covariance, check_finite, check_precision, check_shape
 from fgraph.variables import GaussianVariable
 
@@ -22,6 +22,17 @@ __all__ = ["GaussianPrior"]
 def to_x(p: SimpleNamespace) -> MomentGaussian | CanonicalGaussian:
     """The prior itself is the message to x."""
     return p.message
+
+
+def _from_precision(mean: np.ndarray, prec: np.ndarray) -> MomentGaussian | CanonicalGaussian:
+    """N(x; m, Λ⁻¹): moment form when Λ is positive definite (converted once, here, so
+    that rules need not), exact canonical form when Λ is singular."""
+    canonical = CanonicalGaussian((prec @ mean[..., None])[..., 0], prec)
+    try:
+        np.linalg.cholesky(prec)
+    except np.linalg.LinAlgError:
+        return canonical
+    return MomentGaussian(mean, to_moment(canonical).cov)
 
 
 class GaussianPrior(Factor):
@@ -53,9 +64,7 @@ class GaussianPrior(Factor):
             mean = np.asarray(params["mean"], np.float64)
             if cov is not None:
                 return SimpleNamespace(message=MomentGaussian(mean, np.asarray(cov, np.float64)))
-            prec = np.asarray(prec, np.float64)
-            return SimpleNamespace(
-                message=CanonicalGaussian((prec @ mean[..., None])[..., 0], prec))
+            return SimpleNamespace(message=_from_precision(mean, np.asarray(prec, np.float64)))
         mean = check_finite(params["mean"], f"{where}: mean")
         check_shape(mean, (..., d), f"{where}: mean (variable '{self.roles['x'].name}')")
         if (cov is None) == (prec is None):
@@ -66,8 +75,7 @@ class GaussianPrior(Factor):
             return SimpleNamespace(message=MomentGaussian(mean, cov))
         prec = check_precision(prec, f"{where}: precision")
         check_shape(prec, (..., d, d), f"{where}: precision")
-        eta = (prec @ mean[..., None])[..., 0]
-        return SimpleNamespace(message=CanonicalGaussian(eta, prec))
+        return SimpleNamespace(message=_from_precision(mean, prec))
 
     def log_density(self, values: dict[str, Any]) -> np.ndarray:
         x = np.asarray(self._values(values)["x"], dtype=np.float64)
