@@ -20,6 +20,11 @@ from functools import cache
 
 import numpy as np
 
+# Single matrices go to LAPACK directly: failure is reported in ``info``, not via FP flags.
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpotri as _potri
+from scipy.linalg.lapack import dpotrs as _potrs
+
 from fgraph.soa import (
     SOA_MAX_DIM,
     SOA_MIN_BATCH,
@@ -167,16 +172,21 @@ def cholesky(M: np.ndarray, name: str, what: str = "matrix", hint: str = "") -> 
 
 
 def _try_chol_lapack(M: np.ndarray) -> np.ndarray | None:
-    """LAPACK Cholesky, ``None`` on failure. A failed factor raises the invalid flag; NaN
-    input does not, but it always reaches the last diagonal entry, which we test."""
+    """LAPACK Cholesky (lower, zero upper triangle), ``None`` on failure.
+
+    A single matrix goes straight to ``dpotrf`` (failure is its ``info``); a batch to the
+    gufunc, where failure raises the invalid flag. NaN input fails neither way, but it
+    always reaches the last diagonal entry of the factor, which we test.
+    """
+    if M.ndim == 2:
+        L, info = _potrf(M, lower=1)
+        last = L[-1, -1]
+        return None if info or last != last else L
     with np.errstate(invalid="raise"):
         try:
             L = _chol_lapack(M)
         except FloatingPointError:
             return None
-    if M.ndim == 2:
-        last = L[-1, -1]
-        return None if last != last else L
     return None if np.isnan(L[..., -1, -1]).any() else L
 
 
@@ -192,9 +202,11 @@ def spd_inverse(M: np.ndarray, name: str, what: str = "matrix", hint: str = "") 
             return from_soa(spd_inverse_soa(to_soa(M)), M.shape[:-2])
         except NotPositiveDefinite:
             _raise_not_pd(M, name, what, hint)
-    # numpy evaluates X^T X (two views of one buffer) with syrk: exactly symmetric, which
-    # the tests assert, so no symmetrisation pass is needed.
-    return cho_inverse(cholesky(M, name, what, hint))
+    L = cholesky(M, name, what, hint)
+    if M.ndim == 2:  # dpotri fills the lower triangle of the inverse (upper stays zero)
+        low, _ = _potri(L, lower=1)
+        return low + (low * _strict_lower(M.shape[-1])).T
+    return cho_inverse(L)
 
 
 def spd_inverse_solve(
@@ -234,7 +246,10 @@ def try_spd_solve(M: np.ndarray, B: np.ndarray, *, logdet: bool = False):
     L = _try_chol_lapack(M)
     if L is None:
         return None
-    X = cho_solve_batched(L, B)
+    if M.ndim == 2 and B.ndim == 2:
+        X, _ = _potrs(L, B, lower=1)
+    else:
+        X = cho_solve_batched(L, B)
     return (X, cho_logdet(L)) if logdet else X
 
 
@@ -266,9 +281,14 @@ def cho_solve_batched(L: np.ndarray, B: np.ndarray) -> np.ndarray:
     return _solve_lapack(np.swapaxes(L, -1, -2), _solve_lapack(L, B))
 
 
+@cache
+def _strict_lower(d: int) -> np.ndarray:
+    return np.tril(np.ones((d, d)), -1)
+
+
 def cho_inverse(L: np.ndarray) -> np.ndarray:
     """``(L L^T)^{-1}`` from the lower Cholesky factor ``L`` (..., d, d), exactly symmetric
-    (``X^T X`` of one buffer is evaluated by syrk)."""
+    (numpy evaluates ``X^T X`` of one buffer with syrk, which the tests assert)."""
     Li = _inv_lapack(L)
     return Li.swapaxes(-1, -2) @ Li
 
