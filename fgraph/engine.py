@@ -27,101 +27,20 @@ from typing import Any
 import numpy as np
 
 from fgraph.categorical import Categorical, uniform
-from fgraph.categorical import product as categorical_product
-from fgraph.factors._fast import eye, inv_nonsingular, sym
-from fgraph.factors.evidence import Evidence, PointMass, one_hot, point_mass_of
+from fgraph.factors.evidence import Evidence, one_hot, point_mass_of
 from fgraph.gaussian import (
     CanonicalGaussian,
-    MomentGaussian,
     diffuse,
     to_canonical,
     to_moment,
 )
 from fgraph.graph import FactorGraph
+from fgraph.products import multiply
+from fgraph.result import Result
 from fgraph.schedule import Decide, Schedule
 from fgraph.variables import DiscreteVariable, Variable
 
 __all__ = ["Program", "Result", "compile", "multiply", "run"]
-
-
-# --------------------------------------------------------------------------- products
-
-
-def multiply(msgs: list[Any]) -> Any:
-    """Product of messages on one variable (all Gaussian or all categorical).
-
-    Canonical messages add. A single moment-form message among them is fused in Kalman
-    form, ``P' = (I + P Λ)⁻¹ P`` and ``m' = (I + P Λ)⁻¹ (m + P η)`` (eqs. ``eq:kf_update_cov``,
-    ``eq:kf_update_mean`` without forming P⁻¹; ``I + P Λ`` has eigenvalues ≥ 1), which returns
-    moment form and is exact for a point mass (P = 0); further moment messages are converted
-    to canonical form.
-    """
-    if len(msgs) == 1:
-        return msgs[0]
-    a = msgs[0]
-    if a.__class__ is Categorical:
-        return categorical_product(*msgs)
-    if len(msgs) == 2:  # the chain case, without the general loop
-        b = msgs[1]
-        if b.__class__ is CanonicalGaussian:
-            if a.__class__ is CanonicalGaussian:
-                return CanonicalGaussian(a.eta + b.eta, a.prec + b.prec)
-            if a.__class__ is MomentGaussian:
-                return _fuse(a, b.eta, b.prec)
-        elif a.__class__ is CanonicalGaussian and b.__class__ is MomentGaussian:
-            return _fuse(b, a.eta, a.prec)
-    mom = None
-    eta = prec = None
-    for m in msgs:
-        if m.__class__ is CanonicalGaussian:
-            if eta is None:
-                eta, prec = m.eta, m.prec
-            else:
-                eta, prec = eta + m.eta, prec + m.prec
-        elif mom is None and isinstance(m, MomentGaussian):
-            mom = m
-        else:
-            c = m if isinstance(m, CanonicalGaussian) else to_canonical(m)
-            if eta is None:
-                eta, prec = c.eta, c.prec
-            else:
-                eta, prec = eta + c.eta, prec + c.prec
-    if mom is None:
-        return CanonicalGaussian(eta, prec)
-    if eta is None or isinstance(mom, PointMass):
-        return mom
-    return _fuse(mom, eta, prec)
-
-
-def _fuse(mom: MomentGaussian, eta: np.ndarray, prec: np.ndarray) -> MomentGaussian:
-    """N(m, P) · exp(−½ xᵀΛx + ηᵀx) in moment form, without inverting P."""
-    P = mom.cov
-    M_inv = inv_nonsingular(eye(P.shape[-1]) + P @ prec)
-    mean = (M_inv @ (mom.mean[..., None] + P @ eta[..., None]))[..., 0]
-    # M⁻¹ P is symmetric in exact arithmetic; rules symmetrise what they pass on and
-    # beliefs are symmetrised in `_belief`, so rounding cannot accumulate.
-    return MomentGaussian(mean, M_inv @ P)
-
-
-def _stack(msgs: list[Any]) -> Any:
-    """Stack same-type messages along a new last batch axis (..., n, ...)."""
-    first = msgs[0]
-    if isinstance(first, Categorical):
-        return Categorical(first.support, _stack_arrays([m.log_p for m in msgs], 1))
-    if isinstance(first, CanonicalGaussian):
-        return CanonicalGaussian(_stack_arrays([m.eta for m in msgs], 1),
-                                 _stack_arrays([m.prec for m in msgs], 2))
-    return first.__class__(_stack_arrays([m.mean for m in msgs], 1),
-                           _stack_arrays([m.cov for m in msgs], 2))
-
-
-def _stack_arrays(arrays: list[np.ndarray], core: int) -> np.ndarray:
-    shape = arrays[0].shape
-    if any(a.shape != shape for a in arrays):
-        shape = np.broadcast_shapes(*(a.shape for a in arrays))
-        arrays = [np.broadcast_to(a, shape) for a in arrays]
-    out = np.array(arrays)  # (n, ..., core): one C-level copy
-    return np.moveaxis(out, 0, out.ndim - 1 - core)
 
 
 def _uniform(var: Variable) -> Any:
@@ -139,12 +58,6 @@ def _decide(var: Variable, belief: Any) -> Any:
     return point_mass_of(belief.mean)
 
 
-def _decision_value(var: Variable, clamp: Any) -> Any:
-    if isinstance(var, DiscreteVariable):
-        return clamp.mode()
-    return clamp.mean
-
-
 def _delta(a: Any, b: Any) -> float:
     """Largest change between two messages' parameters (for flooding convergence)."""
     if isinstance(a, Categorical):
@@ -155,20 +68,6 @@ def _delta(a: Any, b: Any) -> float:
         cb = b if isinstance(b, CanonicalGaussian) else to_canonical(b)
         return float(max(np.max(np.abs(ca.eta - cb.eta)), np.max(np.abs(ca.prec - cb.prec))))
     return float(max(np.max(np.abs(a.mean - b.mean)), np.max(np.abs(a.cov - b.cov))))
-
-
-def _belief(var: Variable, msgs: list[Any]) -> Any:
-    out = multiply(msgs)
-    if isinstance(out, Categorical):
-        return out.normalized()
-    if isinstance(out, CanonicalGaussian):
-        try:
-            return to_moment(out, name=f"belief of '{var.name}'")
-        except ValueError:
-            return out
-    if isinstance(out, PointMass):
-        return out
-    return MomentGaussian(out.mean, sym(out.cov))
 
 
 # --------------------------------------------------------------------------- compilation
@@ -357,144 +256,6 @@ def _execute(steps: list, msgs: list, prep: list, track: bool = False) -> float:
             change = max(change, _delta(msgs[out], new))
         msgs[out] = new
     return change
-
-
-# --------------------------------------------------------------------------- results
-
-
-class Result:
-    """What a run produced: messages by (factor, variable), beliefs, decisions."""
-
-    def __init__(self, program: Program, msgs: list[Any], iterations: int,
-                 converged: bool | None) -> None:
-        self._program = program
-        self._msgs = msgs
-        self.iterations = iterations
-        self.converged = converged
-        self._beliefs: dict[str, Any] = {}
-
-    @property
-    def messages(self) -> dict[tuple[str, str], Any]:
-        """Every factor→variable message computed (and the Evidence clamps)."""
-        return {
-            key: self._msgs[s]
-            for key, s in self._program.slot_of.items()
-            if not str(key[0]).startswith("#") and self._msgs[s] is not None
-        }
-
-    def message(self, factor: str, variable: str) -> Any:
-        """The message from ``factor`` to ``variable`` (ValueError if never computed)."""
-        s = self._program.slot_of.get((factor, variable))
-        if s is None or self._msgs[s] is None:
-            raise ValueError(f"no message {factor} -> {variable} was computed by this schedule")
-        return self._msgs[s]
-
-    @property
-    def decisions(self) -> dict[str, Any]:
-        """Decided values by variable: the mode vector (Gaussian) or label (discrete)."""
-        graph = self._program.graph
-        return {
-            v: _decision_value(graph.variable(v), self._msgs[s])
-            for v, s in self._program.decisions
-        }
-
-    def _incoming(self, variable: str) -> tuple[bool, list[Any]]:
-        prog = self._program
-        s = prog.final_clamp.get(variable)
-        if s is not None:
-            return True, [self._msgs[s]]
-        slots = prog.incoming_slots.get(variable)
-        if slots is None:
-            prog.graph.variable(variable)  # raises for an unknown name
-            slots = ()
-        msgs = self._msgs
-        incoming = [msgs[i] for i in slots if msgs[i] is not None]
-        if not incoming:
-            raise ValueError(f"no message reached variable '{variable}' in this schedule")
-        return False, incoming
-
-    def belief(self, variable: str) -> Any:
-        """Product of all messages into ``variable`` (its clamp if observed or decided).
-
-        Categorical beliefs are normalised; Gaussian beliefs are in moment form when proper.
-        """
-        if variable in self._beliefs:
-            return self._beliefs[variable]
-        var = self._program.graph.variable(variable)
-        clamped, incoming = self._incoming(variable)
-        out = incoming[0] if clamped else _belief(var, incoming)
-        self._beliefs[variable] = out
-        return out
-
-    def stacked_beliefs(self, variables: list[str]) -> Any:
-        """The beliefs of ``variables`` stacked along a new last batch axis: a Gaussian with
-        mean (..., n, d) and covariance (..., n, d, d), or a categorical (..., n, S).
-
-        When the variables' incoming messages have the same types and shapes (a chain's
-        time steps), all products are computed in one stacked call.
-        """
-        if not variables:
-            raise ValueError("stacked_beliefs: needs at least one variable")
-        graph = self._program.graph
-        by_pattern: dict[tuple[Any, ...], list[int]] = {}
-        groups = [self._incoming(v) for v in variables]
-        for i, (clamped, msgs) in enumerate(groups):
-            key = (clamped, tuple((m.__class__, _shapes(m)) for m in msgs))
-            by_pattern.setdefault(key, []).append(i)
-        parts, order = [], []
-        for (clamped, _), idx in by_pattern.items():
-            n_msgs = len(groups[idx[0]][1])
-            stacked = [_stack([groups[i][1][j] for i in idx]) for j in range(n_msgs)]
-            var = graph.variable(variables[idx[0]])
-            parts.append(stacked[0] if clamped else _belief(var, stacked))
-            order.extend(idx)
-        if len({p.__class__ for p in parts}) != 1:
-            raise ValueError(
-                f"stacked_beliefs: the beliefs of {variables} are of different kinds "
-                f"{sorted({type(p).__name__ for p in parts})}"
-            )
-        if len(parts) == 1:
-            return parts[0]
-        inverse = np.argsort(np.asarray(order))
-        return _take(_concat(parts), inverse)
-
-
-def _shapes(m: Any) -> tuple[tuple[int, ...], ...]:
-    if isinstance(m, Categorical):
-        return (m.log_p.shape,)
-    if isinstance(m, CanonicalGaussian):
-        return (m.eta.shape, m.prec.shape)
-    return (m.mean.shape, m.cov.shape)
-
-
-def _fields(m: Any) -> tuple[tuple[np.ndarray, int], ...]:
-    """A message's arrays with their number of core (non-batch) axes."""
-    if isinstance(m, Categorical):
-        return ((m.log_p, 1),)
-    if isinstance(m, CanonicalGaussian):
-        return ((m.eta, 1), (m.prec, 2))
-    return ((m.mean, 1), (m.cov, 2))
-
-
-def _rebuild(like: Any, arrays: list[np.ndarray]) -> Any:
-    if isinstance(like, Categorical):
-        return Categorical(like.support, arrays[0])
-    return like.__class__(*arrays)
-
-
-def _concat(parts: list[Any]) -> Any:
-    """Concatenate stacked messages along their stack axis (the last batch axis)."""
-    arrays = []
-    for j, (_, core) in enumerate(_fields(parts[0])):
-        items = [_fields(p)[j][0] for p in parts]
-        shape = np.broadcast_shapes(*(a.shape[:-1 - core] for a in items))
-        items = [np.broadcast_to(a, (*shape, *a.shape[-1 - core:])) for a in items]
-        arrays.append(np.concatenate(items, axis=-1 - core))
-    return _rebuild(parts[0], arrays)
-
-
-def _take(m: Any, index: np.ndarray) -> Any:
-    return _rebuild(m, [np.take(a, index, axis=-1 - core) for a, core in _fields(m)])
 
 
 def compile(graph: FactorGraph, schedule: Schedule) -> Program:

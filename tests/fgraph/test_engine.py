@@ -204,3 +204,12 @@ def test_new_callback_tables_in_updates_match_a_fresh_graph_checked_or_not():
         np.testing.assert_allclose(res.belief("k").log_p, fresh.belief("k").log_p, atol=1e-14)
         assert res.decisions == fresh.decisions
     assert len(calls) == 1  # the callback is called once per run, for all k
+
+
+def test_an_uncollapsed_mixture_cannot_be_multiplied():
+    g = _switching_graph(np.stack([np.eye(2) * v for v in (1.0, 0.5, 0.25)]))
+    sched = Schedule((Message("goal", "y"), Message("pk", "k"),
+                      Message("obs", "s", collapse=False), Message("belief", "s")))
+    res = run(g, sched)
+    with pytest.raises(ValueError, match="PulledBackMixture message has no closed-form product"):
+        res.belief("s")

@@ -1,0 +1,160 @@
+"""Products of messages on one variable, and stacking messages along a batch axis.
+
+The engine multiplies the messages arriving at a variable to form variable→factor messages
+and beliefs (:func:`multiply`); :func:`stack` joins same-shaped messages of many variables
+(a chain's time steps) so that their beliefs are computed in one batched call.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from fgraph.categorical import Categorical
+from fgraph.categorical import product as categorical_product
+from fgraph.factors._fast import eye, inv_nonsingular, sym
+from fgraph.factors.evidence import PointMass
+from fgraph.gaussian import CanonicalGaussian, MomentGaussian, to_canonical, to_moment
+from fgraph.variables import Variable
+
+__all__ = ["belief_of", "concat", "multiply", "stack", "take"]
+
+
+def multiply(msgs: list[Any]) -> Any:
+    """Product of messages on one variable (all Gaussian or all categorical).
+
+    Canonical messages add. A single moment-form message among them is fused in Kalman
+    form, ``P' = (I + P Λ)⁻¹ P`` and ``m' = (I + P Λ)⁻¹ (m + P η)`` (eqs. ``eq:kf_update_cov``,
+    ``eq:kf_update_mean`` without forming P⁻¹; ``I + P Λ`` has eigenvalues ≥ 1), which returns
+    moment form and is exact for a point mass (P = 0); further moment messages are converted
+    to canonical form.
+    """
+    if len(msgs) == 1:
+        return msgs[0]
+    a = msgs[0]
+    if a.__class__ is Categorical:
+        return categorical_product(*msgs)
+    if len(msgs) == 2:  # the chain case, without the general loop
+        b = msgs[1]
+        if b.__class__ is CanonicalGaussian:
+            if a.__class__ is CanonicalGaussian:
+                return CanonicalGaussian(a.eta + b.eta, a.prec + b.prec)
+            if a.__class__ is MomentGaussian:
+                return _fuse(a, b.eta, b.prec)
+        elif a.__class__ is CanonicalGaussian and b.__class__ is MomentGaussian:
+            return _fuse(b, a.eta, a.prec)
+    mom = None
+    eta = prec = None
+    for m in msgs:
+        if m.__class__ is CanonicalGaussian:
+            if eta is None:
+                eta, prec = m.eta, m.prec
+            else:
+                eta, prec = eta + m.eta, prec + m.prec
+        elif mom is None and isinstance(m, MomentGaussian):
+            mom = m
+        elif not isinstance(m, (MomentGaussian, CanonicalGaussian)):
+            raise ValueError(
+                f"multiply: a {type(m).__name__} message has no closed-form product with "
+                "the others; schedule the rule that sends it with collapse=True"
+            )
+        else:
+            c = m if isinstance(m, CanonicalGaussian) else to_canonical(m)
+            if eta is None:
+                eta, prec = c.eta, c.prec
+            else:
+                eta, prec = eta + c.eta, prec + c.prec
+    if mom is None:
+        return CanonicalGaussian(eta, prec)
+    if eta is None or isinstance(mom, PointMass):
+        return mom
+    return _fuse(mom, eta, prec)
+
+
+def _fuse(mom: MomentGaussian, eta: np.ndarray, prec: np.ndarray) -> MomentGaussian:
+    """N(m, P) · exp(−½ xᵀΛx + ηᵀx) in moment form, without inverting P."""
+    P = mom.cov
+    M_inv = inv_nonsingular(eye(P.shape[-1]) + P @ prec)
+    mean = (M_inv @ (mom.mean[..., None] + P @ eta[..., None]))[..., 0]
+    # M⁻¹ P is symmetric in exact arithmetic; rules symmetrise what they pass on and
+    # beliefs are symmetrised in `_belief`, so rounding cannot accumulate.
+    return MomentGaussian(mean, M_inv @ P)
+
+
+def stack(msgs: list[Any]) -> Any:
+    """Stack same-type messages along a new last batch axis (..., n, ...)."""
+    first = msgs[0]
+    if isinstance(first, Categorical):
+        return Categorical(first.support, _stack_arrays([m.log_p for m in msgs], 1))
+    if isinstance(first, CanonicalGaussian):
+        return CanonicalGaussian(_stack_arrays([m.eta for m in msgs], 1),
+                                 _stack_arrays([m.prec for m in msgs], 2))
+    return first.__class__(_stack_arrays([m.mean for m in msgs], 1),
+                           _stack_arrays([m.cov for m in msgs], 2))
+
+
+def _stack_arrays(arrays: list[np.ndarray], core: int) -> np.ndarray:
+    shape = arrays[0].shape
+    if any(a.shape != shape for a in arrays):
+        shape = np.broadcast_shapes(*(a.shape for a in arrays))
+        arrays = [np.broadcast_to(a, shape) for a in arrays]
+    out = np.array(arrays)  # (n, ..., core): one C-level copy
+    return np.moveaxis(out, 0, out.ndim - 1 - core)
+
+
+
+def belief_of(var: Variable, msgs: list[Any]) -> Any:
+    """The normalised belief from the messages into ``var``: categoricals normalised,
+    Gaussians in moment form when proper (symmetrised), canonical form otherwise."""
+    out = multiply(msgs)
+    if isinstance(out, Categorical):
+        return out.normalized()
+    if isinstance(out, CanonicalGaussian):
+        try:
+            return to_moment(out, name=f"belief of '{var.name}'")
+        except ValueError:
+            return out
+    if isinstance(out, PointMass):
+        return out
+    return MomentGaussian(out.mean, sym(out.cov))
+
+
+def shapes(m: Any) -> tuple[tuple[int, ...], ...]:
+    """The array shapes of a message (for grouping messages that stack)."""
+    if isinstance(m, Categorical):
+        return (m.log_p.shape,)
+    if isinstance(m, CanonicalGaussian):
+        return (m.eta.shape, m.prec.shape)
+    return (m.mean.shape, m.cov.shape)
+
+
+def _fields(m: Any) -> tuple[tuple[np.ndarray, int], ...]:
+    """A message's arrays with their number of core (non-batch) axes."""
+    if isinstance(m, Categorical):
+        return ((m.log_p, 1),)
+    if isinstance(m, CanonicalGaussian):
+        return ((m.eta, 1), (m.prec, 2))
+    return ((m.mean, 1), (m.cov, 2))
+
+
+def _rebuild(like: Any, arrays: list[np.ndarray]) -> Any:
+    if isinstance(like, Categorical):
+        return Categorical(like.support, arrays[0])
+    return like.__class__(*arrays)
+
+
+def concat(parts: list[Any]) -> Any:
+    """Concatenate stacked messages along their stack axis (the last batch axis)."""
+    arrays = []
+    for j, (_, core) in enumerate(_fields(parts[0])):
+        items = [_fields(p)[j][0] for p in parts]
+        shape = np.broadcast_shapes(*(a.shape[:-1 - core] for a in items))
+        items = [np.broadcast_to(a, (*shape, *a.shape[-1 - core:])) for a in items]
+        arrays.append(np.concatenate(items, axis=-1 - core))
+    return _rebuild(parts[0], arrays)
+
+
+def take(m: Any, index: np.ndarray) -> Any:
+    """Reorder a stacked message along its stack axis."""
+    return _rebuild(m, [np.take(a, index, axis=-1 - core) for a, core in _fields(m)])
