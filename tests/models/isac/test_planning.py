@@ -211,3 +211,17 @@ def test_controls_are_exact_marginals_of_the_joint_gaussian(seed):
     lam_1[0] = Qg_inv + np.diag(p.ckm_var[0, idx])
     u_joint_1 = _joint_gaussian_u(mean, cov, desired, lam_1, cfg, clamp_u=[p.u])
     assert _rel(p.u_horizon[1], u_joint_1[1]) < 1e-8
+
+
+def test_schedules_are_compiled_once_per_config_and_horizon():
+    from models.isac.graph import planning_program, planning_schedule
+
+    a, b = planning_program(CFG, 10), planning_program(CFG.replace(), 10)
+    assert a is b and planning_program(CFG, 5) is not a
+    steps = planning_schedule(3).steps
+    assert [str(s) for s in steps[:6]] == ["prior_y3 -> y3", "prior_k3 -> k3",
+                                          "observation3 -> s3", "terminal -> s3",
+                                          "prior_u2 -> u2", "transition2 -> s2"]
+    assert [str(s) for s in steps[-6:]] == ["transition2 -> u2", "decide u2",
+                                           "transition2 -> s3", "observation3 -> k3",
+                                           "decide k3", "observation3 -> s3"]
