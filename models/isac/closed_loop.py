@@ -148,7 +148,11 @@ def simulate(
     split = {(m, T): (np.flatnonzero(np.isin(horizon_rows[T], rows)),
                       horizon_rows[T][np.isin(horizon_rows[T], rows)])
              for m, rows in method_rows.items() for T in horizons}
-    split = {key: val for key, val in split.items() if len(val[1])}
+    by_horizon: dict[int, list] = {T: [] for T in horizons}
+    for (m, T), (local, global_rows) in split.items():
+        if len(global_rows):
+            streams_m = method_streams[m].subset(np.searchsorted(method_rows[m], global_rows))
+            by_horizon[T].append((m, local, global_rows, streams_m))
 
     state = np.tile(np.array(config.initial_state), (n, 1))
     mean0, cov0 = config.initial_belief()
@@ -170,20 +174,24 @@ def simulate(
             rows = horizon_rows[T]
             window = config.desired_window(t, T)
             plan = planner(mean[rows], cov[rows], window, ckm, horizon_cfg[T])
-            for (m, T2), (local, global_rows) in split.items():
-                if T2 != T:
-                    continue
+            redo_local, redo_u, redo_log_q = [], [], []
+            for m, local, global_rows, streams_m in by_horizon[T]:
                 view = PlanRows(u=plan.u[local], k=plan.k[local], log_q_k=plan.log_q_k[local])
                 decision = policies[m].decide(
                     view, mean[global_rows], np.broadcast_to(window[0], (len(local), 2)),
-                    method_streams[m].subset(np.searchsorted(method_rows[m], global_rows)),
-                    config)
+                    streams_m, config)
                 u[global_rows], k[global_rows] = decision.u, decision.k
                 if decision.follows_plan:
                     efe[global_rows] = plan.efe[local]
                 else:
-                    efe[global_rows] = _efe_of_decision(plan, local, decision, mean[global_rows],
-                                                        cov[global_rows], window, horizon_cfg[T])
+                    redo_local.append(local)
+                    redo_u.append(decision.u)
+                    redo_log_q.append(decision.log_q_k)
+            if redo_local:  # one EFE evaluation for all baselines of this horizon group
+                local = np.concatenate(redo_local)
+                efe[rows[local]] = _efe_of_actions(
+                    plan, local, np.concatenate(redo_u), np.concatenate(redo_log_q),
+                    mean[rows[local]], cov[rows[local]], window, horizon_cfg[T])
         if not np.all(np.isin(k, K)):
             raise ValueError(f"simulate: a policy chose k outside K = {config.subcarriers}")
         noise = config.sigma_w * process.standard_normal((n, 4))
@@ -208,12 +216,12 @@ def simulate(
     return result
 
 
-def _efe_of_decision(plan, local, decision, mean, cov, window, config) -> np.ndarray:
-    """EFE G_t of a policy's executed first step, the plan's factors for the later steps."""
+def _efe_of_actions(plan, local, u_first, log_q_k_first, mean, cov, window, config) -> np.ndarray:
+    """EFE G_t of executed first-step factors (rows ``local`` of ``plan``); later steps planned."""
     u_mean = plan.u_horizon[local].copy()
-    u_mean[:, 0] = decision.u
+    u_mean[:, 0] = u_first
     log_q_k = plan.log_q_k_horizon[local].copy()
-    log_q_k[:, 0] = decision.log_q_k
+    log_q_k[:, 0] = log_q_k_first
     desired = np.broadcast_to(window, (len(local), *window.shape))
     with np.errstate(invalid="ignore"):  # 0·(−inf) of a one-hot q(k), masked inside efe_steps
         steps = efe_steps(mean, cov, u_mean, plan.u_cov[local], log_q_k, desired,
