@@ -116,15 +116,26 @@ def generate_dataset(out_dir: str | os.PathLike, sizes: dict[str, int], seed: in
     ``1`` makes the channels bitwise reproducible, the default all cores reproduces them to
     float32 accumulation order, ~1e-5 relative).
     """
+    from models.isac.scene import set_rt_threads
+
+    _check_sizes(sizes)
+    if chunk_size < 1:
+        raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
+    previous_threads = set_rt_threads(threads)
+    try:
+        return _generate(out_dir, sizes, seed, config, chunk_size, noise, progress)
+    finally:
+        set_rt_threads(previous_threads)
+
+
+def _generate(out_dir: str | os.PathLike, sizes: dict[str, int], seed: int,
+              config: SceneConfig | None, chunk_size: int, noise: NoiseModel | None,
+              progress: bool) -> Path:
     from tqdm import tqdm
 
     from models.isac.channels import trace_cfr
-    from models.isac.scene import StreetCanyon, sample_outdoor_positions, set_rt_threads
+    from models.isac.scene import StreetCanyon, sample_outdoor_positions
 
-    _check_sizes(sizes)
-    set_rt_threads(threads)
-    if chunk_size < 1:
-        raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
     config = config or SceneConfig()
     noise = noise or NoiseModel()
     out = Path(out_dir)

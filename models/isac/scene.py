@@ -127,20 +127,22 @@ def rt_variant() -> str:
     return str(mi.variant())
 
 
-def set_rt_threads(threads: int | None) -> None:
-    """Number of CPU threads of the LLVM backend (``None``: leave Dr.Jit's default, all cores).
+def set_rt_threads(threads: int | None) -> int:
+    """Set the LLVM backend's CPU threads (``None``: leave as is); returns the previous count.
 
     With several threads the PathSolver's floating-point accumulation order varies from run
     to run (relative differences ~1e-5 in the CFR); with ``threads=1`` tracing is bitwise
     reproducible. No effect on the CUDA variant.
     """
-    if threads is None:
-        return
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-        raise ValueError(f"threads must be a positive integer, got {threads!r}")
     import drjit as dr
 
+    previous = int(dr.thread_count())
+    if threads is None:
+        return previous
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"threads must be a positive integer, got {threads!r}")
     dr.set_thread_count(threads)
+    return previous
 
 
 @dataclass(frozen=True)
