@@ -166,3 +166,20 @@ def test_cho_inverse_and_cholesky_named_errors():
     np.testing.assert_array_equal(inv, np.swapaxes(inv, -1, -2))
     with pytest.raises(ValueError, match=r"R: noise is not positive definite at batch index"):
         LA.cholesky(np.stack([np.eye(2), -np.eye(2)]), "R", "noise")
+
+
+def test_soa_kernels_on_ill_conditioned_matrices():
+    """Condition numbers up to 1e10 (the paper's sigma^2 = 1e8 next to O(1) entries): the SoA
+    inverse and solve agree with LAPACK to cond * eps, relative to the result's size."""
+    rng = np.random.default_rng(7)
+    M = random_spd(rng, 4, BIG, min_eig=1e-5, max_eig=1e5)
+    cond = np.linalg.cond(M)
+    inv = LA.spd_inverse(M, "M")
+    ref = np.stack([LA.spd_inverse(m, "M") for m in M.reshape(-1, 4, 4)]).reshape(inv.shape)
+    err = np.abs(inv - ref).max(axis=(-2, -1)) / np.abs(ref).max(axis=(-2, -1))
+    assert np.all(err <= 50 * cond * np.finfo(float).eps), (err / cond).max()
+    B = rng.standard_normal((*BIG, 4, 2))
+    X = LA.spd_solve(M, B, "M")
+    Xref = np.linalg.solve(M, B)
+    err = np.abs(X - Xref).max(axis=(-2, -1)) / np.abs(Xref).max(axis=(-2, -1))
+    assert np.all(err <= 50 * cond * np.finfo(float).eps)
