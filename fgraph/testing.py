@@ -12,6 +12,8 @@
   Gaussian target it multiplies the message by a proper *probe* density q (default
   N(0, I)) and compares the mean and second moment of q·μ with self-normalised
   importance sampling estimates.
+- :func:`check_rule_quadrature` integrates numerically over one scalar Gaussian edge (the
+  low-dimensional brute force).
 - :func:`check_rule_enumeration` is the exact brute force when every edge is discrete.
 
 Each failure raises ``AssertionError`` naming the factor, the edge, the quantity and the
@@ -35,7 +37,13 @@ from fgraph.gaussian import CanonicalGaussian, MomentGaussian, to_canonical, to_
 from fgraph.mixture import GaussianMixture
 from fgraph.variables import DiscreteVariable
 
-__all__ = ["assert_close", "assert_rule", "check_rule_enumeration", "check_rule_monte_carlo"]
+__all__ = [
+    "assert_close",
+    "assert_rule",
+    "check_rule_enumeration",
+    "check_rule_monte_carlo",
+    "check_rule_quadrature",
+]
 
 
 def _compare(what: str, got: Any, expected: Any, rtol: float, atol: float) -> None:
@@ -236,3 +244,48 @@ def check_rule_enumeration(
         logs.append(logsumexp(terms))
     expected = Categorical(target.support, np.asarray(logs))
     assert_rule(factor, edge, {v.name: incoming[v.name] for v in others}, expected, rtol, atol)
+
+
+def check_rule_quadrature(
+    factor: Factor,
+    edge: str,
+    incoming: Mapping[str, Any],
+    points: Any,
+    rtol: float = 1e-7,
+    atol: float = 1e-9,
+) -> None:
+    """Brute force by numerical integration over the one other edge, a scalar Gaussian:
+    log μ(v) = log ∫ f(v, u) μ_u(u) du at each of ``points`` (values of the target: (n, d)
+    for a Gaussian target, support indices for a discrete one), compared with the rule's
+    message up to a constant (differences to the first point)."""
+    from scipy import integrate
+
+    what = f"factor '{factor.name}' ({factor.family}), rule toward '{edge}'"
+    factor.role_of(edge)
+    others = [v for v in factor.variables if v.name != edge]
+    if len(others) != 1 or isinstance(others[0], DiscreteVariable) or others[0].dim != 1:
+        raise ValueError(f"{what}: quadrature needs exactly one other edge, a 1-D Gaussian")
+    other = others[0]
+    g = incoming[other.name]
+    g = g if isinstance(g, MomentGaussian) else to_moment(g, name=what)
+    m, sd = float(g.mean[0]), float(np.sqrt(g.cov[0, 0]))
+    target = factor.roles[factor.role_of(edge)]
+    points = np.asarray(points)
+    msg = factor.message(edge, {other.name: incoming[other.name]})
+
+    def integral(v: Any) -> float:
+        def integrand(u: float) -> float:
+            logf = factor.log_density({edge: v, other.name: np.array([u])})
+            return float(np.exp(logf - 0.5 * ((u - m) / sd) ** 2))
+        val, _ = integrate.quad(integrand, m - 12 * sd, m + 12 * sd, epsabs=0, epsrel=1e-11,
+                                limit=200)
+        return val
+
+    numeric = np.log([integral(v) for v in points])
+    if isinstance(target, DiscreteVariable):
+        closed = np.asarray(msg.log_p)[points.astype(np.intp)]
+    else:
+        c = msg if isinstance(msg, CanonicalGaussian) else to_canonical(msg, name=what)
+        closed = (-0.5 * np.einsum("ni,ij,nj->n", points, c.prec, points) + points @ c.eta)
+    _compare(f"{what} (log message relative to the first point, by quadrature)",
+             closed - closed[0], numeric - numeric[0], rtol, atol)

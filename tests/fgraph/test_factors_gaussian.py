@@ -10,7 +10,12 @@ from scipy import integrate
 
 from fgraph.factors import Evidence, GaussianPrior, LinearGaussian
 from fgraph.gaussian import CanonicalGaussian, MomentGaussian, affine_backward
-from fgraph.testing import assert_close, assert_rule, check_rule_monte_carlo
+from fgraph.testing import (
+    assert_close,
+    assert_rule,
+    check_rule_monte_carlo,
+    check_rule_quadrature,
+)
 from fgraph.variables import GaussianVariable
 from tests.fgraph.strategies import random_moment, random_spd
 
@@ -114,6 +119,8 @@ def test_linear_gaussian_quadrature_one_dimensional():
     numeric = np.log([integral(v) for v in xs])
     closed = -0.5 * msg.prec[0, 0] * xs**2 + msg.eta[0] * xs
     np.testing.assert_allclose(numeric - numeric[0], closed - closed[0], rtol=0, atol=1e-9)
+    check_rule_quadrature(f, "x", {"y": MomentGaussian(np.array([my]), np.array([[py]]))},
+                          xs[:, None])
 
 
 def test_linear_gaussian_batched_equals_looped():

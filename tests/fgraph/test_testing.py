@@ -89,3 +89,15 @@ def test_missing_rule_lists_the_defined_ones():
     with pytest.raises(ValueError, match=r"factor 'f' \(OneWay\) defines no rule toward 'b'; "
                                          r"rules are defined toward \['a'\]"):
         f.message("b", {"a": MomentGaussian(np.zeros(1), np.eye(1))})
+
+
+def test_quadrature_passes_a_right_rule_and_catches_a_wrong_one():
+    from fgraph.testing import check_rule_quadrature
+
+    y, x = GaussianVariable("y", 1), GaussianVariable("x", 1)
+    A, S = np.array([[1.3]]), np.array([[0.7]])
+    gy = MomentGaussian(np.array([0.4]), np.array([[0.5]]))
+    pts = np.array([[-1.0], [0.0], [0.7], [2.0]])
+    check_rule_quadrature(LinearGaussian("lg", y, [x], [A], S), "x", {"y": gy}, pts)
+    with pytest.raises(AssertionError, match=r"factor 'bad'.*by quadrature"):
+        check_rule_quadrature(_OffByOneScale("bad", y, [x], [A], S), "x", {"y": gy}, pts)
