@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from models.isac.executors import atomic_write_json
+from models.isac.pipeline.dataset_stage import DATASET_STAGE, dataset_settings
 from models.isac.pipeline.runner import Stage, StageContext, read_manifest
 
 #: Files the run folder holds under fixed names once the pipeline has finished.
@@ -61,36 +62,6 @@ def _isac_settings(config: Mapping[str, Any]) -> dict[str, Any]:
     return config_dict(isac_config(config))
 
 
-def dataset_settings(config: Mapping[str, Any]) -> dict[str, Any]:
-    """Sizes, scene/solver settings, chunk size, seed and threads of the dataset stage.
-
-    ``dataset.scene`` overrides :class:`~models.isac.scene.SceneConfig` fields (another Sionna
-    scene, BS position, array size …); the ray-traced sensor of the closed loop then reads the
-    same settings back from the dataset's metadata.
-    """
-    import dataclasses
-    from dataclasses import replace
-
-    from models.isac.dataset_presets import get_preset
-    from models.isac.scene import SceneConfig
-
-    section = config["dataset"]
-    base = get_preset(section["preset"])
-    sizes = base.sizes if section.get("positions") is None else base.scaled(section["positions"])
-    spp = section.get("samples_per_src") or base.samples_per_src
-    fields = {f.name for f in dataclasses.fields(SceneConfig)} - {"region"}
-    unknown = sorted(set(section.get("scene") or {}) - fields)
-    if unknown:
-        raise ValueError(f"dataset.scene: unknown SceneConfig fields {unknown}; "
-                         f"known: {sorted(fields)}")
-    overrides = {k: (tuple(v) if isinstance(v, list) else v)
-                 for k, v in (section.get("scene") or {}).items()}
-    scene = replace(SceneConfig(), **overrides, samples_per_src=int(spp))
-    return {"seed": config["seed"], "sizes": sizes, "scene": scene.to_metadata(),
-            "chunk_size": int(section.get("chunk_size") or base.chunk_size),
-            "threads": section.get("threads")}
-
-
 def train_config(config: Mapping[str, Any]) -> Any:
     """The :class:`~models.isac.training.TrainConfig` of the ``training`` section.
 
@@ -110,137 +81,6 @@ def _training_settings(config: Mapping[str, Any]) -> dict[str, Any]:
     import dataclasses
 
     return dataclasses.asdict(train_config(config))
-
-
-# --------------------------------------------------------------------------- dataset
-
-
-def run_dataset(ctx: StageContext) -> dict[str, Any]:
-    """Traces ``channels.h5`` (``models.isac.dataset``); on Dask, one shard per position chunk.
-
-    With the local executor the dataset module traces its chunks itself (one PathSolver call
-    per chunk, all cores). With Dask the chunks become shards traced on the workers; each
-    finished chunk is committed to the dataset's own work folder, so both paths resume from the
-    same files and assemble the same ``channels.h5``.
-    """
-    from models.isac.dataset import generate_dataset
-    from models.isac.scene import SceneConfig
-
-    settings = dataset_settings(ctx.config)
-    scene = _scene_config(SceneConfig, settings["scene"])
-    if ctx.executor.name == "dask":
-        _trace_chunks_on_executor(ctx, settings, scene)
-    with _watch_chunks(ctx, settings):
-        path = generate_dataset(ctx.work_dir, settings["sizes"], settings["seed"], config=scene,
-                                chunk_size=settings["chunk_size"], progress=False,
-                                threads=settings["threads"])
-    ctx.progress(1, 1)
-    return {"file": path.name, "sizes": settings["sizes"],
-            "seeds": {"position draw": settings["seed"]}}
-
-
-def _scene_config(cls: Any, meta: Mapping[str, Any]) -> Any:
-    import dataclasses
-
-    from models.isac.scene import SamplingRegion
-
-    fields = {f.name for f in dataclasses.fields(cls)}
-    values = {k: (tuple(v) if isinstance(v, list) else v) for k, v in meta.items()
-              if k in fields and k != "region"}
-    x0, x1, y0, y1 = meta["region"]
-    return cls(**values, region=SamplingRegion(x_min=x0, x_max=x1, y_min=y0, y_max=y1))
-
-
-class _watch_chunks:
-    """Reports the dataset's committed chunk files to the progress bar from a thread."""
-
-    def __init__(self, ctx: StageContext, settings: Mapping[str, Any]) -> None:
-        import threading
-
-        from models.isac.dataset import WORK_DIR_NAME
-
-        self.ctx, self.work = ctx, ctx.work_dir / WORK_DIR_NAME
-        total = sum(settings["sizes"].values())
-        self.n_chunks = -(-total // settings["chunk_size"])
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._loop, daemon=True)
-
-    def _loop(self) -> None:
-        while not self.stop.wait(1.0):
-            done = len(list(self.work.glob("chunk_*.npy"))) if self.work.is_dir() else 0
-            self.ctx.progress(done, self.n_chunks + 1)
-
-    def __enter__(self) -> _watch_chunks:
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop.set()
-        self.thread.join()
-
-
-def trace_chunk(positions: Any, scene: Any, threads: int | None) -> dict[str, Any]:
-    """Shard function: the noiseless CFR of one chunk of positions (one PathSolver call)."""
-    from models.isac.channels import trace_cfr
-
-    return {"cfr": trace_cfr(_canyon(scene, threads), positions)}
-
-
-_CANYONS: dict[str, Any] = {}
-
-
-def _canyon(scene: Any, threads: int | None) -> Any:
-    from models.isac.pipeline.hashing import config_hash
-    from models.isac.scene import StreetCanyon, set_rt_threads
-
-    key = config_hash(scene.to_metadata())
-    if key not in _CANYONS:
-        set_rt_threads(threads)
-        _CANYONS.clear()
-        _CANYONS[key] = StreetCanyon(scene)
-    return _CANYONS[key]
-
-
-def _trace_chunks_on_executor(ctx: StageContext, settings: Mapping[str, Any], scene: Any) -> None:
-    import numpy as np
-
-    from models.isac import dataset
-    from models.isac.channels import NoiseModel
-    from models.isac.executors import Shard
-    from models.isac.scene import sample_outdoor_positions
-
-    if (ctx.work_dir / dataset.FILE_NAME).exists():
-        return
-    work = ctx.work_dir / dataset.WORK_DIR_NAME
-    sizes, chunk = settings["sizes"], settings["chunk_size"]
-    plan = dataset._plan(sizes, settings["seed"], scene, chunk, NoiseModel())
-    if (work / "plan.json").exists():
-        dataset._require_same_plan(json.loads((work / "plan.json").read_text()), plan,
-                                   work / "plan.json")
-        positions = np.load(work / "positions.npy")
-    else:
-        work.mkdir(parents=True, exist_ok=True)
-        rng = np.random.default_rng(settings["seed"])
-        positions = sample_outdoor_positions(sum(sizes.values()), rng,
-                                             _canyon(scene, settings["threads"]).footprints,
-                                             scene.region)
-        dataset._atomic_save_npy(work / "positions.npy", positions)
-        dataset._atomic_write_text(work / "plan.json", json.dumps(plan, indent=1,
-                                                                  sort_keys=True))
-    shards = []
-    for j, start in enumerate(range(0, positions.shape[0], chunk)):
-        if not (work / f"chunk_{j:05d}.npy").exists():
-            shards.append(Shard(f"chunk_{j:05d}", trace_chunk,
-                                {"positions": positions[start:start + chunk], "scene": scene,
-                                 "threads": settings["threads"]}))
-    results = ctx.run_shards(shards, name="chunk_shards")
-    for key, result in results.items():
-        dataset._atomic_save_npy(work / f"{key}.npy", result["cfr"])
-
-
-DATASET_STAGE = Stage(
-    name="dataset", run=run_dataset, sections=("seed", "dataset"), resolve=dataset_settings,
-    outputs=("channels.h5",), weight=3.0, enabled=raytraced)
 
 
 # --------------------------------------------------------------------------- training
