@@ -39,7 +39,7 @@ K_PAPER = (50, 100, 150, 200, 250, 300, 350, 400)
 DEPTHS = {18: (2, 2, 2, 2), 34: (3, 4, 6, 3)}
 #: Fields that define the trained model: a resumed run or a loader must agree on them.
 IDENTITY_FIELDS = ("k_values", "backbone_depth", "width", "representation", "n_delay",
-                   "k_channel", "window", "seed")
+                   "k_channel", "window", "per_k_norm", "seed")
 
 
 @dataclass(frozen=True)
@@ -53,6 +53,7 @@ class TrainConfig:
     n_delay: int = 128
     k_channel: bool = False
     window: str = "none"
+    per_k_norm: bool = False
     epochs: int = 200
     stage2_epochs: int = 200
     head_passes: int = 4
@@ -120,7 +121,7 @@ def resolve_device(name: str) -> torch.device:
 
 def build_localizer(config: TrainConfig, features: FeatureConfig) -> Localizer:
     return Localizer(features.in_channels, config.k_values, DEPTHS[config.backbone_depth],
-                     config.width)
+                     config.width, per_k_norm=config.per_k_norm)
 
 
 @dataclass
@@ -182,7 +183,12 @@ def _stage1(run: _Run, model: Localizer, data) -> None:
                       initial=start, total=cfg.epochs, leave=False):
         model.train()
         order = run.rng.permutation(n)
-        ks = run.rng.choice(k_values, n)
+        if cfg.per_k_norm:  # one k per batch, so each k's batch norm sees a full batch
+            ks = np.empty(n, dtype=np.int64)
+            for i in range(0, n, cfg.batch_size):
+                ks[order[i:i + cfg.batch_size]] = run.rng.choice(k_values)
+        else:
+            ks = run.rng.choice(k_values, n)
         for i in range(0, n, cfg.batch_size):
             idx = np.sort(order[i:i + cfg.batch_size])
             if idx.size < 2:  # batch norm needs two samples
@@ -204,7 +210,7 @@ def frozen_outputs(run: _Run, model: Localizer, cfr: np.ndarray, k: int,
     feats, preds = [], []
     for i in range(0, cfr.shape[0], batch):
         ks = np.full(min(batch, cfr.shape[0] - i), k)
-        f = model.backbone(run.inputs(cfr[i:i + batch], ks))
+        f = model.features(run.inputs(cfr[i:i + batch], ks), torch.from_numpy(ks).to(run.device))
         feats.append(f)
         preds.append(model.position_head(f))
     return torch.cat(feats), torch.cat(preds)

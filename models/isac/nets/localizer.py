@@ -5,6 +5,9 @@ head per k in K**, each a two-layer MLP (64 hidden units, 2 outputs). The positi
 ``[l_x, l_y]`` (in a normalised frame: ``(l - centre) / scale``, both stored in the config); the
 variance head of each sample's own ``k`` predicts ``[log σ_x², log σ_y²]`` in the same frame, so
 ``Σ^loc = diag(σ_x², σ_y²) · scale²`` in metres².
+
+``per_k_norm=True`` keeps the convolutions shared but gives the backbone's batch norms one set of
+statistics and affine parameters per k (see :mod:`models.isac.nets.resnet`).
 """
 
 from __future__ import annotations
@@ -34,12 +37,15 @@ class Localizer(nn.Module):
         blocks: Sequence[int] = (3, 4, 6, 3),
         width: int = 64,
         hidden: int = 64,
+        per_k_norm: bool = False,
     ) -> None:
         super().__init__()
         self.k_values = tuple(int(k) for k in k_values)
         if len(self.k_values) == 0 or len(set(self.k_values)) != len(self.k_values):
             raise ValueError(f"k_values must be distinct and non-empty, got {k_values}")
-        self.backbone = ResNet(in_channels, blocks, width)
+        self.per_k_norm = bool(per_k_norm)
+        self.backbone = ResNet(in_channels, blocks, width,
+                               len(self.k_values) if per_k_norm else 1)
         self.position_head = two_layer_head(self.backbone.out_features, hidden)
         self.variance_heads = nn.ModuleList(
             two_layer_head(self.backbone.out_features, hidden) for _ in self.k_values
@@ -64,6 +70,22 @@ class Localizer(nn.Module):
                 out[rows] = head(features[rows])
         return out
 
+    def features(self, x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+        """Backbone features ``(n, F)``; with per-k normalisation each k's samples use its norms."""
+        if not self.per_k_norm:
+            return self.backbone(x)
+        index = self.head_index(k)
+        groups = torch.unique(index)
+        if groups.numel() == 1:
+            self.backbone.set_group(int(groups))
+            return self.backbone(x)
+        out = x.new_empty(x.shape[0], self.backbone.out_features)
+        for g in groups.tolist():
+            rows = torch.nonzero(index == g).flatten()
+            self.backbone.set_group(g)
+            out[rows] = self.backbone(x[rows])
+        return out
+
     def forward(self, x: torch.Tensor, k: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        features = self.backbone(x)
+        features = self.features(x, k)
         return self.position_head(features), self.log_variances(features, k)

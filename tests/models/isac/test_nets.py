@@ -65,3 +65,23 @@ def test_ckm_mlp_shape():
     linears = [m for m in ckm.modules() if isinstance(m, torch.nn.Linear)]
     assert [(m.in_features, m.out_features) for m in linears] == [(3, 128), (128, 128), (128, 2)]
     assert ckm(torch.from_numpy(np.zeros((4, 3), np.float32))).shape == (4, 2)
+
+
+def test_per_k_norm_uses_each_k_own_statistics():
+    torch.manual_seed(0)
+    net = Localizer(2, K, (1,), width=4, per_k_norm=True)
+    norms = [m for m in net.backbone.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+    assert len(norms) == 3 * len(K)  # stem + two in the block, one set per k
+    with torch.no_grad():  # give the k = 400 norms a different shift
+        for m in net.backbone.modules():
+            if hasattr(m, "norms"):
+                m.norms[2].bias.add_(0.5)
+    net.eval()
+    x = torch.randn(4, 2, 16, 64)
+    k = torch.tensor([50, 400, 50, 400])
+    with torch.no_grad():
+        mixed = net.features(x, k)
+        alone = torch.cat([net.features(x[[0, 2]], k[[0, 2]]), net.features(x[[1, 3]], k[[1, 3]])])
+    assert torch.allclose(mixed[[0, 2, 1, 3]], alone, atol=1e-6)
+    assert not torch.allclose(net.features(x[:1], torch.tensor([50])),
+                              net.features(x[:1], torch.tensor([400])))
