@@ -100,6 +100,16 @@ class Support:
                 return np.asarray(self._index[label], dtype=np.intp)
             except (KeyError, TypeError):
                 self._unknown(name, [label])
+        if self._values is not None:
+            num = np.asarray(labels)
+            if num.dtype.kind in "iuf":  # vectorised lookup for numeric labels
+                order = np.argsort(self._values, kind="stable")
+                sorted_values = self._values[order]
+                pos = np.clip(np.searchsorted(sorted_values, num), 0, len(order) - 1)
+                found = sorted_values[pos] == num
+                if found.all():
+                    return order[pos].astype(np.intp)
+                self._unknown(name, [x.item() for x in np.atleast_1d(num[~found])])
         arr = np.asarray(labels, dtype=object)
         flat = [x.item() if isinstance(x, np.generic) else x for x in arr.ravel()]
         out = np.empty(len(flat), dtype=np.intp)

@@ -38,6 +38,11 @@ def test_support_labels_and_index():
     np.testing.assert_array_equal(s.index_of(["right", "left"], "move"), [2, 0])
     assert s.index_of("stay", "move") == 1
     assert Support([1, 2]) == Support((1, 2)) and Support([1, 2]) != Support([2, 1])
+    unsorted = Support([300, 50, 100])  # numeric arrays take a vectorised lookup
+    np.testing.assert_array_equal(unsorted.index_of(np.array([50, 300, 100, 50]), "k"),
+                                  [1, 0, 2, 1])
+    with pytest.raises(ValueError, match=r"k: unknown label\(s\) 75"):
+        unsorted.index_of(np.array([[50], [75]]), "k")
 
 
 def test_unknown_label_names_variable_and_lists_valid_ones():
