@@ -5,8 +5,10 @@ positive-definite systems are factorised by Cholesky (which is also the definite
 check); nothing forms an explicit inverse of a matrix it could solve with instead, and
 results that are symmetric in exact arithmetic are returned exactly symmetric.
 
-Two code paths, chosen by size and checked against each other in the tests:
+Three code paths, chosen by size and checked against each other in the tests:
 
+* a single matrix goes to LAPACK's ``dpotrf``/``dpotri``/``dpotrs`` (scipy's wrappers,
+  failure reported in ``info``);
 * small batches call numpy's LAPACK gufuncs directly (``numpy.linalg._umath_linalg``,
   the kernels behind ``np.linalg.cholesky``/``solve``), skipping the public wrappers'
   per-call overhead, which dominates at d <= 4;
@@ -74,6 +76,7 @@ __all__ = [
     "try_spd_solve",
     "whitened_gain",
 ]
+
 
 def symmetrize(M: np.ndarray) -> np.ndarray:
     """Return ``(M + M^T) / 2`` over the last two axes (a new array)."""
