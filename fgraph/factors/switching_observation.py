@@ -76,15 +76,18 @@ def _lift(p: SimpleNamespace, g: MomentGaussian) -> CanonicalGaussian:
 def to_x(p: SimpleNamespace, msg_y: Any, msg_k: Categorical, collapse: bool = True) -> Any:
     """Backward message ⑤: the k-mixture collapsed in observation space, lifted by Cᵀ…C."""
     gy = as_moment(msg_y)
-    lam = gy.cov[..., None, :, :] + p.table
     log_w = msg_k.normalized().log_p
+    if collapse:
+        # Every component has the same mean (the message on y), so the moment-matched mixture
+        # is N(m_y, P_y + Σₖ wₖ Σₖ): the spread term of the collapse vanishes exactly.
+        lam_bar = gy.cov + np.einsum("...k,...kde->...de", np.exp(log_w), p.table)
+        return _lift(p, MomentGaussian(gy.mean, lam_bar))
+    lam = gy.cov[..., None, :, :] + p.table
     batch = np.broadcast_shapes(lam.shape[:-3], gy.mean.shape[:-1], log_w.shape[:-1])
     lam = np.broadcast_to(lam, (*batch, *lam.shape[-3:]))
     mean = np.broadcast_to(gy.mean[..., None, :], lam.shape[:-1])
     mix = GaussianMixture(np.broadcast_to(log_w, lam.shape[:-2]), mean, lam)
-    if not collapse:
-        return PulledBackMixture(mix, p.C)
-    return _lift(p, collapse_mixture(mix))
+    return PulledBackMixture(mix, p.C)
 
 
 def to_k(p: SimpleNamespace, msg_y: Any, msg_x: Any) -> Categorical:
