@@ -179,6 +179,22 @@ def _call(fn: Callable[..., Result], kwargs: Mapping[str, Any]) -> Result:
     return fn(**kwargs)
 
 
+def _exit_with_parent(parent: int, interval: float = 1.0) -> None:
+    """Pool-worker initialiser: end this worker when the process that started it is gone.
+
+    A ``SIGKILL``-ed parent cannot shut its pool down; without this its workers would linger.
+    """
+    import threading
+
+    def watch() -> None:
+        while True:
+            time.sleep(interval)
+            if os.getppid() != parent:
+                os._exit(0)
+
+    threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
+
+
 @contextlib.contextmanager
 def _env(values: Mapping[str, str]) -> Iterator[None]:
     saved = {k: os.environ.get(k) for k in values}
@@ -294,8 +310,9 @@ class LocalExecutor(Executor):
         if self._executor is None:
             context = multiprocessing.get_context(self.mp_context)
             with _env(SINGLE_THREAD_ENV):
-                self._executor = cf.ProcessPoolExecutor(max_workers=self.workers,
-                                                        mp_context=context)
+                self._executor = cf.ProcessPoolExecutor(
+                    max_workers=self.workers, mp_context=context,
+                    initializer=_exit_with_parent, initargs=(os.getpid(),))
                 # spawn the workers now, while the environment holds the thread limits
                 for future in [self._executor.submit(os.getpid) for _ in range(self.workers)]:
                     future.result()

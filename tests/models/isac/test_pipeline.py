@@ -274,6 +274,19 @@ def _real_cli(out: Path) -> list[str]:
             "--out", str(out), "--workers", "2", "--no-progress"]
 
 
+def _children(pid: int) -> list[int]:
+    """Process ids whose parent is ``pid`` (Linux /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
 def _format(stat: dict, digits: int = 2) -> str:
     return f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
 
@@ -336,9 +349,15 @@ def test_tiny_reproduce_end_to_end(tmp_path: Path) -> None:
         if list((stages_dir / "table").glob("*/shards/*.npz")):
             break
         time.sleep(0.05)
+    children = _children(proc.pid)
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
     assert not (clean / "table.json").exists(), "the kill came too late"
+    assert children, "the table stage runs on a pool of worker processes"
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline and any(Path(f"/proc/{c}").exists() for c in children):
+        time.sleep(0.1)
+    assert not [c for c in children if Path(f"/proc/{c}").exists()], "orphaned pool workers"
     survivors = {p: p.stat().st_mtime_ns for p in (stages_dir / "table").glob("*/shards/*.npz")}
     resumed = subprocess.run(_real_cli(clean), cwd=REPO, capture_output=True, text=True,
                              timeout=600)
