@@ -40,19 +40,22 @@ def random_desired(rng: np.random.Generator, batch: tuple = (), start=None, hori
     return origin + step * np.arange(1, horizon + 1)[:, None]
 
 
-def best_of(fn, repeats: int) -> float:
-    """Median CPU time of ``fn()`` over ``repeats`` runs, in seconds (after one warm-up).
+def interleaved(fns: dict, repeats: int) -> dict:
+    """Median CPU time (s) of each ``fn()``, the functions run in turn ``repeats`` times.
 
     Process CPU time rather than wall time: on a shared machine (load ≫ cores) wall time
-    mostly measures the other processes. Everything here is single-threaded numpy.
+    mostly measures the other processes; interleaving exposes every function to the same
+    machine state. Everything here is single-threaded numpy.
     """
-    fn()
-    times = []
+    for fn in fns.values():
+        fn()  # warm-up (compiles the schedule, fills caches)
+    times = {name: [] for name in fns}
     for _ in range(repeats):
-        t0 = time.process_time()
-        fn()
-        times.append(time.process_time() - t0)
-    return float(np.median(times))
+        for name, fn in fns.items():
+            t0 = time.process_time()
+            fn()
+            times[name].append(time.process_time() - t0)
+    return {name: float(np.median(t)) for name, t in times.items()}
 
 
 def main(argv=None) -> None:
@@ -68,8 +71,9 @@ def main(argv=None) -> None:
 
     mean, cov = random_belief(rng)
     desired = random_desired(rng, start=mean[:2])
-    t_plan = best_of(lambda: plan(mean, cov, desired, ckm, cfg), args.repeats)
-    t_ref = best_of(lambda: ref.plan_looped(mean, cov, desired, ckm, cfg), args.repeats)
+    one = interleaved({"plan": lambda: plan(mean, cov, desired, ckm, cfg),
+                       "ref": lambda: ref.plan_looped(mean, cov, desired, ckm, cfg)}, args.repeats)
+    t_plan, t_ref = one["plan"], one["ref"]
     print("one agent:")
     print(f"  fgraph plan (compiled schedule)     {t_plan * 1e3:8.3f} ms   (target <= 0.5 ms)")
     print(f"  numpy transcription (reference)     {t_ref * 1e3:8.3f} ms")
@@ -80,9 +84,10 @@ def main(argv=None) -> None:
     desired = random_desired(rng, (n,))
     window = desired[0]
     reps = max(3, args.repeats // 5)
-    t_b = best_of(lambda: plan(mean, cov, desired, ckm, cfg), reps)
-    t_bs = best_of(lambda: plan(mean, cov, window, ckm, cfg), reps)
-    t_bref = best_of(lambda: ref.plan_batched(mean, cov, desired, ckm, cfg), reps)
+    many = interleaved({"own": lambda: plan(mean, cov, desired, ckm, cfg),
+                        "shared": lambda: plan(mean, cov, window, ckm, cfg),
+                        "ref": lambda: ref.plan_batched(mean, cov, desired, ckm, cfg)}, reps)
+    t_b, t_bs, t_bref = many["own"], many["shared"], many["ref"]
     print(f"{n} agents in one call (per agent-plan):")
     print(f"  fgraph plan, own desired paths      {t_b / n * 1e6:8.2f} us   (target <= 5 us)")
     print(f"  fgraph plan, one shared window      {t_bs / n * 1e6:8.2f} us   (the closed loop's "
