@@ -15,6 +15,7 @@ from functools import cached_property, partial
 import numpy as np
 
 from fgraph import multiply
+from fgraph.categorical import logsumexp
 from fgraph.gaussian import as_canonical, as_moment
 
 from .config import IsacConfig
@@ -243,18 +244,30 @@ def _canonical(batch, *msgs):
 
 
 def _extract_actions(result, T: int, batch: tuple) -> dict:
-    """The decisions and the action posteriors q(u_τ), q(k_{τ+1}), from the engine's run."""
+    """The decisions and the action posteriors q(u_τ), q(k_{τ+1}), from the engine's run.
+
+    q(u_τ) is the product of the control prior ⑨ and the transition's message ⑩ (both in
+    canonical form: precisions add), q(k_{τ+1}) the product of p_k and the evidence ⑧; the
+    products are taken for all τ at once (stacked over the horizon).
+    """
     msg, decided = result.message, result.decisions
-    u_cov, log_q = [], []
-    for j in range(T):
-        u_cov.append(_moment(batch, msg(f"prior_u{j}", f"u{j}"), msg(f"transition{j}", f"u{j}"))[1])
-        q = multiply([msg(f"prior_k{j + 1}", f"k{j + 1}"),
-                      msg(f"observation{j + 1}", f"k{j + 1}")]).normalized()
-        log_q.append(np.broadcast_to(q.log_p, (*batch, q.log_p.shape[-1])))
-    u = [np.broadcast_to(decided[f"u{j}"], (*batch, 2)) for j in range(T)]
-    k = [np.broadcast_to(decided[f"k{j}"], batch) for j in range(1, T + 1)]
-    return {"u_horizon": np.stack(u, -2), "u_cov": np.stack(u_cov, -3),
-            "k_horizon": np.stack(k, -1).astype(np.int64), "log_q_k_horizon": np.stack(log_q, -2)}
+
+    def stacked(values, core):
+        return np.stack([np.broadcast_to(v, (*batch, *core)) for v in values], axis=len(batch))
+
+    prec = stacked([as_canonical(msg(f"prior_u{j}", f"u{j}")).prec
+                    + as_canonical(msg(f"transition{j}", f"u{j}")).prec for j in range(T)], (2, 2))
+    a, b, d = prec[..., 0, 0], 0.5 * (prec[..., 0, 1] + prec[..., 1, 0]), prec[..., 1, 1]
+    det = a * d - b * b  # q(u) is proper: R_goal ≻ 0
+    u_cov = np.stack([np.stack([d, -b], -1), np.stack([-b, a], -1)], -2) / det[..., None, None]
+    nK = len(result.message("prior_k1", "k1").support)
+    log_q = stacked([msg(f"prior_k{j}", f"k{j}").log_p + msg(f"observation{j}", f"k{j}").log_p
+                     for j in range(1, T + 1)], (nK,))
+    log_q = log_q - logsumexp(log_q, axis=-1, keepdims=True)
+    u = stacked([decided[f"u{j}"] for j in range(T)], (2,))
+    k = stacked([decided[f"k{j}"] for j in range(1, T + 1)], ())
+    return {"u_horizon": u, "u_cov": u_cov, "k_horizon": k.astype(np.int64),
+            "log_q_k_horizon": log_q}
 
 
 def _predicted_positions(result, T: int, batch: tuple) -> np.ndarray:
