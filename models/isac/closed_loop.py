@@ -137,22 +137,16 @@ def simulate(
     horizon_rows = {T: np.array([i for i, r in enumerate(runs) if r.horizon == T])
                     for T in horizons}
     horizon_cfg = {T: config.replace(horizon=T) for T in horizons}
-    method_rows: dict[str, np.ndarray] = {}
-    for i, r in enumerate(runs):
-        method_rows.setdefault(r.method, []).append(i)  # type: ignore[arg-type]
-    policies = {m: make_policy(m) for m in method_rows}
-    method_rows = {m: np.array(rows) for m, rows in method_rows.items()}
-    method_streams = {m: RowStreams([policy_rng[i] for i in rows])
-                      for m, rows in method_rows.items()}
-    # rows of a method inside each horizon group, for slicing the group's plan
-    split = {(m, T): (np.flatnonzero(np.isin(horizon_rows[T], rows)),
-                      horizon_rows[T][np.isin(horizon_rows[T], rows)])
-             for m, rows in method_rows.items() for T in horizons}
+    policies = {r.method: make_policy(r.method) for r in runs}
+    # per horizon group: (method, rows in the group's plan, rows in the batch, policy streams)
     by_horizon: dict[int, list] = {T: [] for T in horizons}
-    for (m, T), (local, global_rows) in split.items():
-        if len(global_rows):
-            streams_m = method_streams[m].subset(np.searchsorted(method_rows[m], global_rows))
-            by_horizon[T].append((m, local, global_rows, streams_m))
+    for T in horizons:
+        methods_in_group = np.array([runs[i].method for i in horizon_rows[T]])
+        for m in policies:
+            local = np.flatnonzero(methods_in_group == m)
+            if len(local):
+                rows = horizon_rows[T][local]
+                by_horizon[T].append((m, local, rows, RowStreams([policy_rng[i] for i in rows])))
 
     state = np.tile(np.array(config.initial_state), (n, 1))
     mean0, cov0 = config.initial_belief()
