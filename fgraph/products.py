@@ -13,7 +13,7 @@ import numpy as np
 
 from fgraph.categorical import Categorical
 from fgraph.categorical import product as categorical_product
-from fgraph.factors._fast import eye, inv_nonsingular, sym
+from fgraph.factors._fast import eye, inv_nonsingular, mm, mv, sym
 from fgraph.factors.evidence import PointMass
 from fgraph.gaussian import CanonicalGaussian, MomentGaussian, to_canonical, to_moment
 from fgraph.variables import Variable
@@ -75,11 +75,12 @@ def multiply(msgs: list[Any]) -> Any:
 def _fuse(mom: MomentGaussian, eta: np.ndarray, prec: np.ndarray) -> MomentGaussian:
     """N(m, P) · exp(−½ xᵀΛx + ηᵀx) in moment form, without inverting P."""
     P = mom.cov
-    M_inv = inv_nonsingular(eye(P.shape[-1]) + P @ prec)
-    mean = (M_inv @ (mom.mean[..., None] + P @ eta[..., None]))[..., 0]
+    M_inv = inv_nonsingular(eye(P.shape[-1]) + mm(P, prec))
+    cov = mm(M_inv, P)
+    mean = mv(M_inv, mom.mean) + mv(cov, eta)
     # M⁻¹ P is symmetric in exact arithmetic; rules symmetrise what they pass on and
     # beliefs are symmetrised in `_belief`, so rounding cannot accumulate.
-    return MomentGaussian(mean, M_inv @ P)
+    return MomentGaussian(mean, cov)
 
 
 def stack(msgs: list[Any]) -> Any:

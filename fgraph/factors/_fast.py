@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["eye", "inv_nonsingular", "solve_nonsingular", "sym"]
+__all__ = ["eye", "inv_nonsingular", "mm", "mv", "solve_nonsingular", "sym"]
 
 try:  # the gufuncs behind numpy.linalg (present in numpy 1.x and 2.x)
     from numpy.linalg import _umath_linalg as _gu
@@ -44,3 +44,16 @@ def eye(d: int) -> np.ndarray:
         out = _EYES[d] = np.eye(d)
         out.flags.writeable = False
     return out
+
+
+def mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Batched matrix product ``a @ b``. When ``b`` has no batch dimensions this is
+    ``a.dot(b)`` (the same numbers; ``dot`` costs about half of ``matmul`` on 4 × 4)."""
+    return a.dot(b) if b.ndim == 2 else a @ b
+
+
+def mv(A: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Batched matrix–vector product ``A x`` for ``A`` (..., m, n) and ``x`` (..., n)."""
+    if A.ndim == 2:
+        return x.dot(A.T)
+    return (A @ x[..., None])[..., 0]

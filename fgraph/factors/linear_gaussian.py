@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from fgraph.factors._fast import eye, inv_nonsingular, sym
+from fgraph.factors._fast import eye, inv_nonsingular, mm, mv, sym
 from fgraph.factors.base import Factor, Rule
 from fgraph.factors.evidence import PointMass
 from fgraph.gaussian import CanonicalGaussian, MomentGaussian, as_moment, logpdf
@@ -54,10 +54,10 @@ def to_output(p: SimpleNamespace, *inputs: Any) -> MomentGaussian:
     offset, noise = _absorb(p, inputs, skip=0) if len(inputs) > 1 else (p.offset, p.noise_cov)
     g = as_moment(inputs[0])
     A = p.matrices[0]
-    mean = (A @ g.mean[..., None])[..., 0]
+    mean = mv(A, g.mean)
     if offset is not _ZERO_OFFSET.get(offset.shape[-1]):
         mean = mean + offset
-    return MomentGaussian(mean, sym(A @ g.cov @ A.swapaxes(-1, -2)) + noise)
+    return MomentGaussian(mean, sym(mm(mm(A, g.cov), A.swapaxes(-1, -2))) + noise)
 
 
 def to_input(i: int, p: SimpleNamespace, msg_y: Any, *others: Any) -> CanonicalGaussian:
@@ -83,12 +83,12 @@ def _pull_back_point(p: SimpleNamespace, msg_y: PointMass, A: Any) -> CanonicalG
         L = cholesky(p.noise_cov, f"factor '{p.name}': noise_cov")
         L_inv = inv_nonsingular(L)
         G = L_inv @ A
-        kernel = p.cache["point"] = (L_inv, G.swapaxes(-1, -2), sym(G.swapaxes(-1, -2) @ G))
-    L_inv, Gt, prec = kernel
+        Gt = G.swapaxes(-1, -2)
+        kernel = p.cache["point"] = (Gt @ L_inv, sym(Gt @ G))  # Aᵀ Σ⁻¹ and Aᵀ Σ⁻¹ A
+    At_Sinv, prec = kernel
     resid = msg_y.mean if p.offset is _ZERO_OFFSET.get(p.offset.shape[-1]) else (
         msg_y.mean - p.offset)
-    white = L_inv @ resid[..., None]
-    return CanonicalGaussian((Gt @ white)[..., 0], prec)
+    return CanonicalGaussian(mv(At_Sinv, resid), prec)
 
 
 def _pull_back_canonical(
@@ -98,16 +98,15 @@ def _pull_back_canonical(
     ≥ 1, so exact for zero-precision directions): W = M⁻¹ Λ_y, e = M⁻¹ (η_y − Λ_y b),
     precision Aᵀ W A, information Aᵀ e. The inverse keeps a batch-shared Λ_y shared."""
     lam = msg_y.prec
-    M_inv = inv_nonsingular(eye(lam.shape[-1]) + lam @ noise)
-    W = M_inv @ lam
-    if offset is _ZERO_OFFSET.get(offset.shape[-1]):
-        e = M_inv @ msg_y.eta[..., None]
-    else:
-        e = M_inv @ (msg_y.eta - (lam @ offset[..., None])[..., 0])[..., None]
+    M_inv = inv_nonsingular(eye(lam.shape[-1]) + mm(lam, noise))
+    W = mm(M_inv, lam)
+    eta = msg_y.eta
+    if offset is not _ZERO_OFFSET.get(offset.shape[-1]):
+        eta = eta - mv(lam, offset)
     At = A.swapaxes(-1, -2)
     # Aᵀ W A is symmetric in exact arithmetic (W = Λ (I + Σ Λ)⁻¹); the asymmetry from rounding
     # does not grow along a chain and beliefs are symmetrised, so it is not re-symmetrised.
-    return CanonicalGaussian((At @ e)[..., 0], At @ W @ A)
+    return CanonicalGaussian(mv(At, mv(M_inv, eta)), mm(mm(At, W), A))
 
 
 _ZERO_OFFSET: dict[int, np.ndarray] = {}
