@@ -249,8 +249,11 @@ def try_spd_solve(M: np.ndarray, B: np.ndarray, *, logdet: bool = False):
     L = _try_chol_lapack(M)
     if L is None:
         return None
-    if M.ndim == 2 and B.ndim == 2:
-        X, _ = _potrs(L, B, lower=1)
+    if M.ndim == 2:  # one factor for every right-hand side: fold the batch into columns
+        d = M.shape[-1]
+        cols = np.moveaxis(B, -2, 0).reshape(d, -1)
+        X, _ = _potrs(L, cols, lower=1)
+        X = np.moveaxis(X.reshape(d, *B.shape[:-2], B.shape[-1]), 0, -2)
     else:
         X = cho_solve_batched(L, B)
     return (X, cho_logdet(L)) if logdet else X

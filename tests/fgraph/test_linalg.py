@@ -183,3 +183,17 @@ def test_soa_kernels_on_ill_conditioned_matrices():
     Xref = np.linalg.solve(M, B)
     err = np.abs(X - Xref).max(axis=(-2, -1)) / np.abs(Xref).max(axis=(-2, -1))
     assert np.all(err <= 50 * cond * np.finfo(float).eps)
+
+
+def test_shared_matrix_solve_folds_batch_into_columns():
+    rng = np.random.default_rng(8)
+    M = random_spd(rng, 3)
+    B = rng.standard_normal((4, 2, 3, 2))
+    X, logdet = LA.spd_solve(M, B, "M", logdet=True)
+    np.testing.assert_allclose(X, np.linalg.solve(M, B), rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(logdet, np.linalg.slogdet(M)[1], rtol=1e-13)
+    g = G.MomentGaussian(np.zeros(3), M)  # one Gaussian evaluated at a grid of points
+    x = rng.standard_normal((5, 7, 3))
+    lp = G.logpdf(g, x)
+    assert lp.shape == (5, 7)
+    np.testing.assert_allclose(lp[2, 3], G.logpdf(g, x[2, 3]), rtol=1e-13)
