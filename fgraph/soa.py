@@ -35,6 +35,7 @@ class NotPositiveDefinite(Exception):
 
 
 def use_soa(M: np.ndarray) -> bool:
+    """Whether a batch of matrices (..., d, d) is large and small enough for these kernels."""
     d = M.shape[-1]
     return M.ndim > 2 and 0 < d <= SOA_MAX_DIM and M.size >= SOA_MIN_BATCH * d * d
 
@@ -46,14 +47,18 @@ def to_soa(M: np.ndarray) -> np.ndarray:
 
 
 def from_soa(E: np.ndarray, batch: tuple[int, ...]) -> np.ndarray:
+    """(r, c, N) -> (*batch, r, c) contiguous, the inverse of :func:`to_soa`."""
     return np.ascontiguousarray(np.moveaxis(E, -1, 0)).reshape(*batch, *E.shape[:2])
 
 
-def chol_soa(E: np.ndarray) -> list[list[np.ndarray]]:
+Factor = list[list[np.ndarray]]  # SoA lower factor: L[i][j] is an (N,) vector
+
+
+def chol_soa(E: np.ndarray) -> Factor:
     """Unrolled Cholesky of SoA matrices ``E[i, j]`` (N,); lower factor as nested lists,
     with the reciprocal diagonal in ``L[j][j]`` (what the substitutions need)."""
     d = E.shape[0]
-    L: list[list[np.ndarray]] = [[None] * d for _ in range(d)]  # type: ignore[list-item]
+    L: Factor = [[None] * d for _ in range(d)]  # type: ignore[list-item]
     for j in range(d):
         s = E[j, j]
         for k in range(j):
@@ -70,7 +75,7 @@ def chol_soa(E: np.ndarray) -> list[list[np.ndarray]]:
     return L
 
 
-def forward_soa(L, B: np.ndarray) -> list[np.ndarray]:
+def forward_soa(L: Factor, B: np.ndarray) -> list[np.ndarray]:
     """Solve ``L Y = B`` for SoA ``B`` (d, k, N); rows of ``Y`` as a list of (k, N)."""
     d = B.shape[0]
     Y: list[np.ndarray] = []
@@ -82,7 +87,7 @@ def forward_soa(L, B: np.ndarray) -> list[np.ndarray]:
     return Y
 
 
-def backward_soa(L, Y: list[np.ndarray]) -> list[np.ndarray]:
+def backward_soa(L: Factor, Y: list[np.ndarray]) -> list[np.ndarray]:
     """Solve ``L^T X = Y``; rows of ``X`` as a list."""
     d = len(Y)
     X: list[np.ndarray] = [None] * d  # type: ignore[list-item]
@@ -117,6 +122,6 @@ def spd_inverse_soa(E: np.ndarray) -> np.ndarray:
     return out
 
 
-def logdet_soa(L) -> np.ndarray:
+def logdet_soa(L: Factor) -> np.ndarray:
     """``log det`` from the SoA factor (its diagonal holds reciprocals)."""
     return -2.0 * sum(np.log(L[j][j]) for j in range(len(L)))
