@@ -101,7 +101,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="output folder (gets horizon.json, horizon.png, horizon.pdf)")
     p.set_defaults(func=_reporting(run_horizon_cmd))
 
-    p = subparsers.add_parser("trajectory", help="Fig. 2: AIF trajectory coloured by k")
+    p = subparsers.add_parser("trajectory", help="Fig. 2: AIF trajectory coloured by k over "
+                              "the CKM's variance map")
     _common(p, seeds=False)
     p.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
     p.add_argument("--method", default="aif", help="method key (default aif)")
@@ -234,9 +235,8 @@ def run_trajectory_cmd(args: argparse.Namespace) -> int:
 
     config = build_config(args)
     sensor, ckm, info = build_models(args, config)
-    if not hasattr(sensor, "variances"):
-        raise ValueError(f"--sensor {args.sensor}: the variance map needs a sensor with "
-                         "variances(positions, k)")
+    if args.map_k not in config.subcarriers:
+        raise ValueError(f"--map-k {args.map_k} is outside K = {config.subcarriers}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     result = run_trajectory(config, sensor, ckm, seed=args.seed, method=args.method,
@@ -251,7 +251,8 @@ def run_trajectory_cmd(args: argparse.Namespace) -> int:
                "k_counts": counts, **{key: float(v[0]) for key, v in result.costs.items()},
                **info}
     write_json_atomic(out / "trajectory.json", summary)
-    figs = plot_trajectory(states, k, sensor, config, out / "trajectory", map_k=args.map_k)
+    figs = plot_trajectory(states, k, ckm, config, out / "trajectory", map_k=args.map_k,
+                           scene=getattr(sensor, "model", None))
     print(f"k counts: {counts}")
     print("wrote " + ", ".join(str(f) for f in figs) + f", {out / 'trajectory.npz'}")
     return 0

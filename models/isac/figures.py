@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -87,35 +88,38 @@ def plot_horizon(horizon: dict[str, Any], stem: str | os.PathLike,
 
 
 def plot_trajectory(
-    states: np.ndarray, k: np.ndarray, sensor: Any, config: Any, stem: str | os.PathLike,
-    map_k: int = 200, extent: tuple[float, float, float, float] = (-60.0, 60.0, -12.0, 14.0),
+    states: np.ndarray, k: np.ndarray, variance_map: Callable, config: Any,
+    stem: str | os.PathLike, map_k: int = 200, scene: Any = None,
+    extent: tuple[float, float, float, float] = (-60.0, 60.0, -12.0, 14.0),
     resolution: float = 0.5,
 ) -> list[Path]:
     """Fig. 2: the true trajectory coloured by the selected k over the variance map at ``map_k``.
 
     ``states (N+1, 4)`` are s_0 … s_N and ``k (N,)`` the counts k_1 … k_N used at s_1 … s_N.
-    The map shows ½(σ_x² + σ_y²) of ``sensor.variances`` (log colour scale); buildings of the
-    analytic model (if any) are drawn grey, the BS as a triangle.
+    ``variance_map(positions (n, 2), k (n,)) -> (n, 2)`` is a CKM (or a sensor's
+    ``variances``); the map shows ½(σ_x² + σ_y²) on a log colour scale. ``scene`` (default: the
+    analytic sensor's street canyon) supplies the buildings, drawn grey, and the BS (a triangle).
     """
+    from .sensors.analytic import AnalyticSensorModel
+
+    scene = AnalyticSensorModel() if scene is None else scene
     x0, x1, y0, y1 = extent
     xs = np.arange(x0, x1 + resolution / 2, resolution)
     ys = np.arange(y0, y1 + resolution / 2, resolution)
-    model = getattr(sensor, "model", None)
-    if model is not None:  # keep clear of the BS array's singular line
-        ys = ys[np.abs(ys - model.bs_position[1]) >= model.min_array_offset]
+    ys = ys[np.abs(ys - scene.bs_position[1]) >= scene.min_array_offset]  # off the array line
     X, Y = np.meshgrid(xs, ys)
     pts = np.column_stack([X.ravel(), Y.ravel()])
-    var = sensor.variances(pts, np.full(len(pts), int(map_k))).mean(axis=1).reshape(X.shape)
+    var = np.asarray(variance_map(pts, np.full(len(pts), int(map_k))))
+    var = var.mean(axis=1).reshape(X.shape)
 
     fig, ax = plt.subplots(figsize=(10.0, 3.8))
     mesh = ax.pcolormesh(X, Y, var, shading="auto", cmap="viridis",
                          norm=LogNorm(vmin=var.min(), vmax=var.max()), rasterized=True)
     fig.colorbar(mesh, ax=ax, pad=0.01, fraction=0.03).set_label(
         f"½(σx² + σy²) at k = {map_k} [m²]", fontsize=8)
-    for bx0, by0, bx1, by1, _h in getattr(model, "buildings", ()):
+    for bx0, by0, bx1, by1, _h in scene.buildings:
         ax.add_patch(Rectangle((bx0, by0), bx1 - bx0, by1 - by0, color="0.75", zorder=2))
-    if model is not None:
-        ax.plot(*model.bs_position[:2], "w^", ms=9, mec="k", zorder=4, label="BS")
+    ax.plot(*scene.bs_position[:2], "w^", ms=9, mec="k", zorder=4, label="BS")
     support = np.asarray(config.subcarriers)
     bounds = np.concatenate([[support[0] - 25], (support[:-1] + support[1:]) / 2,
                              [support[-1] + 25]])
@@ -128,6 +132,5 @@ def plot_trajectory(
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    if model is not None:
-        ax.legend(loc="upper right", fontsize=7)
+    ax.legend(loc="upper right", fontsize=7)
     return save_figure(fig, stem)

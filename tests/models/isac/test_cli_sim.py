@@ -75,7 +75,8 @@ def test_render_command(tmp_path):
      (["table", "--seeds", "0"], "--seeds"),
      (["table", "--methods", "aif,nope"], "unknown method"),
      (["table", "--sensor", "nosuch"], "unknown sensor"),
-     (["table", "--sensor-opt", "diagonal"], "KEY=VALUE")],
+     (["table", "--sensor-opt", "diagonal"], "KEY=VALUE"),
+     (["trajectory", "--map-k", "75"], "--map-k")],
 )
 def test_bad_arguments_give_a_named_error(tmp_path, capsys, argv, match):
     assert main([*argv, "--steps", "1", "--out", str(tmp_path / "x"), "--no-progress"]) == 2
