@@ -31,7 +31,7 @@ import numpy as np
 from fgraph.categorical import Categorical
 from fgraph.factors.base import Factor, Rule
 from fgraph.gaussian import CanonicalGaussian, MomentGaussian, as_moment, logpdf
-from fgraph.linalg import cho_solve_batched, cholesky, symmetrize
+from fgraph.linalg import cho_solve_batched, cholesky, spd_solve, symmetrize
 from fgraph.mixture import GaussianMixture
 from fgraph.mixture import collapse as collapse_mixture
 from fgraph.mixture import logpdf as mixture_logpdf
@@ -96,11 +96,10 @@ def to_k(p: SimpleNamespace, msg_y: Any, msg_x: Any) -> Categorical:
     C = p.C
     z = (C @ gx.mean[..., None])[..., 0]
     V = (gy.cov + C @ gx.cov @ np.swapaxes(C, -1, -2))[..., None, :, :] + p.table
-    diff = (z - gy.mean)[..., None, :]
-    L = cholesky(V, f"factor '{p.name}': per-k evidence covariance")
-    sol = np.linalg.solve(L, np.broadcast_to(diff, V.shape[:-1])[..., None])[..., 0]
-    logdet = 2.0 * np.log(np.diagonal(L, axis1=-2, axis2=-1)).sum(-1)
-    log_p = -0.5 * ((sol**2).sum(-1) + logdet + z.shape[-1] * np.log(2.0 * np.pi))
+    diff = np.broadcast_to((z - gy.mean)[..., None, :], V.shape[:-1])
+    sol, logdet = spd_solve(V, diff[..., None], f"factor '{p.name}'",
+                            "per-k evidence covariance", logdet=True)
+    log_p = -0.5 * ((diff * sol[..., 0]).sum(-1) + logdet + z.shape[-1] * np.log(2.0 * np.pi))
     return Categorical(p.support, log_p)
 
 
