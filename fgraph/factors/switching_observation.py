@@ -29,11 +29,11 @@ from typing import Any
 import numpy as np
 
 from fgraph.categorical import Categorical
+from fgraph.factors._fast import inv_nonsingular, mm, mv
 from fgraph.factors.base import Factor, Rule
 from fgraph.gaussian import CanonicalGaussian, MomentGaussian, as_moment, logpdf
-from fgraph.linalg import cho_solve_batched, cholesky, spd_solve, symmetrize
+from fgraph.linalg import cholesky, spd_solve, symmetrize
 from fgraph.mixture import GaussianMixture
-from fgraph.mixture import collapse as collapse_mixture
 from fgraph.mixture import logpdf as mixture_logpdf
 from fgraph.validation import check_covariance, check_finite, check_shape
 from fgraph.variables import DiscreteVariable, GaussianVariable
@@ -58,16 +58,14 @@ class PulledBackMixture:
 
 
 def _lift(p: SimpleNamespace, g: MomentGaussian) -> CanonicalGaussian:
-    """N(Cx; m, Λ) as a function of x, in canonical form (+ σ⁻² on the nullspace of C)."""
+    """N(Cx; m, Λ) as a function of x, in canonical form (+ σ⁻² on the nullspace of C):
+    with Λ = L Lᵀ and G = L⁻¹ C, precision Gᵀ G and information Gᵀ L⁻¹ m."""
     L = cholesky(g.cov, f"factor '{p.name}': collapsed observation-space covariance")
-    dx = p.C.shape[-1]
-    batch = np.broadcast_shapes(g.mean.shape[:-1], g.cov.shape[:-2])
-    C = np.broadcast_to(p.C, (*batch, *p.C.shape))
-    mean = np.broadcast_to(g.mean, (*batch, g.mean.shape[-1]))
-    solved = cho_solve_batched(L, np.concatenate([C, mean[..., None]], axis=-1))
-    CT = np.swapaxes(C, -1, -2)
-    prec = symmetrize(CT @ solved[..., :dx])
-    eta = (CT @ solved[..., dx:])[..., 0]
+    L_inv = inv_nonsingular(L)  # triangular and non-singular once the Cholesky succeeded
+    G = mm(L_inv, p.C)
+    Gt = G.swapaxes(-1, -2)
+    prec = symmetrize(Gt @ G)
+    eta = mv(Gt, mv(L_inv, g.mean))
     if p.null_prec is not None:
         prec = prec + p.null_prec
     return CanonicalGaussian(eta, prec)
@@ -107,12 +105,18 @@ def to_y(p: SimpleNamespace, msg_x: Any, msg_k: Categorical, collapse: bool = Tr
     """Message to y: Σₖ wₖ N(y; C m_x, Σₖ + C P_x Cᵀ), collapsed unless asked not to."""
     gx = as_moment(msg_x)
     C = p.C
-    base = C @ gx.cov @ np.swapaxes(C, -1, -2)
+    mean = mv(C, gx.mean)
+    base = mm(mm(C, gx.cov), C.T) if C.ndim == 2 else C @ gx.cov @ np.swapaxes(C, -1, -2)
+    log_w = msg_k.normalized().log_p
+    if collapse:
+        # the components share their mean C m_x: the collapse is N(C m_x, C P_x Cᵀ + Σ wₖ Σₖ)
+        cov = base + np.einsum("...k,...kde->...de", np.exp(log_w), p.table)
+        return MomentGaussian(mean, symmetrize(cov))
     cov = base[..., None, :, :] + p.table
-    mean = np.broadcast_to((C @ gx.mean[..., None])[..., None, :, 0], cov.shape[:-1])
-    log_w = np.broadcast_to(msg_k.normalized().log_p, cov.shape[:-2])
-    mix = GaussianMixture(log_w, mean, cov)
-    return collapse_mixture(mix) if collapse else mix
+    batch = np.broadcast_shapes(cov.shape[:-3], mean.shape[:-1], log_w.shape[:-1])
+    cov = np.broadcast_to(cov, (*batch, *cov.shape[-3:]))
+    means = np.broadcast_to(mean[..., None, :], cov.shape[:-1])
+    return GaussianMixture(np.broadcast_to(log_w, cov.shape[:-2]), means, cov)
 
 
 class SwitchingGaussianObservation(Factor):
