@@ -81,3 +81,13 @@ def test_render_command(tmp_path):
 def test_bad_arguments_give_a_named_error(tmp_path, capsys, argv, match):
     assert main([*argv, "--steps", "1", "--out", str(tmp_path / "x"), "--no-progress"]) == 2
     assert match in capsys.readouterr().err
+
+
+def test_same_command_same_numbers(tmp_path):
+    argv = ["table", "--seeds", "2", "--steps", "3", "--horizon", "2", "--methods",
+            "aif,prior_k_aif_u", "--no-progress", "--out"]
+    assert main([*argv, str(tmp_path / "a")]) == 0
+    assert main([*argv, str(tmp_path / "b")]) == 0
+    a = json.loads((tmp_path / "a" / "table.json").read_text())
+    b = json.loads((tmp_path / "b" / "table.json").read_text())
+    assert a == b

@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from models.isac.sensors import RowStreams, Sensor, make_sensor
 from models.isac.sensors.analytic import (
@@ -192,3 +194,12 @@ def test_bad_rng_and_registry():
         make_sensor("nope")
     with pytest.raises(ValueError, match="leading dimension"):
         RowStreams([np.random.default_rng(0)]).standard_normal((2, 2))
+
+
+@settings(max_examples=40, deadline=None)
+@given(x=st.floats(-60, 60), y=st.floats(-8.6, 9.5), k=st.sampled_from(K))
+def test_covariance_is_symmetric_positive_definite_across_the_street(x, y, k):
+    cov = AnalyticSensor(diagonal=False).covariance([[x, y]], [k])[0]
+    np.testing.assert_array_equal(cov, cov.T)
+    assert np.all(np.linalg.eigvalsh(cov) > 0)
+    assert np.all(np.diag(cov) < (9.57 + 8.61) ** 2 / 12)  # the street prior's cap
