@@ -71,15 +71,21 @@ def _lift(p: SimpleNamespace, g: MomentGaussian) -> CanonicalGaussian:
     return CanonicalGaussian(eta, prec)
 
 
+def _weights(msg_k: Categorical) -> np.ndarray:
+    """The normalised message on k as probabilities (..., K) (a −inf weight is an exact 0)."""
+    w = np.exp(msg_k.log_p - msg_k.log_p.max(axis=-1, keepdims=True))
+    return w / w.sum(axis=-1, keepdims=True)
+
+
 def to_x(p: SimpleNamespace, msg_y: Any, msg_k: Categorical, collapse: bool = True) -> Any:
     """Backward message ⑤: the k-mixture collapsed in observation space, lifted by Cᵀ…C."""
     gy = as_moment(msg_y)
-    log_w = msg_k.normalized().log_p
     if collapse:
         # Every component has the same mean (the message on y), so the moment-matched mixture
         # is N(m_y, P_y + Σₖ wₖ Σₖ): the spread term of the collapse vanishes exactly.
-        lam_bar = gy.cov + np.einsum("...k,...kde->...de", np.exp(log_w), p.table)
+        lam_bar = gy.cov + np.einsum("...k,...kde->...de", _weights(msg_k), p.table)
         return _lift(p, MomentGaussian(gy.mean, lam_bar))
+    log_w = msg_k.normalized().log_p
     lam = gy.cov[..., None, :, :] + p.table
     batch = np.broadcast_shapes(lam.shape[:-3], gy.mean.shape[:-1], log_w.shape[:-1])
     lam = np.broadcast_to(lam, (*batch, *lam.shape[-3:]))
@@ -107,11 +113,11 @@ def to_y(p: SimpleNamespace, msg_x: Any, msg_k: Categorical, collapse: bool = Tr
     C = p.C
     mean = mv(C, gx.mean)
     base = mm(mm(C, gx.cov), C.T) if C.ndim == 2 else C @ gx.cov @ np.swapaxes(C, -1, -2)
-    log_w = msg_k.normalized().log_p
     if collapse:
         # the components share their mean C m_x: the collapse is N(C m_x, C P_x Cᵀ + Σ wₖ Σₖ)
-        cov = base + np.einsum("...k,...kde->...de", np.exp(log_w), p.table)
+        cov = base + np.einsum("...k,...kde->...de", _weights(msg_k), p.table)
         return MomentGaussian(mean, symmetrize(cov))
+    log_w = msg_k.normalized().log_p
     cov = base[..., None, :, :] + p.table
     batch = np.broadcast_shapes(cov.shape[:-3], mean.shape[:-1], log_w.shape[:-1])
     cov = np.broadcast_to(cov, (*batch, *cov.shape[-3:]))
