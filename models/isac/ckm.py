@@ -6,8 +6,8 @@ and all candidate k, so implementations must be vectorised.
 
 - :class:`AnalyticCkm`: the analytic sensor's own map (``models.isac.sensors.analytic``), i.e. a
   perfectly calibrated CKM. With it, planning and sensing share one observation model.
-- The learned CKM (the paper's MLP, eq. ``cov_mlp``) lives in ``models.isac.ckm_learned`` and is
-  created through :func:`make_ckm` as ``"learned"`` once that module exists.
+- The learned CKM (the paper's MLP, eq. ``cov_mlp``) is created through :func:`make_ckm` as
+  ``"learned"`` (from ``models.isac.ckm_learned`` or ``models.isac.learned.load_ckm``).
 
 :func:`check_ckm_output` is the shared check of a callback's answer (shape, finite, > 0).
 """
@@ -74,12 +74,33 @@ def register_ckm(name: str, factory: Callable[..., Ckm]) -> None:
     _REGISTRY[name] = factory
 
 
+def _learned_factory() -> Callable[..., Ckm] | None:
+    """``ckm_learned.make`` if that module exists, else ``learned.load_ckm`` (models_dir=…)."""
+    for module_name, attr in (("models.isac.ckm_learned", "make"),
+                              ("models.isac.learned", "load_ckm")):
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as err:
+            if err.name != module_name:
+                raise
+            continue
+        if "learned" in _REGISTRY:  # the module registered itself on import
+            return _REGISTRY["learned"]
+        if hasattr(module, attr):
+            return getattr(module, attr)
+    return None
+
+
 def make_ckm(name: str, **kw: Any) -> Ckm:
-    """Create the CKM registered as ``name``: ``"analytic"``, or ``"learned"`` (ckm_learned)."""
-    if name not in _REGISTRY and name == "learned":
-        module = importlib.import_module("models.isac.ckm_learned")
-        if name not in _REGISTRY and hasattr(module, "make"):
-            register_ckm(name, module.make)
+    """Create the CKM registered as ``name``: ``"analytic"``, or ``"learned"`` (trained MLP).
+
+    ``"learned"`` comes from ``models.isac.ckm_learned.make`` or, failing that,
+    ``models.isac.learned.load_ckm`` (e.g. ``make_ckm("learned", models_dir="runs/models")``).
+    """
+    if name == "learned" and name not in _REGISTRY:
+        factory = _learned_factory()
+        if factory is not None:
+            register_ckm(name, factory)
     if name not in _REGISTRY:
         known = ", ".join(sorted(_REGISTRY))
         raise ValueError(f"make_ckm: unknown CKM {name!r}; available: {known}")

@@ -47,3 +47,9 @@ def test_make_ckm():
     assert isinstance(make_ckm("analytic"), AnalyticCkm)
     with pytest.raises(ValueError, match="unknown CKM 'bogus'"):
         make_ckm("bogus")
+
+
+def test_make_learned_reaches_the_learned_loader(tmp_path):
+    pytest.importorskip("models.isac.learned")
+    with pytest.raises(ValueError, match="does not exist"):
+        make_ckm("learned", models_dir=tmp_path / "missing")
