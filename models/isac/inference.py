@@ -36,6 +36,8 @@ def check_spd(cov: np.ndarray, name: str, *, strict: bool = False, tol: float = 
     if not asym <= tol * scale:
         raise ValueError(f"{name} is not symmetric")
     worst = float(np.linalg.eigvalsh(cov)[..., 0].min())
+    if not strict and worst >= -tol * scale:  # PSD but singular (e.g. a point mass, cov = 0)
+        return
     kind = "positive definite" if strict else "positive semi-definite"
     raise ValueError(f"{name} is not {kind} (smallest eigenvalue {worst:.3g})")
 

@@ -191,6 +191,18 @@ def plan(mean, cov, desired, ckm, config: IsacConfig) -> Plan:
         (eq. ``cov_pred``). With ``config.ckm_at == "desired"`` it is called exactly once.
     config:
         The model; ``sigma2``/``sigma0_2`` ``None`` selects the exact improper limits.
+
+    Returns
+    -------
+    Plan
+        ``u``, ``k``, ``log_q_k``, ``efe`` and the horizon's quantities (see :class:`Plan`).
+
+    Notes
+    -----
+    Runs :func:`models.isac.graph.planning_schedule` (backward pass, then the forward pass with
+    ``Decide(u_τ)`` and ``Decide(k_{τ+1})``) on the planning graph, compiled once per
+    (config, T) and run by fgraph's engine with this call's belief, desired positions and CKM
+    tables as parameters. Every number comes from the factors' sum-product rules.
     """
     mean, cov = check_belief(mean, cov)
     desired = _check_desired(desired, mean.shape[:-1])

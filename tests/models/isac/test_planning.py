@@ -225,3 +225,12 @@ def test_schedules_are_compiled_once_per_config_and_horizon():
     assert [str(s) for s in steps[-6:]] == ["transition2 -> u2", "decide u2",
                                            "transition2 -> s3", "observation3 -> k3",
                                            "decide k3", "observation3 -> s3"]
+
+
+def test_point_mass_belief_is_allowed():
+    """A PSD (here zero) belief covariance is valid: the state is known exactly."""
+    mean = np.array([-10.0, 1.0, 1.0, 0.0])
+    desired = CFG.desired_window(400)
+    got = plan(mean, np.zeros((4, 4)), desired, CountingCkm(), CFG)
+    want = ref.plan_looped(mean, np.zeros((4, 4)), desired, CountingCkm(), CFG)
+    assert _rel(got.u, want["u"]) < 1e-9 and got.k == want["k"]
