@@ -234,3 +234,21 @@ def test_point_mass_belief_is_allowed():
     got = plan(mean, np.zeros((4, 4)), desired, CountingCkm(), CFG)
     want = ref.plan_looped(mean, np.zeros((4, 4)), desired, CountingCkm(), CFG)
     assert _rel(got.u, want["u"]) < 1e-9 and got.k == want["k"]
+
+
+@pytest.mark.parametrize("changes", [
+    {"dt": 0.2, "sigma_w": 0.05, "alpha": 1e-5, "subcarriers": (100, 200, 300)},
+    {"q_goal": [[1.0, 0.3], [0.3, 0.8]], "r_goal": [[0.5, -0.1], [-0.1, 0.05]]},
+    {"sigma2": 50.0, "sigma0_2": 20.0, "alpha": 0.0},
+])
+def test_plan_matches_reference_on_other_configs(changes):
+    rng = np.random.default_rng(42)
+    cfg = CFG.replace(horizon=4, **changes)
+    mean, cov = random_belief(rng, (3,))
+    desired = random_desired(rng, (3,), horizon=4)
+    ckm = CountingCkm(scale=1.5)
+    got = plan(mean, cov, desired, ckm, cfg)
+    want = ref.plan_looped(mean, cov, desired, ckm, cfg)
+    assert _rel(got.u_horizon, want["u_horizon"]) < 1e-9
+    assert np.array_equal(got.k_horizon, want["k_horizon"])
+    np.testing.assert_allclose(got.log_q_k_horizon, want["log_q_k_horizon"], atol=1e-9)
