@@ -283,8 +283,8 @@ def run_pipeline(config: Mapping[str, Any], run_dir: str | os.PathLike[str],
         run_dir: the run folder; created if absent.
         stages: the stage definitions (:data:`models.isac.pipeline.stages.STAGES`).
         executor: where sharded work runs (default: a local process pool).
-        force: stage names to run again even when current (their downstream follows only if
-            their outputs change).
+        force: stage names to run again from scratch even when current (their partial work is
+            discarded too; downstream stages follow only if the outputs change).
         progress: show the pipeline's progress bar.
 
     Raises:
@@ -313,8 +313,8 @@ def run_pipeline(config: Mapping[str, Any], run_dir: str | os.PathLike[str],
                                                   float(manifest["wall_s"]), str(work_dir))
                 bar.finish(stage)
                 continue
-            if stage.name in force and (work_dir / MANIFEST).exists():
-                os.unlink(work_dir / MANIFEST)
+            if stage.name in force and work_dir.exists():
+                shutil.rmtree(work_dir)  # forced: no partial work is reused either
             work_dir.mkdir(parents=True, exist_ok=True)
             ctx = StageContext(
                 name=stage.name, config=config, work_dir=work_dir,

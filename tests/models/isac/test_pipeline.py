@@ -165,6 +165,14 @@ def test_keys_follow_exactly_what_each_stage_reads(tmp_path: Path) -> None:
     assert again.ran == ["table", "report"]
     back = _run(config, tmp_path)  # the old artifacts are still there under their keys
     assert back.ran == []
+    table_dir = Path(back.records["table"].work_dir)
+    marker = table_dir / "shards" / "stale.npz"
+    marker.write_bytes(b"x")
+    forced = run_pipeline(config, tmp_path, STANDIN_STAGES, executor=LocalExecutor(1),
+                          progress=False, force=["table"])
+    assert forced.ran == ["table"] and not marker.exists()  # same content: report stays
+    with pytest.raises(ValueError, match=r"force names unknown stages \['tabel'\]"):
+        run_pipeline(config, tmp_path, STANDIN_STAGES, progress=False, force=["tabel"])
 
 
 def test_corrupted_artifact_reruns_its_stage(tmp_path: Path) -> None:
