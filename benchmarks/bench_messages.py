@@ -4,7 +4,7 @@ Prints microseconds per operation at d = 4 for a single message (batch 1) and fo
 of 1000, for fgraph and for a straightforward numpy transcription with ``np.linalg.inv``
 measured in the same run (and checks that both give the same numbers)::
 
-    nice python3 benchmarks/bench_messages.py [--dim 4] [--batch 1 1000] [--seed 0]
+    nice python3 benchmarks/bench_messages.py [--dim 4] [--batch 1 1000] [--seed 0] [--repeats 25]
 
 The baseline is what one would write by hand from the paper's equations: explicit
 inverses, no validation, no dataclasses. The "fuse" row is a full fusion of two
@@ -74,11 +74,20 @@ def make_cases(d: int, batch: tuple[int, ...], rng: np.random.Generator):
     ]
 
 
-def per_call_us(fn: Callable[[], object], min_time: float = 0.2) -> float:
-    timer = timeit.Timer(fn)
-    number, _ = timer.autorange()
-    number = max(1, int(number * min_time / 0.2))
-    return min(timer.repeat(repeat=5, number=number)) / number * 1e6
+def interleaved_us(ours: Callable[[], object], base: Callable[[], object], repeats: int,
+                   chunk_s: float = 0.02) -> tuple[float, float]:
+    """Best-of-``repeats`` microseconds per call for both, timed in alternating chunks so
+    that load from other processes on a shared machine hits both alike."""
+    timers = [timeit.Timer(ours), timeit.Timer(base)]
+    numbers = []
+    for timer in timers:
+        n, t = timer.autorange()  # n calls take t >= 0.2 s
+        numbers.append(max(1, int(n * chunk_s / t)))
+    best = [float("inf"), float("inf")]
+    for _ in range(repeats):
+        for i, timer in enumerate(timers):
+            best[i] = min(best[i], timer.timeit(numbers[i]) / numbers[i] * 1e6)
+    return best[0], best[1]
 
 
 def main() -> None:
@@ -86,9 +95,10 @@ def main() -> None:
     parser.add_argument("--dim", type=int, default=4)
     parser.add_argument("--batch", type=int, nargs="+", default=[1, 1000])
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--repeats", type=int, default=25)
     args = parser.parse_args()
-    print(f"d = {args.dim}; microseconds per operation (min of 5 repeats); "
-          "speed-up = baseline / fgraph")
+    print(f"d = {args.dim}; microseconds per operation (best of {args.repeats} interleaved "
+          "repeats); speed-up = baseline / fgraph")
     print(f"{'operation':<22} {'batch':>6} {'fgraph':>10} {'numpy inv':>10} {'speed-up':>9}")
     for n in args.batch:
         batch = () if n == 1 else (n,)
@@ -98,7 +108,7 @@ def main() -> None:
             for field, r in zip(fields, ref):
                 np.testing.assert_allclose(getattr(got, field), r, rtol=1e-7, atol=1e-9,
                                            err_msg=f"{name}: {field} differs from baseline")
-            t_ours, t_base = per_call_us(ours), per_call_us(base)
+            t_ours, t_base = interleaved_us(ours, base, args.repeats)
             print(f"{name:<22} {n:>6} {t_ours:>10.2f} {t_base:>10.2f} {t_base / t_ours:>8.2f}x")
 
 
