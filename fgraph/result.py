@@ -6,7 +6,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from fgraph.products import belief_of, concat, shapes, stack, take
+from fgraph.products import belief_of, concat, stack, take
 from fgraph.variables import DiscreteVariable, Variable
 
 if TYPE_CHECKING:
@@ -98,10 +98,10 @@ class Result:
         by_pattern: dict[tuple[Any, ...], list[int]] = {}
         groups = [self._incoming(v) for v in variables]
         for i, (clamped, msgs) in enumerate(groups):
-            key = (clamped, tuple((m.__class__, shapes(m)) for m in msgs))
+            key = (clamped, *[m.__class__ for m in msgs])  # shapes may differ: broadcast
             by_pattern.setdefault(key, []).append(i)
         parts, order = [], []
-        for (clamped, _), idx in by_pattern.items():
+        for (clamped, *_), idx in by_pattern.items():
             n_msgs = len(groups[idx[0]][1])
             stacked = [stack([groups[i][1][j] for i in idx]) for j in range(n_msgs)]
             var = graph.variable(variables[idx[0]])
