@@ -254,6 +254,9 @@ def horizon_figure(horizon: Mapping[str, Any], path: Path, source: str) -> list[
         for h in sorted(set(ours) | set(refs)):
             rows.append([_label(method), str(h), _pm(*ours[h], 3) if h in ours else "—",
                          _fmt(refs[h], 3) if h in refs else "—"])
+    values = [m for row in rows for m in (_number(row[2]), _number(row[3])) if m and m > 0]
+    if values and max(values) / min(values) > 30:
+        ax.set_yscale("log")  # methods an order of magnitude apart stay readable
     ax.set_xlabel("Planning horizon length T")
     ax.set_ylabel("Average AIF cost J/N")
     ax.grid(True, linestyle=":", alpha=0.6)
@@ -262,6 +265,13 @@ def horizon_figure(horizon: Mapping[str, Any], path: Path, source: str) -> list[
     _save_png(fig, path)
     plt.close(fig)
     return rows
+
+
+def _number(cell: str) -> float | None:
+    try:
+        return float(cell.split(" ± ")[0])
+    except ValueError:
+        return None
 
 
 def _save_png(fig: Any, path: Path) -> None:
