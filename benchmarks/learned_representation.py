@@ -25,6 +25,7 @@ VARIANTS = {
     "angle_delay (shared backbone)": dict(representation="angle_delay"),
     "angle_delay + k plane": dict(representation="angle_delay", k_channel=True),
     "raw planes (shared backbone)": dict(representation="raw"),
+    "angle_delay, 5 ns grid": dict(representation="angle_delay", delay_oversampling=2),
     "angle_delay + per-k batch norm": dict(representation="angle_delay", per_k_norm=True),
     "angle_delay + Hann taper": dict(representation="angle_delay", window="hann"),
     "angle_delay + Hann + k plane": dict(representation="angle_delay", window="hann",

@@ -38,6 +38,10 @@ Normalisation (documented contract, keeps the information that makes the varianc
   the full band (k = 400) is *critically* sampled on the 10 ns grid: a path between two bins
   shows up as scalloped, alternating sinc samples, a different picture from the smooth,
   oversampled profiles of narrow bands. The taper makes every k's profile smooth.
+* ``delay_oversampling = q`` zero-pads the inverse FFT to ``400 q`` points: a ``10/q`` ns grid
+  (the first ``n_delay`` bins then cover ``n_delay · 10/q`` ns). With ``q = 2`` (the default of
+  the presets) even the full band is sampled twice per resolution cell, so wide and narrow
+  bands give alike, smooth delay profiles that differ only in their sharpness.
 * Optionally a third channel holds ``k / 400`` as a constant plane (``k_channel=True``), which
   conditions the backbone on ``k`` (issue 4 option; compared in the docs).
 """
@@ -90,6 +94,7 @@ class FeatureConfig:
     ref: float = 1.0
     k_channel: bool = False
     window: str = "none"
+    delay_oversampling: int = 1
 
     def __post_init__(self) -> None:
         if self.representation not in REPRESENTATIONS:
@@ -98,6 +103,8 @@ class FeatureConfig:
             )
         if not 0 < self.n_delay <= N_SUBCARRIERS:
             raise ValueError(f"n_delay must be in 1..{N_SUBCARRIERS}, got {self.n_delay}")
+        if int(self.delay_oversampling) < 1:
+            raise ValueError(f"delay_oversampling must be >= 1, got {self.delay_oversampling}")
         if self.window not in WINDOWS:
             raise ValueError(f"window must be one of {WINDOWS}, got {self.window!r}")
         if not (np.isfinite(self.ref) and self.ref > 0):
@@ -178,8 +185,9 @@ def make_features(cfr_noisy: np.ndarray, k: np.ndarray, config: FeatureConfig) -
             weights = band_window(k)
         else:
             weights = mask.astype(np.float32) / k.astype(np.float32)[:, None]
-        delay = np.fft.ifft(beams * weights[:, None, :], n=N_SUBCARRIERS, axis=2)
-        delay = delay[:, :, : config.n_delay] * N_SUBCARRIERS
+        n_fft = N_SUBCARRIERS * int(config.delay_oversampling)
+        delay = np.fft.ifft(beams * weights[:, None, :], n=n_fft, axis=2)
+        delay = delay[:, :, : config.n_delay] * n_fft
         mag = np.abs(delay)
         log_mag = (np.log10(mag + _LOG_FLOOR) + _LOG_SHIFT) * _LOG_SCALE
         planes = [mag, log_mag]

@@ -90,7 +90,7 @@ class LearnedLocalizer:
             self.model.load_state_dict(state["model"])
         except RuntimeError as err:
             raise ValueError(f"{self.models_dir / 'localizer.pt'} does not match its config: "
-                             f"{err}") from err
+                             f"{str(err)[:400]}") from err
         self.model.to(self.device).eval()
 
     def predict(self, cfr_noisy: np.ndarray, k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -39,7 +39,7 @@ K_PAPER = (50, 100, 150, 200, 250, 300, 350, 400)
 DEPTHS = {18: (2, 2, 2, 2), 34: (3, 4, 6, 3)}
 #: Fields that define the trained model: a resumed run or a loader must agree on them.
 IDENTITY_FIELDS = ("k_values", "backbone_depth", "width", "representation", "n_delay",
-                   "k_channel", "window", "per_k_norm", "seed")
+                   "delay_oversampling", "k_channel", "window", "per_k_norm", "seed")
 
 
 @dataclass(frozen=True)
@@ -51,6 +51,7 @@ class TrainConfig:
     width: int = 64
     representation: str = "angle_delay"
     n_delay: int = 128
+    delay_oversampling: int = 1
     k_channel: bool = False
     window: str = "none"
     per_k_norm: bool = False
@@ -321,7 +322,8 @@ def _prepare(data_dir: Path, out: Path, config: TrainConfig, stage1) -> _Run:
     centre = stage1.positions.mean(axis=0)
     scale = stage1.positions.std(axis=0) + 1e-6
     features = FeatureConfig(config.representation, config.n_delay,
-                             reference_amplitude(stage1.cfr), config.k_channel, config.window)
+                             reference_amplitude(stage1.cfr), config.k_channel, config.window,
+                             config.delay_oversampling)
     meta = {"train": asdict(config), "features": features.to_dict(),
             "centre": centre.tolist(), "scale": scale.tolist(),
             "identity": config.identity(), "data": str(data_dir)}

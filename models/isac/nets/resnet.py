@@ -36,6 +36,11 @@ class GroupedBatchNorm2d(nn.Module):
         return self.norms[self.group](x)
 
 
+def batch_norm(channels: int, groups: int = 1) -> nn.Module:
+    """Plain ``BatchNorm2d`` for one group, :class:`GroupedBatchNorm2d` for several."""
+    return nn.BatchNorm2d(channels) if groups == 1 else GroupedBatchNorm2d(channels, groups)
+
+
 class BasicBlock(nn.Module):
     """Two 3×3 convolutions with batch norm and an identity (or 1×1 projection) shortcut."""
 
@@ -43,14 +48,14 @@ class BasicBlock(nn.Module):
                  norm_groups: int = 1) -> None:
         super().__init__()
         self.conv1 = nn.Conv2d(in_channels, out_channels, 3, stride, 1, bias=False)
-        self.bn1 = GroupedBatchNorm2d(out_channels, norm_groups)
+        self.bn1 = batch_norm(out_channels, norm_groups)
         self.conv2 = nn.Conv2d(out_channels, out_channels, 3, 1, 1, bias=False)
-        self.bn2 = GroupedBatchNorm2d(out_channels, norm_groups)
+        self.bn2 = batch_norm(out_channels, norm_groups)
         self.shortcut: nn.Module = nn.Identity()
         if stride != 1 or in_channels != out_channels:
             self.shortcut = nn.Sequential(
                 nn.Conv2d(in_channels, out_channels, 1, stride, bias=False),
-                GroupedBatchNorm2d(out_channels, norm_groups),
+                batch_norm(out_channels, norm_groups),
             )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -73,7 +78,7 @@ class ResNet(nn.Module):
             raise ValueError(f"width must be a positive int, got {width}")
         self.stem = nn.Sequential(
             nn.Conv2d(in_channels, width, 3, (1, 2), 1, bias=False),
-            GroupedBatchNorm2d(width, norm_groups),
+            batch_norm(width, norm_groups),
             nn.ReLU(inplace=True),
             nn.MaxPool2d(2),
         )

@@ -75,6 +75,14 @@ def test_delay_peak_at_the_absolute_delay_with_k_independent_height(k, window):
 
 
 @pytest.mark.parametrize("window", ["none", "hann"])
+@pytest.mark.parametrize("k", [50, 400])
+def test_oversampled_delay_grid_puts_the_peak_at_tau_over_5ns(k):
+    x = make_features(single_path(370e-9, 0.5), np.array([k]), FeatureConfig(delay_oversampling=2))
+    mag = x[0, 0]
+    assert np.unravel_index(np.argmax(mag), mag.shape) == (8, 74)
+    assert mag[8, 74] == pytest.approx(0.5, rel=1e-4)
+
+
 def test_noise_floor_falls_as_one_over_k(window):
     """Monte Carlo: E|map|² of CN(0, σ²) noise is σ² Σw²/16 (antenna and weighted band means).
 
@@ -107,6 +115,8 @@ def test_bad_input_is_refused_by_name():
         make_features(single_path(1e-7, n=2), np.array([50]), cfg)
     with pytest.raises(ValueError, match="representation"):
         FeatureConfig("spectrogram")
+    with pytest.raises(ValueError, match="delay_oversampling"):
+        FeatureConfig(delay_oversampling=0)
     with pytest.raises(ValueError, match="window"):
         FeatureConfig(window="kaiser")
     with pytest.raises(ValueError, match="ref"):
