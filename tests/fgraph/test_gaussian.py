@@ -187,11 +187,10 @@ def test_condition_matches_canonical_route(g, data):
 
 
 @PROPS
-@given(moment_gaussians(batch_shape=st.just((3,))), moment_gaussians(batch_shape=st.just((3,))))
-def test_log_evidence_identity_with_log_normalizers(a, b):
+@given(st.integers(1, 5), rngs)
+def test_log_evidence_identity_with_log_normalizers(d, rng):
     """log int N_a N_b = logZ(a*b) - logZ(a) - logZ(b) in canonical form; and symmetric."""
-    if a.dim != b.dim:
-        b = random_moment(np.random.default_rng(0), a.dim, (3,))
+    a, b = random_moment(rng, d, (3,)), random_moment(rng, d, (3,))
     ca, cb = G.to_canonical(a), G.to_canonical(b)
     ref = G.log_normalizer(G.product(ca, cb)) - G.log_normalizer(ca) - G.log_normalizer(cb)
     np.testing.assert_allclose(G.log_evidence(a, b), ref, rtol=1e-9, atol=1e-9)
@@ -238,7 +237,6 @@ def test_product_and_log_evidence_against_2d_grid():
 def test_log_normalizer_against_2d_grid():
     rng = np.random.default_rng(5)
     c = G.to_canonical(random_moment(rng, 2, min_eig=0.3, max_eig=3.0))
-    c = G.CanonicalGaussian(c.eta, c.prec)
     t, X = grid_2d()
     logZ, _, _ = grid_moments(t, X, canonical_log_f(c, X))
     np.testing.assert_allclose(logZ, G.log_normalizer(c), atol=1e-8)
@@ -574,7 +572,8 @@ def test_as_forms_pass_through():
     m = G.as_moment(c)
     assert G.as_moment(m) is m
     np.testing.assert_allclose(G.as_canonical(m).prec, c.prec, rtol=1e-10)
-    assert random_psd(np.random.default_rng(0), 3, 1).shape == (3, 3)
+    P = random_psd(np.random.default_rng(0), 3, 1)
+    assert np.linalg.matrix_rank(P) == 1
 
 
 def test_messages_doc_snippets_run(capsys):
