@@ -147,10 +147,13 @@ def _write(dot, path, fmt: str) -> None:
     if fmt not in ("svg", "png", "pdf", "dot"):
         raise ValueError(f"render: fmt must be svg, png, pdf or dot, got {fmt!r}")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
     data = dot.source.encode() if fmt == "dot" else dot.pipe(format=fmt)  # graphviz.Source
-    tmp.write_bytes(data)
-    tmp.replace(path)  # atomic: no half-written drawing is left behind
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        tmp.write_bytes(data)
+        tmp.replace(path)  # atomic: no half-written drawing is left behind
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def planning_message_numbers(T: int, panel: str = "a") -> dict[tuple[str, str], str]:

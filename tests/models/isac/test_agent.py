@@ -55,7 +55,7 @@ def test_render_planning_has_the_paper_numbering(tmp_path):
     assert '"transition0" -- "s0" [label="⑩₁"]' in dot
     svg = (tmp_path / "plan.svg").read_text()
     assert svg.lstrip().startswith("<?xml") and "⑤₂" in svg
-    assert not list(tmp_path.glob("*.tmp"))
+    assert not list(tmp_path.glob(".*.tmp"))
     labels = planning_message_numbers(3)
     assert len(labels) == 25 and labels[("transition1", "s1")] == "⑩₂ ⑥₁"
 
