@@ -74,7 +74,6 @@ def test_delay_peak_at_the_absolute_delay_with_k_independent_height(k, window):
     assert mag[beam, delay_bin] == pytest.approx(a, rel=1e-4)
 
 
-@pytest.mark.parametrize("window", ["none", "hann"])
 @pytest.mark.parametrize("k", [50, 400])
 def test_oversampled_delay_grid_puts_the_peak_at_tau_over_5ns(k):
     x = make_features(single_path(370e-9, 0.5), np.array([k]), FeatureConfig(delay_oversampling=2))
@@ -83,6 +82,7 @@ def test_oversampled_delay_grid_puts_the_peak_at_tau_over_5ns(k):
     assert mag[8, 74] == pytest.approx(0.5, rel=1e-4)
 
 
+@pytest.mark.parametrize("window", ["none", "hann"])
 def test_noise_floor_falls_as_one_over_k(window):
     """Monte Carlo: E|map|² of CN(0, σ²) noise is σ² Σw²/16 (antenna and weighted band means).
 
