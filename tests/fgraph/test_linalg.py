@@ -100,11 +100,13 @@ def test_matvec_and_matmul_helpers():
     np.testing.assert_allclose(LA.matmul(X, A), X @ A, rtol=1e-13)
 
 
-def test_gaussian_ops_big_batch_equal_looped():
+@pytest.mark.parametrize("d", [1, 3, 4, 6])
+def test_gaussian_ops_big_batch_equal_looped(d):
     """The message operations through the large-batch kernels, element by element."""
     rng = np.random.default_rng(4)
-    g, c = random_moment(rng, 4, BIG), random_canonical(rng, 4, BIG, n_null=1)
-    A, S = rng.standard_normal((4, 4)), random_spd(rng, 4)
+    g, c = random_moment(rng, d, BIG), random_canonical(rng, d, BIG, n_null=1)
+    A, S = rng.standard_normal((d, d)), random_spd(rng, d)
+    keep = [0, d - 1] if d > 1 else [0]
     ops = [
         (lambda: G.to_canonical(g), lambda i: G.to_canonical(G.MomentGaussian(g.mean[i],
                                                                               g.cov[i]))),
@@ -112,11 +114,11 @@ def test_gaussian_ops_big_batch_equal_looped():
          lambda i: G.to_moment(G.to_canonical(G.MomentGaussian(g.mean[i], g.cov[i])))),
         (lambda: G.affine(g, A, None, S),
          lambda i: G.affine(G.MomentGaussian(g.mean[i], g.cov[i]), A, None, S)),
-        (lambda: G.affine_backward(c, A, np.ones(4), S),
+        (lambda: G.affine_backward(c, A, np.ones(d), S),
          lambda i: G.affine_backward(G.CanonicalGaussian(c.eta[i], c.prec[i]), A,
-                                     np.ones(4), S)),
-        (lambda: G.marginal(G.to_canonical(g), [0, 3]),
-         lambda i: G.marginal(G.to_canonical(G.MomentGaussian(g.mean[i], g.cov[i])), [0, 3])),
+                                     np.ones(d), S)),
+        (lambda: G.marginal(G.to_canonical(g), keep),
+         lambda i: G.marginal(G.to_canonical(G.MomentGaussian(g.mean[i], g.cov[i])), keep)),
     ]
     for batched, single in ops:
         out = batched()
@@ -125,10 +127,10 @@ def test_gaussian_ops_big_batch_equal_looped():
             for f in ("eta", "prec") if isinstance(ref, G.CanonicalGaussian) else ("mean", "cov"):
                 np.testing.assert_allclose(getattr(out, f)[idx], getattr(ref, f), rtol=1e-12,
                                            atol=1e-12)
-    lp = G.logpdf(g, np.zeros(4))
+    lp = G.logpdf(g, np.zeros(d))
     for idx in np.ndindex(*BIG):
         np.testing.assert_allclose(lp[idx], G.logpdf(G.MomentGaussian(g.mean[idx], g.cov[idx]),
-                                                     np.zeros(4)), rtol=1e-12)
+                                                     np.zeros(d)), rtol=1e-12)
 
 
 @pytest.mark.parametrize("scale", [0.0, 1e-6, 1.0, 1e8])
