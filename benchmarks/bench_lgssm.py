@@ -86,15 +86,20 @@ def best_of(fn, repeats: int) -> float:
     return min(times)
 
 
-def interleaved(fns, repeats: int) -> list[float]:
+def interleaved(fns, repeats: int, paired: list | None = None) -> list[float]:
     """Best-of-``repeats`` times of several functions, run alternately so that load
-    changes on a shared machine hit them alike."""
+    changes on a shared machine hit them alike. With ``paired`` (a list), the per-round
+    times are appended to it (for the median of paired ratios)."""
     best = [float("inf")] * len(fns)
     for _ in range(repeats):
+        row = []
         for i, fn in enumerate(fns):
             t0 = time.perf_counter()
             fn()
-            best[i] = min(best[i], time.perf_counter() - t0)
+            row.append(time.perf_counter() - t0)
+            best[i] = min(best[i], row[-1])
+        if paired is not None:
+            paired.append(row)
     return best
 
 
@@ -125,7 +130,7 @@ def main() -> None:
     ap.add_argument("--chains", type=int, default=1000)
     ap.add_argument("--loop-chains", type=int, default=20,
                     help="chains smoothed one by one to measure the looped throughput")
-    ap.add_argument("--repeats", type=int, default=15)
+    ap.add_argument("--repeats", type=int, default=25)
     args = ap.parse_args()
     N = args.steps
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
@@ -137,13 +142,17 @@ def main() -> None:
     ms, Ps = lgssm.smooth(y, A, C, Q, R, m0, P0)
     first = time.perf_counter() - t0
     err = max(np.abs(ms - ms_ref).max(), np.abs(Ps - Ps_ref).max())
+    rounds: list = []
     t_np, t_fg = interleaved([lambda: numpy_kf_rts(y, A, C, Q, R, m0, P0),
-                              lambda: lgssm.smooth(y, A, C, Q, R, m0, P0)], args.repeats)
+                              lambda: lgssm.smooth(y, A, C, Q, R, m0, P0)], args.repeats, rounds)
+    median_ratio = float(np.median([fg / npy for npy, fg in rounds]))
     print(f"[1] smoothing N={N}, 4-D state, 2-D obs (best of {args.repeats}):")
     print(f"    hand-written numpy KF + RTS : {t_np * 1e3:8.2f} ms")
     print(f"    fgraph graph + schedule     : {t_fg * 1e3:8.2f} ms  "
-          f"(ratio {t_fg / t_np:.2f}x, target <= 1.5x; first call incl. build+compile "
-          f"{first * 1e3:.0f} ms; max |diff| vs numpy {err:.1e})")
+          f"(ratio of best times {t_fg / t_np:.2f}x, median of {len(rounds)} paired ratios "
+          f"{median_ratio:.2f}x; target <= 1.5x)")
+    print(f"    first call incl. graph build + compile {first * 1e3:.0f} ms (cached after); "
+          f"max |diff| vs numpy {err:.1e}; load average {os.getloadavg()[0]:.1f}")
     print(f"[2] vs RxInfer's published {RXINFER_MS:.0f} ms (Julia, M4 Max): "
           f"{t_fg * 1e3:.2f} ms = {RXINFER_MS / (t_fg * 1e3):.2f}x faster")
 
