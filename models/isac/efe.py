@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from fgraph.linalg import matvec, sandwich
+
 from .config import IsacConfig
 
 __all__ = ["efe_steps", "k_index"]
@@ -93,9 +95,9 @@ def efe_steps(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
     tr_Q_sigma = np.einsum("...tk,...tkd,d->...t", q_k, ckm_var, np.diag(Qg))
     m, P = np.asarray(mean, float), np.asarray(cov, float)
     risk = []
-    for j in range(T):
-        m = m @ A.T + u_mean[..., j, :] @ B.T
-        P = A @ P @ A.T + Q + B @ u_cov[..., j, :, :] @ B.T
+    for j in range(T):  # the open-loop chain of q_t (shared A, B: one GEMM per product)
+        m = matvec(A, m) + matvec(B, u_mean[..., j, :])
+        P = sandwich(A, P) + Q + sandwich(B, u_cov[..., j, :, :])
         diff = m[..., :2] - desired[..., j, :]
         quad = np.einsum("...d,de,...e->...", diff, Qg, diff)
         tr_QP = np.einsum("de,...ed->...", Qg, P[..., :2, :2])
