@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from models.isac import IsacConfig, plan
 from models.isac import reference as ref
@@ -252,3 +254,24 @@ def test_plan_matches_reference_on_other_configs(changes):
     assert _rel(got.u_horizon, want["u_horizon"]) < 1e-9
     assert np.array_equal(got.k_horizon, want["k_horizon"])
     np.testing.assert_allclose(got.log_q_k_horizon, want["log_q_k_horizon"], atol=1e-9)
+
+
+@settings(max_examples=8, deadline=None)
+@given(st.lists(st.integers(1, 3), min_size=0, max_size=2), st.booleans(), st.integers(0, 10**6))
+def test_any_batch_shape_equals_the_single_agent_plans(batch, share_window, seed):
+    """Property: a batched plan equals the single-agent plans, for any leading dims and with
+    the desired window shared or per agent."""
+    rng = np.random.default_rng(seed)
+    batch = tuple(batch)
+    cfg = CFG.replace(horizon=3)
+    mean, cov = random_belief(rng, batch)
+    desired = random_desired(rng, () if share_window else batch, horizon=3)
+    ckm = CountingCkm()
+    got = plan(mean, cov, desired, ckm, cfg)
+    assert got.u.shape == (*batch, 2) and got.k.shape == batch and got.efe.shape == batch
+    for idx in np.ndindex(*batch):
+        d = desired if share_window else desired[idx]
+        one = plan(mean[idx], cov[idx], d, ckm, cfg)
+        np.testing.assert_allclose(got.u[idx], one.u, rtol=1e-11, atol=1e-14)
+        assert got.k[idx] == one.k
+        np.testing.assert_allclose(got.efe[idx], one.efe, rtol=1e-11)
