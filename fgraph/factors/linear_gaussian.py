@@ -26,7 +26,7 @@ import numpy as np
 from fgraph.factors._fast import eye, inv_nonsingular, mm, mv, sym
 from fgraph.factors.base import Factor, Rule
 from fgraph.factors.evidence import PointMass
-from fgraph.gaussian import CanonicalGaussian, MomentGaussian, as_moment, logpdf
+from fgraph.gaussian import CanonicalGaussian, MomentGaussian, as_moment, logpdf, to_moment
 from fgraph.linalg import cholesky
 from fgraph.validation import check_covariance, check_finite, check_shape
 from fgraph.variables import GaussianVariable
@@ -48,16 +48,42 @@ def _absorb(p: SimpleNamespace, msgs: Sequence[Any], skip: int) -> tuple[Any, An
     return offset, noise
 
 
-def to_output(p: SimpleNamespace, *inputs: Any) -> MomentGaussian:
+def to_output(p: SimpleNamespace, *inputs: Any) -> MomentGaussian | CanonicalGaussian:
     """Message to y: the inputs pushed forward through the map (moment form),
-    N(Σᵢ Aᵢ mᵢ + b, Σ + Σᵢ Aᵢ Pᵢ Aᵢᵀ)."""
+    N(Σᵢ Aᵢ mᵢ + b, Σ + Σᵢ Aᵢ Pᵢ Aᵢᵀ); canonical form if the first input is improper."""
     offset, noise = _absorb(p, inputs, skip=0) if len(inputs) > 1 else (p.offset, p.noise_cov)
-    g = as_moment(inputs[0])
     A = p.matrices[0]
+    g = inputs[0]
+    if isinstance(g, CanonicalGaussian):
+        try:
+            g = to_moment(g)
+        except ValueError:  # an improper input (e.g. loopy BP's uniform start)
+            return _push_forward_canonical(p, g, A, offset, noise)
     mean = mv(A, g.mean)
     if offset is not _ZERO_OFFSET.get(offset.shape[-1]):
         mean = mean + offset
     return MomentGaussian(mean, sym(mm(mm(A, g.cov), A.swapaxes(-1, -2))) + noise)
+
+
+def _push_forward_canonical(
+    p: SimpleNamespace, g: CanonicalGaussian, A: Any, offset: Any, noise: Any
+) -> CanonicalGaussian:
+    """∫ N(y; A x + b, Σ) exp(−½ xᵀΛx + ηᵀx) dx for an improper x message, in canonical form:
+    with J = Λ + Aᵀ Σ⁻¹ A (must be positive definite), precision Σ⁻¹ − Σ⁻¹ A J⁻¹ Aᵀ Σ⁻¹ and
+    information Σ⁻¹ b + Σ⁻¹ A J⁻¹ (η − Aᵀ Σ⁻¹ b). Zero for a diffuse x and invertible A."""
+    S_inv_L = inv_nonsingular(cholesky(noise, f"factor '{p.name}': noise_cov"))
+    S_inv = S_inv_L.swapaxes(-1, -2) @ S_inv_L
+    At = A.swapaxes(-1, -2)
+    At_S = At @ S_inv
+    J = g.prec + At_S @ A
+    J_inv_L = inv_nonsingular(cholesky(
+        J, f"factor '{p.name}'", "precision of the input given the output",
+        hint="; the input message is improper along a direction the map A does not see"))
+    J_inv = J_inv_L.swapaxes(-1, -2) @ J_inv_L
+    S_b = mv(S_inv, offset)
+    K = At_S.swapaxes(-1, -2) @ J_inv  # Σ⁻¹ A J⁻¹
+    prec = sym(S_inv - K @ At_S)
+    return CanonicalGaussian(S_b + mv(K, g.eta - mv(At, S_b)), prec)
 
 
 def to_input(i: int, p: SimpleNamespace, msg_y: Any, *others: Any) -> CanonicalGaussian:

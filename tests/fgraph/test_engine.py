@@ -213,3 +213,21 @@ def test_an_uncollapsed_mixture_cannot_be_multiplied():
     res = run(g, sched)
     with pytest.raises(ValueError, match="PulledBackMixture message has no closed-form product"):
         res.belief("s")
+
+
+def test_gaussian_loopy_flooding_converges_to_the_exact_means():
+    """Gaussian BP on a loop: at convergence the means are exact (variances are not)."""
+    from tests.models.test_point_mass import dense_joint
+
+    rng = np.random.default_rng(9)
+    a, b, c = (GaussianVariable(n, 2) for n in "abc")
+    g = FactorGraph("gaussian-loop")
+    for v in (a, b, c):
+        g.add(GaussianPrior(f"p{v.name}", v, rng.standard_normal(2), np.eye(2)))
+    for name, out, inp in (("ab", b, a), ("bc", c, b), ("ca", a, c)):
+        g.add(LinearGaussian(name, out, [inp], [0.3 * rng.standard_normal((2, 2))], np.eye(2)))
+    res = run(g, flooding_schedule(g, max_iter=200, tol=1e-12))
+    assert res.converged
+    post, sl = dense_joint(g, {})
+    for n in "abc":
+        np.testing.assert_allclose(res.belief(n).mean, post[sl(n)], rtol=0, atol=1e-9)

@@ -187,3 +187,24 @@ def test_property_pull_back_matches_affine_backward_and_batches(seed, dy, dx, ba
     ref = affine_backward(msg, A, b, S)
     np.testing.assert_allclose(got.prec, ref.prec, rtol=1e-9, atol=1e-10)
     np.testing.assert_allclose(got.eta, ref.eta, rtol=1e-9, atol=1e-10)
+
+
+def test_push_forward_of_an_improper_input_is_the_growing_variance_limit():
+    rng = np.random.default_rng(8)
+    y, x = GaussianVariable("y", 2), GaussianVariable("x", 3)
+    A = rng.standard_normal((2, 3))
+    S = random_spd(rng, 2)
+    b = rng.standard_normal(2)
+    f = LinearGaussian("lg", y, [x], [A], S, offset=b)
+    lam = np.diag([2.0, 1.0, 0.0])  # improper along e3
+    eta = np.array([0.5, -0.3, 0.0])
+    exact = f.message("y", {"x": CanonicalGaussian(eta, lam)})
+    assert isinstance(exact, CanonicalGaussian)
+    for s2, tol in ((1e5, 1e-4), (1e9, 1e-8)):
+        approx = f.message("y", {"x": CanonicalGaussian(eta, lam + np.diag([0, 0, 1 / s2]))})
+        assert_close(approx, exact, rtol=0, atol=tol * 10)
+    # fully diffuse input through an invertible map: a diffuse output
+    sq = LinearGaussian("sq", y, [GaussianVariable("z", 2)], [np.eye(2) * 2.0], S)
+    out = sq.message("y", {"z": CanonicalGaussian(np.zeros(2), np.zeros((2, 2)))})
+    np.testing.assert_allclose(out.prec, 0.0, atol=1e-12)
+    np.testing.assert_allclose(out.eta, 0.0, atol=1e-12)
