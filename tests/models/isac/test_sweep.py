@@ -103,7 +103,7 @@ def test_dask_cluster_matches_local_and_survives_a_killed_worker(
 
         thread = threading.Thread(target=killer)
         thread.start()
-        slow = _spec(n_steps=40, shard_runs=1)
+        slow = _spec(n_steps=20, shard_runs=2)
         second = run_sweep(slow, executor, tmp_path)
         thread.join()
         assert killed
