@@ -55,8 +55,13 @@ class AifAgent:
         mean = m0 if mean is None else mean
         cov = P0 if cov is None else cov
         batch_shape = tuple(batch_shape)
-        mean = np.broadcast_to(np.asarray(mean, float), (*batch_shape, 4)).copy()
-        cov = np.broadcast_to(np.asarray(cov, float), (*batch_shape, 4, 4)).copy()
+        try:
+            mean = np.broadcast_to(np.asarray(mean, float), (*batch_shape, 4)).copy()
+            cov = np.broadcast_to(np.asarray(cov, float), (*batch_shape, 4, 4)).copy()
+        except ValueError:
+            raise ValueError(f"AifAgent: initial belief mean {np.shape(mean)} / cov "
+                             f"{np.shape(cov)} do not broadcast to batch_shape {batch_shape} "
+                             "with a 4-D state") from None
         self.mean, self.cov = check_belief(mean, cov, name="AifAgent initial belief")
         self.t = 0
         self.last_plan: Plan | None = None

@@ -37,6 +37,8 @@ def test_agent_bad_input_is_named():
         AifAgent(CFG, ckm=None)
     with pytest.raises(ValueError, match="initial belief cov"):
         AifAgent(CFG, CountingCkm(), cov=-np.eye(4))
+    with pytest.raises(ValueError, match="initial belief mean"):
+        AifAgent(CFG, CountingCkm(), batch_shape=(2,), mean=np.zeros(3))
     with pytest.raises(ValueError, match="no plan made yet"):
         AifAgent(CFG, CountingCkm()).observe(np.zeros(2), np.eye(2))
     with pytest.raises(ValueError, match="stage"):
