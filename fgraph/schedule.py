@@ -235,6 +235,6 @@ def flooding_schedule(graph: FactorGraph, max_iter: int = 100, tol: float = 1e-1
         for f in graph.factors.values()
         if not isinstance(f, Evidence)
         for v in f.edges
-        if f.rule(v) is not None
+        if f.role_of(v) in f.rules()  # edges without a rule only receive
     )
     return Schedule(steps, max_iter=max_iter, tol=tol)
