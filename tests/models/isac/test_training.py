@@ -64,7 +64,7 @@ def test_tampered_pickle_is_refused_without_running_it(tmp_path):
     marker = tmp_path / "pwned"
     path = tmp_path / "localizer.pt"
     with open(path, "wb") as f:
-        pickle.dump({"model": _Exploit(marker)}, f)
+        pickle.dump({"model": _Exploit(marker)}, f, protocol=2)
     with pytest.raises(ValueError, match="refused"):
         load_state(path)
     assert not marker.exists()
