@@ -38,10 +38,11 @@ def build_graph(N: int, S: int) -> FactorGraph:
     def time_slice(g: FactorGraph, t: int, z_prev: DiscreteVariable | None) -> DiscreteVariable:
         z = DiscreteVariable(f"z{t}", range(S))
         if z_prev is None:
-            g.add(CategoricalPrior("pi", z, flat))
+            g.add(CategoricalPrior("pi", z, flat, check=False))
         else:
-            g.add(DiscreteTransition(f"trans{t - 1}", z, z_prev, uniform_T).tied("trans"))
-        g.add(CategoricalPrior(f"lik{t}", z, np.zeros(S)))
+            g.add(DiscreteTransition(f"trans{t - 1}", z, z_prev, uniform_T, check=False)
+                  .tied("trans"))
+        g.add(CategoricalPrior(f"lik{t}", z, np.zeros(S), check=False))
         return z
 
     g.unroll(time_slice, N)

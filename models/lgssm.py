@@ -43,25 +43,27 @@ __all__ = ["build_graph", "filter", "smooth"]
 def build_graph(N: int, d: int, dy: int, du: int | None = None) -> FactorGraph:
     """Declare the N-step chain: variables ``x{t}``, ``y{t}`` (observed) and ``u{t}``
     (observed controls, if ``du``); factors ``prior``, ``obs{t}``, ``trans{t}`` and the
-    Evidence factors ``y{t}=`` / ``u{t}=``. Parameters are placeholders (set per run)."""
+    Evidence factors ``y{t}=`` / ``u{t}=``. Parameters are placeholders (set per run), so
+    they are declared without validation (``check=False``)."""
     g = FactorGraph("lgssm")
     eye, zero = np.eye(d), np.zeros(d)
 
     def time_slice(g: FactorGraph, t: int, x_prev: GaussianVariable | None) -> GaussianVariable:
         x = GaussianVariable(f"x{t}", d)
         if x_prev is None:
-            g.add(GaussianPrior("prior", x, zero, eye))
+            g.add(GaussianPrior("prior", x, zero, eye, check=False))
         else:
             inputs, mats = [x_prev], [eye]
             if du is not None:
                 u = GaussianVariable(f"u{t - 1}", du)
-                g.add(Evidence(f"u{t - 1}=", u, np.zeros(du)))
+                g.add(Evidence(f"u{t - 1}=", u, np.zeros(du), check=False))
                 inputs.append(u)
                 mats.append(np.zeros((d, du)))
-            g.add(LinearGaussian(f"trans{t - 1}", x, inputs, mats, eye).tied("trans"))
+            g.add(LinearGaussian(f"trans{t - 1}", x, inputs, mats, eye, check=False).tied("trans"))
         y = GaussianVariable(f"y{t}", dy)
-        g.add(LinearGaussian(f"obs{t}", y, [x], [np.zeros((dy, d))], np.eye(dy)).tied("obs"))
-        g.add(Evidence(f"y{t}=", y, np.zeros(dy)))
+        g.add(LinearGaussian(f"obs{t}", y, [x], [np.zeros((dy, d))], np.eye(dy), check=False)
+              .tied("obs"))
+        g.add(Evidence(f"y{t}=", y, np.zeros(dy), check=False))
         return x
 
     g.unroll(time_slice, N)

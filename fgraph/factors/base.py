@@ -45,7 +45,9 @@ class Factor:
 
     family: ClassVar[str] = "factor"
 
-    def __init__(self, name: str, roles: Mapping[str, Variable], **params: Any) -> None:
+    def __init__(
+        self, name: str, roles: Mapping[str, Variable], check: bool = True, **params: Any
+    ) -> None:
         self.name = check_name(name, f"{type(self).__name__}")
         for role, var in roles.items():
             if not isinstance(var, (GaussianVariable, DiscreteVariable)):
@@ -59,7 +61,9 @@ class Factor:
         self.roles: dict[str, Variable] = dict(roles)
         self._role_of = {v.name: r for r, v in self.roles.items()}
         self.params: dict[str, Any] = dict(params)
-        self.prepared = self.prepare(self.params)
+        # check=False: the declaring code vouches for the parameters (e.g. placeholders of a
+        # model that every run replaces); they are prepared without validation.
+        self.prepared = self.prepare(self.params, check=check)
         self.tie: str | None = None
 
     # ----- declaration ---------------------------------------------------------------------

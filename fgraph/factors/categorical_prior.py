@@ -31,10 +31,12 @@ class CategoricalPrior(Factor):
 
     family = "CategoricalPrior"
 
-    def __init__(self, name: str, k: DiscreteVariable, log_p: Any) -> None:
+    def __init__(
+        self, name: str, k: DiscreteVariable, log_p: Any, *, check: bool = True
+    ) -> None:
         if not isinstance(k, DiscreteVariable):
             raise ValueError(f"factor '{name}': k must be a DiscreteVariable, got {k!r}")
-        super().__init__(name, {"k": k}, log_p=log_p)
+        super().__init__(name, {"k": k}, check=check, log_p=log_p)
 
     @classmethod
     def gaussian(

@@ -41,12 +41,13 @@ class DiscreteTransition(Factor):
     family = "DiscreteTransition"
 
     def __init__(
-        self, name: str, y: DiscreteVariable, x: DiscreteVariable, log_table: Any
+        self, name: str, y: DiscreteVariable, x: DiscreteVariable, log_table: Any,
+        *, check: bool = True,
     ) -> None:
         for v in (y, x):
             if not isinstance(v, DiscreteVariable):
                 raise ValueError(f"factor '{name}': {v!r} is not a DiscreteVariable")
-        super().__init__(name, {"y": y, "x": x}, log_table=log_table)
+        super().__init__(name, {"y": y, "x": x}, check=check, log_table=log_table)
 
     def rules(self) -> dict[str, Rule]:
         return {"y": Rule(to_y, ("x",)), "x": Rule(to_x, ("y",))}

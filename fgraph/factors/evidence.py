@@ -63,8 +63,8 @@ class Evidence(Factor):
 
     family = "Evidence"
 
-    def __init__(self, name: str, x: Variable, value: Any) -> None:
-        super().__init__(name, {"x": x}, value=value)
+    def __init__(self, name: str, x: Variable, value: Any, *, check: bool = True) -> None:
+        super().__init__(name, {"x": x}, check=check, value=value)
 
     def rules(self) -> dict[str, Rule]:
         return {"x": Rule(to_x)}

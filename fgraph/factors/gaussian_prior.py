@@ -48,10 +48,13 @@ class GaussianPrior(Factor):
         cov: Any = None,
         *,
         precision: Any = None,
+        check: bool = True,
     ) -> None:
         if not isinstance(x, GaussianVariable):
             raise ValueError(f"factor '{name}': x must be a GaussianVariable, got {x!r}")
-        super().__init__(name, {"x": x}, mean=mean, cov=cov, precision=precision)
+        super().__init__(
+            name, {"x": x}, check=check, mean=mean, cov=cov, precision=precision
+        )
 
     def rules(self) -> dict[str, Rule]:
         return {"x": Rule(to_x)}

@@ -175,6 +175,8 @@ class LinearGaussian(Factor):
         matrices: Sequence[Any],
         noise_cov: Any,
         offset: Any = None,
+        *,
+        check: bool = True,
     ) -> None:
         inputs = list(inputs)
         if not inputs:
@@ -184,7 +186,8 @@ class LinearGaussian(Factor):
                 raise ValueError(f"factor '{name}': {v!r} is not a GaussianVariable")
         roles = {"y": y, **{f"x{i + 1}": v for i, v in enumerate(inputs)}}
         super().__init__(
-            name, roles, matrices=tuple(matrices), noise_cov=noise_cov, offset=offset
+            name, roles, check=check, matrices=tuple(matrices), noise_cov=noise_cov,
+            offset=offset,
         )
 
     @property

@@ -144,13 +144,15 @@ class SwitchingGaussianObservation(Factor):
         C: Any,
         covariance: Callable[[np.ndarray], Any] | Any,
         nullspace_variance: float | None = None,
+        *,
+        check: bool = True,
     ) -> None:
         if not isinstance(y, GaussianVariable) or not isinstance(x, GaussianVariable):
             raise ValueError(f"factor '{name}': y and x must be GaussianVariables")
         if not isinstance(k, DiscreteVariable):
             raise ValueError(f"factor '{name}': k must be a DiscreteVariable, got {k!r}")
         super().__init__(
-            name, {"y": y, "x": x, "k": k},
+            name, {"y": y, "x": x, "k": k}, check=check,
             C=C, covariance=covariance, nullspace_variance=nullspace_variance,
         )
 

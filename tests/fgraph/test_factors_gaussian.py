@@ -208,3 +208,10 @@ def test_push_forward_of_an_improper_input_is_the_growing_variance_limit():
     out = sq.message("y", {"z": CanonicalGaussian(np.zeros(2), np.zeros((2, 2)))})
     np.testing.assert_allclose(out.prec, 0.0, atol=1e-12)
     np.testing.assert_allclose(out.eta, 0.0, atol=1e-12)
+
+
+def test_unchecked_declaration_skips_validation_only_when_asked():
+    y, x = GaussianVariable("y", 2), GaussianVariable("x", 2)
+    LinearGaussian("placeholder", y, [x], [np.eye(2)], np.eye(2), check=False)
+    with pytest.raises(ValueError, match=r"factor 'checked'.*noise_cov"):
+        LinearGaussian("checked", y, [x], [np.eye(2)], np.diag([1.0, -1.0]))
