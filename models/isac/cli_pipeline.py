@@ -6,6 +6,7 @@ import argparse
 import importlib
 import json
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -99,12 +100,15 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         print(f"isac reproduce: error: {err}", file=sys.stderr)
         return 2
     force = [s for s in (args.force or "").split(",") if s]
+    started = time.perf_counter()
     with executor:
         result = run_pipeline(config, args.out, stages, executor=executor, force=force,
                               progress=not args.no_progress)
     out = Path(args.out)
     for name, record in result.records.items():
         print(f"  {name:<11} {record.status:<8} {record.wall_s:8.1f} s  key {record.key}")
+    total = sum(r.wall_s for r in result.records.values())
+    print(f"stages: {total:.1f} s in all; this invocation: {time.perf_counter() - started:.1f} s")
     if (out / "report.html").exists():
         print(f"report: {out / 'report.md'} and {out / 'report.html'}")
     return 0
