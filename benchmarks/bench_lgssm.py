@@ -46,6 +46,18 @@ def problem(N: int, seed: int, chains: int | None = None):
     return y, A, C, Q, R, m0, P0
 
 
+def cpu_model() -> str:
+    """The CPU's model name (Linux), else the platform's machine type."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def numpy_kf_rts(y, A, C, Q, R, m0, P0):
     """Hand-written Kalman filter + RTS smoother (numpy, Cholesky solves)."""
     N, d = y.shape[0], A.shape[0]
@@ -133,7 +145,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=25)
     args = ap.parse_args()
     N = args.steps
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
+    print(f"machine: {cpu_model()}, {os.cpu_count()} CPUs, "
           f"python {platform.python_version()}, numpy {np.__version__}")
 
     y, A, C, Q, R, m0, P0 = problem(N, seed=0)
