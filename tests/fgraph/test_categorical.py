@@ -158,3 +158,21 @@ def test_bad_input_names_the_message():
         product(uniform(Support([1, 3])), uniform(Support([1, 2])))
     with pytest.raises(ValueError, match="non-numeric"):
         gaussian_on_support(Support(["a", "b"]), 0.0, 1.0)
+
+
+def test_logsumexp_matches_scipy_including_zero_rows():
+    from scipy.special import logsumexp as scipy_lse
+
+    from fgraph.categorical import logsumexp
+
+    rng = np.random.default_rng(1)
+    a = 50.0 * rng.standard_normal((3, 4, 5))
+    a[0, 1, :] = -np.inf  # an all-zero slice
+    a[1, :, 2] = -np.inf
+    for axis in (-1, 0, 1):
+        for keepdims in (False, True):
+            with np.errstate(divide="ignore"):
+                ref = scipy_lse(a, axis=axis, keepdims=keepdims)
+            np.testing.assert_allclose(logsumexp(a, axis=axis, keepdims=keepdims), ref,
+                                       rtol=1e-13)
+    assert logsumexp(np.array([1e308, 1e308])) == pytest.approx(1e308)
