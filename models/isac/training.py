@@ -2,7 +2,8 @@
 
 * **Stage 1** trains the backbone and the position head with the MSE over the 2-D position, on
   the ``stage1`` split with data from all k: every epoch each sample gets a k drawn uniformly
-  from K and a fresh noise draw.
+  from K and a fresh noise draw. With ``k_balanced`` each sample's squared error is divided by
+  a running mean (detached) of its own k's, so every k pulls on the shared backbone equally.
 * **Stage 2** freezes the backbone (batch norm in inference mode) and trains the |K| variance
   heads with the Gaussian NLL (the ``L_var`` of Sec. IV-C, :func:`gaussian_nll`) on the disjoint
   ``stage2`` split. An epoch is one fresh noise draw of the split for every k through the frozen
@@ -39,7 +40,7 @@ K_PAPER = (50, 100, 150, 200, 250, 300, 350, 400)
 DEPTHS = {18: (2, 2, 2, 2), 34: (3, 4, 6, 3)}
 #: Fields that define the trained model: a resumed run or a loader must agree on them.
 IDENTITY_FIELDS = ("k_values", "backbone_depth", "width", "representation", "n_delay",
-                   "delay_oversampling", "k_channel", "window", "per_k_norm", "seed")
+                   "delay_oversampling", "k_channel", "window", "per_k_norm", "k_balanced", "seed")
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,7 @@ class TrainConfig:
     k_channel: bool = False
     window: str = "none"
     per_k_norm: bool = False
+    k_balanced: bool = False
     epochs: int = 200
     stage2_epochs: int = 200
     head_passes: int = 4
@@ -149,11 +151,11 @@ class _Run:
 
 
 def _progress(run: _Run, stage: str, epoch: int, model: torch.nn.Module,
-              opt: torch.optim.Optimizer, path: Path) -> None:
+              opt: torch.optim.Optimizer, path: Path, **extra: Any) -> None:
     save_state(path, {
         "model": model.state_dict(), "optimizer": opt.state_dict(), "stage": stage,
         "epoch": epoch, "numpy_rng": json.dumps(run.rng.bit_generator.state),
-        "torch_rng": torch.get_rng_state(),
+        "torch_rng": torch.get_rng_state(), **extra,
     })
 
 
@@ -173,11 +175,14 @@ def _stage1(run: _Run, model: Localizer, data) -> None:
                            lr=cfg.lr)
     state = _resume(run, path, model)
     start = 0
+    # k-balanced MSE: each sample's squared error over a running mean of its k's (detached)
+    k_mse = torch.ones(len(cfg.k_values), device=run.device)
     if state is not None:
         if state["stage"] != "stage1":
             return
         opt.load_state_dict(state["optimizer"])
         start = int(state["epoch"])
+        k_mse = state.get("k_mse", k_mse).to(run.device)
     k_values = np.array(cfg.k_values)
     n = len(data)
     for epoch in tqdm(range(start, cfg.epochs), desc="stage 1 (backbone + position)",
@@ -195,12 +200,21 @@ def _stage1(run: _Run, model: Localizer, data) -> None:
             if idx.size < 2:  # batch norm needs two samples
                 continue
             x = run.inputs(data.cfr[idx], ks[idx])
-            pos, _ = model(x, torch.from_numpy(ks[idx]).to(run.device))
-            loss = torch.nn.functional.mse_loss(pos, run.target(data.positions[idx]))
+            k_batch = torch.from_numpy(ks[idx]).to(run.device)
+            pos, _ = model(x, k_batch)
+            if cfg.k_balanced:
+                sq = (pos - run.target(data.positions[idx])).square().sum(dim=1)
+                j = model.head_index(k_batch)
+                with torch.no_grad():
+                    for g in torch.unique(j).tolist():
+                        k_mse[g] = 0.98 * k_mse[g] + 0.02 * sq[j == g].mean()
+                loss = (sq / k_mse[j]).mean() / 2
+            else:
+                loss = torch.nn.functional.mse_loss(pos, run.target(data.positions[idx]))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-        _progress(run, "stage1", epoch + 1, model, opt, path)
+        _progress(run, "stage1", epoch + 1, model, opt, path, k_mse=k_mse.cpu())
 
 
 @torch.no_grad()

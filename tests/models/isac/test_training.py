@@ -84,11 +84,12 @@ def _params(path: Path) -> dict[str, torch.Tensor]:
     return load_state(path)["model"]
 
 
-def test_resume_equals_an_uninterrupted_run(tmp_path, monkeypatch):
+@pytest.mark.parametrize("k_balanced", [False, True])
+def test_resume_equals_an_uninterrupted_run(tmp_path, monkeypatch, k_balanced):
     import models.isac.training as training
 
     data = tiny_dataset()
-    full = train(data, tmp_path / "full", tiny_config(epochs=2))
+    full = train(data, tmp_path / "full", tiny_config(epochs=2, k_balanced=k_balanced))
     resumed = tmp_path / "resumed"
 
     def interrupt(*args, **kwargs):
@@ -97,10 +98,10 @@ def test_resume_equals_an_uninterrupted_run(tmp_path, monkeypatch):
     with monkeypatch.context() as m:  # killed right after stage-1 epoch 1 was checkpointed
         m.setattr(training, "_stage2", interrupt)
         with pytest.raises(KeyboardInterrupt):
-            train(data, resumed, tiny_config(epochs=1))
+            train(data, resumed, tiny_config(epochs=1, k_balanced=k_balanced))
     assert load_state(resumed / "localizer.pt")["epoch"] == 1
     assert not (resumed / "ckm.pt").exists()
-    train(data, resumed, tiny_config(epochs=2))  # resumes at stage-1 epoch 2
+    train(data, resumed, tiny_config(epochs=2, k_balanced=k_balanced))  # resumes at epoch 2
     for name in ("localizer.pt", "ckm.pt"):
         a, b = _params(full / name), _params(resumed / name)
         assert a.keys() == b.keys()
