@@ -379,7 +379,8 @@ class DaskExecutor(Executor):
         if scheduler is None:
             self.cluster = LocalCluster(
                 n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                dashboard_address=None, env=dict(SINGLE_THREAD_ENV), silence_logs=40)
+                dashboard_address="127.0.0.1:0", env=dict(SINGLE_THREAD_ENV),
+                silence_logs=40)
             self.client = Client(self.cluster)
         else:
             self.client = Client(scheduler, security=security, timeout="30s")

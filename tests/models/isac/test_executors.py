@@ -118,8 +118,12 @@ def dask_executor():
 
 
 def test_dask_matches_local_exactly(dask_executor: DaskExecutor, tmp_path: Path) -> None:
-    addresses = dask_executor.client.scheduler_info()["address"]
-    assert addresses.startswith("tcp://127.0.0.1:")  # loopback only
+    info = dask_executor.client.scheduler_info()
+    assert info["address"].startswith("tcp://127.0.0.1:")  # loopback only
+    assert len(info["workers"]) == 2
+    assert all(a.startswith("tcp://127.0.0.1:") for a in info["workers"])
+    dashboard = dask_executor.cluster.scheduler.http_server.address
+    assert dashboard == "127.0.0.1"
     local = LocalExecutor(2).run(_shards(8))
     dask = dask_executor.run(_shards(8), ShardStore(tmp_path / "store"))
     _assert_same(local, dask)
