@@ -88,7 +88,7 @@ def plot_horizon(horizon: dict[str, Any], stem: str | os.PathLike,
 
 
 def plot_trajectory(
-    states: np.ndarray, k: np.ndarray, variance_map: Callable, config: Any,
+    states: np.ndarray, k: np.ndarray, variance_map: Callable | Any, config: Any,
     stem: str | os.PathLike, map_k: int = 200, scene: Any = None,
     extent: tuple[float, float, float, float] = (-60.0, 60.0, -12.0, 14.0),
     resolution: float = 0.5,
@@ -96,13 +96,17 @@ def plot_trajectory(
     """Fig. 2: the true trajectory coloured by the selected k over the variance map at ``map_k``.
 
     ``states (N+1, 4)`` are s_0 … s_N and ``k (N,)`` the counts k_1 … k_N used at s_1 … s_N.
-    ``variance_map(positions (n, 2), k (n,)) -> (n, 2)`` is a CKM (or a sensor's
-    ``variances``); the map shows ½(σ_x² + σ_y²) on a log colour scale. ``scene`` (default: the
-    analytic sensor's street canyon) supplies the buildings, drawn grey, and the BS (a triangle).
+    ``variance_map`` is a CKM ``(positions (n, 2), k (n,)) -> (n, 2)`` or an object with such a
+    ``variances`` method (e.g. the analytic sensor); the map shows ½(σ_x² + σ_y²) on a log
+    colour scale. ``scene`` supplies the buildings, drawn grey, and the BS (a triangle); by
+    default the ``model`` of ``variance_map`` if it has one, else the analytic street canyon.
     """
     from .sensors.analytic import AnalyticSensorModel
 
-    scene = AnalyticSensorModel() if scene is None else scene
+    if scene is None:
+        scene = getattr(variance_map, "model", None) or AnalyticSensorModel()
+    if hasattr(variance_map, "variances"):
+        variance_map = variance_map.variances
     x0, x1, y0, y1 = extent
     xs = np.arange(x0, x1 + resolution / 2, resolution)
     ys = np.arange(y0, y1 + resolution / 2, resolution)

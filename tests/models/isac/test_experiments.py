@@ -108,3 +108,19 @@ def test_bad_input(setup):
         horizon_runs([0], METHODS, [0])
     with pytest.raises(ValueError, match="no records"):
         summarize_horizon([], ["aif"], [1], {})
+
+
+def test_figures_accept_a_sensor_or_a_ckm_and_write_png_and_pdf(setup, tmp_path):
+    from models.isac.experiments import run_trajectory
+    from models.isac.figures import plot_horizon, plot_trajectory
+
+    cfg, sensor, ckm = setup
+    rec = run_trajectory(cfg, sensor, ckm, seed=0)
+    for name, the_map in (("sensor", sensor), ("ckm", ckm)):
+        paths = plot_trajectory(rec.states[0], rec.k[0], the_map, cfg, tmp_path / name)
+        assert [p.suffix for p in paths] == [".png", ".pdf"]
+        assert all(p.stat().st_size > 0 for p in paths)
+    res = {"horizons": [1, 3], "methods": {"aif": {"avg_cost": [
+        {"mean": 1.0, "std": 0.1}, {"mean": 0.2, "std": 0.05}]}}}
+    assert all(p.exists() for p in plot_horizon(res, tmp_path / "h"))
+    assert not list(tmp_path.glob(".*"))  # no temp files left
