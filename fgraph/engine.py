@@ -116,7 +116,26 @@ class Program:
         self._sender = {s: key[0] for key, s in self.slot_of.items()}
         uniform_slot: dict[str, int] = {}
         self.decisions: list[tuple[str, int]] = []
-        steps: list[tuple[Any, int, tuple[Any, ...], int]] = []
+        steps: list[tuple[Any, int, tuple[int, ...], int, int]] = []
+        written: dict[int, int] = {}  # slot -> index of the last step that writes it
+        products: dict[tuple[int, ...], tuple[int, int]] = {}  # inputs -> (slot, step index)
+
+        def product_of(spec: tuple[int, ...]) -> int:
+            """The slot holding the product of the messages in ``spec``: a product step,
+            or the slot of an earlier identical product whose inputs were not rewritten
+            since (each distinct product is formed once between changes of its inputs)."""
+            if len(spec) == 1:
+                return spec[0]
+            hit = products.get(spec)
+            if hit is not None and all(written.get(j, -1) < hit[1] for j in spec):
+                return hit[0]
+            at = len(steps)
+            slot = self._slot(("#product", spec, at))
+            steps.append((_product_step, -1, spec, slot, len(spec)))
+            products[spec] = (slot, at)
+            written[slot] = at
+            return slot
+
         for i, st in enumerate(schedule.steps):
             where = f"schedule step {i} ({st})"
             if isinstance(st, Decide):
@@ -127,7 +146,8 @@ class Program:
                 if not spec:
                     raise ValueError(f"{where}: no message has reached '{st.variable}' yet")
                 out = self._slot(("#decide", st.variable, i))
-                steps.append((partial(_decide_step, var), -1, (spec,), out))
+                steps.append((partial(_decide_step, var), -1, (product_of(spec),), out, 1))
+                written[out] = len(steps) - 1
                 clamp[st.variable] = out
                 self.decisions.append((st.variable, out))
                 continue
@@ -146,13 +166,14 @@ class Program:
                         self._consts.append((uniform_slot[u], _uniform(graph.variable(u))))
                     specs.append(uniform_slot[u])
                 else:
-                    specs.append(others[0] if len(others) == 1 else others)
+                    specs.append(product_of(others))
             out = self._slot((st.factor, st.variable))
             self._sender[out] = st.factor
             if out not in available[st.variable]:
                 available[st.variable].append(out)
             fn = partial(rule.fn, **options) if options else rule.fn
-            steps.append((fn, findex[st.factor], tuple(specs), out))
+            steps.append((fn, findex[st.factor], tuple(specs), out, len(specs)))
+            written[out] = len(steps) - 1
         self.steps = steps
         self.final_clamp = clamp
         self.incoming_slots = {
@@ -208,6 +229,7 @@ class Program:
 
     def _run(self, updates: Mapping[str, Mapping[str, Any]] | None, check: bool) -> Result:
         prep = self.prepared(updates, check)
+        prep.append(None)  # the parameters of a Decide step (factor index -1)
         msgs: list[Any] = [None] * self.n_slots
         for s, m in self._consts:
             msgs[s] = m
@@ -230,8 +252,14 @@ class Program:
         return Result(self, msgs, iterations=it, converged=converged)
 
 
-def _decide_step(var: Variable, prep: Any, belief_msgs: Any) -> Any:
-    return _decide(var, belief_msgs)
+def _decide_step(var: Variable, prep: Any, belief: Any) -> Any:
+    return _decide(var, belief)
+
+
+def _product_step(prep: Any, *msgs: Any) -> Any:
+    """A variable→factor message: the product of the messages the variable's other factors
+    sent (a step of its own, so that a product several rules read is formed once)."""
+    return multiply(list(msgs))
 
 
 def _execute(steps: list, msgs: list, prep: list, track: bool = False) -> float:
@@ -244,14 +272,17 @@ def _execute(steps: list, msgs: list, prep: list, track: bool = False) -> float:
     takes 10–25 % off a 1000-step smoother.
     """
     change = 0.0
-    for fn, fi, specs, out in steps:
-        p = prep[fi] if fi >= 0 else None
-        if len(specs) == 1 and specs[0].__class__ is int:
-            new = fn(p, msgs[specs[0]])
+    for fn, fi, specs, out, arity in steps:
+        # every input is one slot (products are steps of their own): dispatch by arity
+        # without building an argument list
+        if arity == 1:
+            new = fn(prep[fi], msgs[specs[0]])
+        elif arity == 2:
+            new = fn(prep[fi], msgs[specs[0]], msgs[specs[1]])
+        elif arity == 0:
+            new = fn(prep[fi])
         else:
-            new = fn(p, *[
-                msgs[s] if s.__class__ is int else multiply([msgs[j] for j in s]) for s in specs
-            ])
+            new = fn(prep[fi], *[msgs[s] for s in specs])
         if track and msgs[out] is not None:
             change = max(change, _delta(msgs[out], new))
         msgs[out] = new

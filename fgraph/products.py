@@ -14,6 +14,7 @@ import numpy as np
 from fgraph.categorical import Categorical
 from fgraph.categorical import product as categorical_product
 from fgraph.factors._fast import eye, inv_nonsingular, mm, mv, sym
+from fgraph.factors._small import general_inverse2
 from fgraph.factors.evidence import PointMass
 from fgraph.gaussian import CanonicalGaussian, MomentGaussian, to_canonical, to_moment
 from fgraph.variables import Variable
@@ -33,7 +34,7 @@ def multiply(msgs: list[Any]) -> Any:
     if len(msgs) == 1:
         return msgs[0]
     a = msgs[0]
-    if a.__class__ is Categorical:
+    if isinstance(a, Categorical):
         return categorical_product(*msgs)
     if len(msgs) == 2:  # the chain case, without the general loop
         b = msgs[1]
@@ -75,7 +76,8 @@ def multiply(msgs: list[Any]) -> Any:
 def _fuse(mom: MomentGaussian, eta: np.ndarray, prec: np.ndarray) -> MomentGaussian:
     """N(m, P) · exp(−½ xᵀΛx + ηᵀx) in moment form, without inverting P."""
     P = mom.cov
-    M_inv = inv_nonsingular(eye(P.shape[-1]) + mm(P, prec))
+    M = eye(P.shape[-1]) + mm(P, prec)
+    M_inv = general_inverse2(M) if M.shape[-1] == 2 else inv_nonsingular(M)
     cov = mm(M_inv, P)
     mean = mv(M_inv, mom.mean) + mv(cov, eta)
     # M⁻¹ P is symmetric in exact arithmetic; rules symmetrise what they pass on and

@@ -57,6 +57,16 @@ class Result:
             for v, s in self._program.decisions
         }
 
+    def clamp(self, variable: str) -> Any:
+        """The clamp on a decided or observed ``variable`` at the end of the run: a point
+        mass (Gaussian; its ``mean`` is the value) or a one-hot categorical (its ``index``
+        is the support index). ``ValueError`` if the variable was never clamped."""
+        s = self._program.final_clamp.get(variable)
+        if s is None or self._msgs[s] is None:
+            self._program.graph.variable(variable)  # raises for an unknown name
+            raise ValueError(f"variable '{variable}' is neither observed nor decided")
+        return self._msgs[s]
+
     def _incoming(self, variable: str) -> tuple[bool, list[Any]]:
         prog = self._program
         s = prog.final_clamp.get(variable)

@@ -20,7 +20,7 @@ from fgraph.gaussian import MomentGaussian
 from fgraph.validation import check_finite, check_shape
 from fgraph.variables import DiscreteVariable, Variable
 
-__all__ = ["Evidence", "PointMass", "one_hot", "point_mass_of"]
+__all__ = ["Evidence", "OneHot", "PointMass", "one_hot", "point_mass_of"]
 
 
 @dataclass(frozen=True, eq=False, slots=True)
@@ -49,12 +49,27 @@ def to_x(p: SimpleNamespace) -> Any:
     return p.message
 
 
-def one_hot(variable: DiscreteVariable, index: Any) -> Categorical:
+@dataclass(frozen=True, eq=False, slots=True)
+class OneHot(Categorical):
+    """A categorical point mass: log weight 0 at support index ``index`` (int array (...)),
+    −inf elsewhere. Rules may use ``index`` to pick a component instead of weighting all
+    (the switching observation under a decided k*)."""
+
+    index: np.ndarray = None  # type: ignore[assignment]
+
+
+_ONE_HOT_ROWS: dict[int, np.ndarray] = {}
+
+
+def one_hot(variable: DiscreteVariable, index: Any) -> OneHot:
     """A point mass on support index ``index`` (int array (...)) as a categorical."""
     index = np.asarray(index, dtype=np.intp)
     S = len(variable.support)
-    log_p = np.where(np.arange(S) == index[..., None], 0.0, -np.inf)
-    return Categorical(variable.support, log_p)
+    rows = _ONE_HOT_ROWS.get(S)
+    if rows is None:  # row i is log δ_i; indexing it by ``index`` builds every batch element
+        rows = _ONE_HOT_ROWS[S] = np.where(np.eye(S, dtype=bool), 0.0, -np.inf)
+        rows.flags.writeable = False
+    return OneHot(variable.support, rows[index], index)
 
 
 class Evidence(Factor):

@@ -90,15 +90,28 @@ def to_input(i: int, p: SimpleNamespace, msg_y: Any, *others: Any) -> CanonicalG
     """Message to input ``i``: the others absorbed, then y pulled back (canonical form)."""
     A = p.matrices[i]
     if others:
-        msgs = [*others[:i], None, *others[i:]]
-        offset, noise = _absorb(p, msgs, skip=i)
+        offset, noise = _absorbed(p, i, others)
     else:
         offset, noise = p.offset, p.noise_cov
         if isinstance(msg_y, PointMass):
             return _pull_back_point(p, msg_y, A)
     if isinstance(msg_y, MomentGaussian):
         return _pull_back_moment(p, msg_y, A, offset, noise)
-    return _pull_back_canonical(msg_y, A, offset, noise)
+    return _pull_back_canonical(msg_y, A, p.transposed[i], offset, noise)
+
+
+def _absorbed(p: SimpleNamespace, i: int, others: tuple[Any, ...]) -> tuple[Any, Any]:
+    """:func:`_absorb` for the rule toward input ``i``, remembered for the last ``others``:
+    a message that every run passes again (a static prior on the other input, the control
+    prior of the paper's backward pass: Σ' = Q + B R_goal⁻¹ Bᵀ) is absorbed once."""
+    key = ("absorb", i)
+    memo = p.cache.get(key)
+    if memo is not None and len(memo[0]) == len(others) and all(
+            a is b for a, b in zip(memo[0], others)):
+        return memo[1], memo[2]
+    offset, noise = _absorb(p, [*others[:i], None, *others[i:]], skip=i)
+    p.cache[key] = (others, offset, noise)
+    return offset, noise
 
 
 def _pull_back_point(p: SimpleNamespace, msg_y: PointMass, A: Any) -> CanonicalGaussian:
@@ -118,7 +131,7 @@ def _pull_back_point(p: SimpleNamespace, msg_y: PointMass, A: Any) -> CanonicalG
 
 
 def _pull_back_canonical(
-    msg_y: CanonicalGaussian, A: Any, offset: Any, noise: Any
+    msg_y: CanonicalGaussian, A: Any, At: Any, offset: Any, noise: Any
 ) -> CanonicalGaussian:
     """:func:`fgraph.gaussian.affine_backward` with one inverse of M = I + Λ_y Σ (eigenvalues
     ≥ 1, so exact for zero-precision directions): W = M⁻¹ Λ_y, e = M⁻¹ (η_y − Λ_y b),
@@ -129,10 +142,10 @@ def _pull_back_canonical(
     eta = msg_y.eta
     if offset is not _ZERO_OFFSET.get(offset.shape[-1]):
         eta = eta - mv(lam, offset)
-    At = A.swapaxes(-1, -2)
     # Aᵀ W A is symmetric in exact arithmetic (W = Λ (I + Σ Λ)⁻¹); the asymmetry from rounding
     # does not grow along a chain and beliefs are symmetrised, so it is not re-symmetrised.
-    return CanonicalGaussian(mv(At, mv(M_inv, eta)), mm(mm(At, W), A))
+    e = mv(M_inv, eta)
+    return CanonicalGaussian(e.dot(A) if A.ndim == 2 else mv(At, e), mm(mm(At, W), A))
 
 
 _ZERO_OFFSET: dict[int, np.ndarray] = {}
@@ -160,6 +173,11 @@ def _pull_back_moment(
     Gt = G.swapaxes(-1, -2)
     white = L_inv @ (msg_y.mean - offset)[..., None]
     return CanonicalGaussian((Gt @ white)[..., 0], sym(Gt @ G))
+
+
+def _transposed(mats: Sequence[np.ndarray]) -> tuple[np.ndarray, ...]:
+    """Aᵢᵀ of every matrix, contiguous (precomputed once per parameter set)."""
+    return tuple(np.ascontiguousarray(A.swapaxes(-1, -2)) for A in mats)
 
 
 class LinearGaussian(Factor):
@@ -209,9 +227,9 @@ class LinearGaussian(Factor):
         matrices = params["matrices"]
         if not check:
             offset = params["offset"]
+            mats = tuple(np.asarray(A, dtype=np.float64) for A in matrices)
             return SimpleNamespace(
-                name=self.name, cache={},
-                matrices=tuple(np.asarray(A, dtype=np.float64) for A in matrices),
+                name=self.name, cache={}, matrices=mats, transposed=_transposed(mats),
                 noise_cov=np.asarray(params["noise_cov"], dtype=np.float64),
                 offset=_zero_offset(y.dim) if offset is None else np.asarray(offset, np.float64),
             )
@@ -235,7 +253,8 @@ class LinearGaussian(Factor):
         offset = _zero_offset(y.dim) if offset is None else check_finite(offset, f"{where}: offset")
         check_shape(offset, (..., y.dim), f"{where}: offset (variable '{y.name}')")
         return SimpleNamespace(
-            name=self.name, cache={}, matrices=tuple(mats), noise_cov=noise, offset=offset
+            name=self.name, cache={}, matrices=tuple(mats), transposed=_transposed(mats),
+            noise_cov=noise, offset=offset,
         )
 
     def log_density(self, values: dict[str, Any]) -> np.ndarray:

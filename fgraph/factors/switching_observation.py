@@ -29,10 +29,12 @@ from typing import Any
 import numpy as np
 
 from fgraph.categorical import Categorical
-from fgraph.factors._fast import inv_nonsingular, mm, mv
+from fgraph.factors._fast import mm, mv, sym
+from fgraph.factors._small import evidence2, spd_inverse2
 from fgraph.factors.base import Factor, Rule
+from fgraph.factors.evidence import OneHot
 from fgraph.gaussian import CanonicalGaussian, MomentGaussian, as_moment, logpdf
-from fgraph.linalg import cholesky, spd_solve, symmetrize
+from fgraph.linalg import spd_inverse, spd_solve, symmetrize
 from fgraph.mixture import GaussianMixture
 from fgraph.mixture import logpdf as mixture_logpdf
 from fgraph.validation import check_covariance, check_finite, check_shape
@@ -57,24 +59,49 @@ class PulledBackMixture:
         return mixture_logpdf(self.mixture, z)
 
 
-def _lift(p: SimpleNamespace, g: MomentGaussian) -> CanonicalGaussian:
+def _lift(p: SimpleNamespace, mean: np.ndarray, lam: np.ndarray) -> CanonicalGaussian:
     """N(Cx; m, Λ) as a function of x, in canonical form (+ σ⁻² on the nullspace of C):
-    with Λ = L Lᵀ and G = L⁻¹ C, precision Gᵀ G and information Gᵀ L⁻¹ m."""
-    L = cholesky(g.cov, f"factor '{p.name}': collapsed observation-space covariance")
-    L_inv = inv_nonsingular(L)  # triangular and non-singular once the Cholesky succeeded
-    G = mm(L_inv, p.C)
-    Gt = G.swapaxes(-1, -2)
-    prec = symmetrize(Gt @ G)
-    eta = mv(Gt, mv(L_inv, g.mean))
+    precision Cᵀ Λ⁻¹ C and information Cᵀ Λ⁻¹ m (the inverse in closed form for dy = 2)."""
+    what = "collapsed observation-space covariance"
+    if p.dy == 2:
+        lam_inv = spd_inverse2(lam, f"factor '{p.name}'", what)
+    else:
+        lam_inv = spd_inverse(lam, f"factor '{p.name}'", what)
+    C = p.C
+    lam_inv_C = lam_inv.dot(C)  # (..., dy, dx)
+    prec = lam_inv_C.swapaxes(-1, -2).dot(C)  # Cᵀ Λ⁻¹ C (Λ⁻¹ is exactly symmetric)
+    if not p.exact_lift:
+        prec = sym(prec)
     if p.null_prec is not None:
-        prec = prec + p.null_prec
-    return CanonicalGaussian(eta, prec)
+        prec += p.null_prec
+    return CanonicalGaussian(mv(lam_inv, mean).dot(C), prec)
 
 
-def _weights(msg_k: Categorical) -> np.ndarray:
-    """The normalised message on k as probabilities (..., K) (a −inf weight is an exact 0)."""
-    w = np.exp(msg_k.log_p - msg_k.log_p.max(axis=-1, keepdims=True))
-    return w / w.sum(axis=-1, keepdims=True)
+def _weights(p: SimpleNamespace, msg_k: Categorical) -> np.ndarray:
+    """The normalised message on k as probabilities (..., K) (a −inf weight is an exact 0);
+    the last result is kept, so a message that every run passes again (the static goal prior
+    p_k of the backward pass) is exponentiated once."""
+    log_p = msg_k.log_p
+    memo = p.weights_memo
+    if memo[0] is log_p:
+        return memo[1]
+    w = np.exp(log_p - log_p.max(axis=-1, keepdims=True))
+    w /= w.sum(axis=-1, keepdims=True)
+    memo[0], memo[1] = log_p, w
+    return w
+
+
+def _mix_table(p: SimpleNamespace, msg_k: Categorical) -> np.ndarray:
+    """Σₖ wₖ Σₖ (..., dy, dy) for the normalised message on k; under a decided k (one-hot)
+    the component itself."""
+    table = p.table
+    if msg_k.__class__ is OneHot and (table.ndim == 3 or msg_k.index.ndim == 0):
+        return table[..., msg_k.index, :, :] if table.ndim > 3 else table[msg_k.index]
+    w = _weights(p, msg_k)
+    if table.ndim == 3:  # a shared table: one GEMM over the batch of weights
+        K, d = table.shape[0], table.shape[-1]
+        return w.dot(table.reshape(K, d * d)).reshape(*w.shape[:-1], d, d)
+    return np.einsum("...k,...kde->...de", w, table)
 
 
 def to_x(p: SimpleNamespace, msg_y: Any, msg_k: Categorical, collapse: bool = True) -> Any:
@@ -83,8 +110,7 @@ def to_x(p: SimpleNamespace, msg_y: Any, msg_k: Categorical, collapse: bool = Tr
     if collapse:
         # Every component has the same mean (the message on y), so the moment-matched mixture
         # is N(m_y, P_y + Σₖ wₖ Σₖ): the spread term of the collapse vanishes exactly.
-        lam_bar = gy.cov + np.einsum("...k,...kde->...de", _weights(msg_k), p.table)
-        return _lift(p, MomentGaussian(gy.mean, lam_bar))
+        return _lift(p, gy.mean, gy.cov + _mix_table(p, msg_k))
     log_w = msg_k.normalized().log_p
     lam = gy.cov[..., None, :, :] + p.table
     batch = np.broadcast_shapes(lam.shape[:-3], gy.mean.shape[:-1], log_w.shape[:-1])
@@ -95,15 +121,19 @@ def to_x(p: SimpleNamespace, msg_y: Any, msg_k: Categorical, collapse: bool = Tr
 
 
 def to_k(p: SimpleNamespace, msg_y: Any, msg_x: Any) -> Categorical:
-    """Forward message ⑧: per-k evidence log N(C m_x; m_y, P_y + Σₖ + C P_x Cᵀ)."""
+    """Forward message ⑧: per-k evidence log N(C m_x; m_y, P_y + Σₖ + C P_x Cᵀ), the 2 × 2
+    algebra in closed form (vectorised over K and the batch) for dy = 2."""
     gx, gy = as_moment(msg_x), as_moment(msg_y)
-    C = p.C
-    z = (C @ gx.mean[..., None])[..., 0]
-    V = (gy.cov + C @ gx.cov @ np.swapaxes(C, -1, -2))[..., None, :, :] + p.table
-    diff = np.broadcast_to((z - gy.mean)[..., None, :], V.shape[:-1])
-    sol, logdet = spd_solve(V, diff[..., None], f"factor '{p.name}'",
-                            "per-k evidence covariance", logdet=True)
-    log_p = -0.5 * ((diff * sol[..., 0]).sum(-1) + logdet + z.shape[-1] * np.log(2.0 * np.pi))
+    C, Ct = p.C, p.Ct
+    diff = mv(C, gx.mean) - gy.mean
+    S = gy.cov + gx.cov.dot(Ct).swapaxes(-1, -2).dot(Ct)  # P_y + C P_x Cᵀ
+    name, what = f"factor '{p.name}'", "per-k evidence covariance"
+    if p.dy == 2:
+        return Categorical(p.support, evidence2(S, p.table, diff, name, what))
+    V = S[..., None, :, :] + p.table
+    diff = np.broadcast_to(diff[..., None, :], V.shape[:-1])
+    sol, logdet = spd_solve(V, diff[..., None], name, what, logdet=True)
+    log_p = -0.5 * ((diff * sol[..., 0]).sum(-1) + logdet + diff.shape[-1] * np.log(2.0 * np.pi))
     return Categorical(p.support, log_p)
 
 
@@ -115,7 +145,7 @@ def to_y(p: SimpleNamespace, msg_x: Any, msg_k: Categorical, collapse: bool = Tr
     base = mm(mm(C, gx.cov), C.T) if C.ndim == 2 else C @ gx.cov @ np.swapaxes(C, -1, -2)
     if collapse:
         # the components share their mean C m_x: the collapse is N(C m_x, C P_x Cᵀ + Σ wₖ Σₖ)
-        cov = base + np.einsum("...k,...kde->...de", _weights(msg_k), p.table)
+        cov = base + _mix_table(p, msg_k)
         return MomentGaussian(mean, symmetrize(cov))
     log_w = msg_k.normalized().log_p
     cov = base[..., None, :, :] + p.table
@@ -169,17 +199,15 @@ class SwitchingGaussianObservation(Factor):
                 and params["C"] is self.params["C"]
                 and params["nullspace_variance"] == self.params["nullspace_variance"]):
             # a new table only, validated by the caller: reuse C and the nullspace precision
-            return SimpleNamespace(name=self.name, C=base.C, support=base.support,
-                                   table=np.asarray(params["covariance"], np.float64),
-                                   null_prec=base.null_prec)
+            return SimpleNamespace(**{**vars(base), "weights_memo": base.weights_memo,
+                                      "table": np.asarray(params["covariance"], np.float64)})
         where = f"factor '{self.name}'"
         y, x, k = self.roles["y"], self.roles["x"], self.roles["k"]
         if not check:  # the caller validated C, the table and the variance
             C = np.asarray(params["C"], dtype=np.float64)
             cov = params["covariance"]
             table = cov(np.asarray(k.support.labels)) if callable(cov) else cov
-            return SimpleNamespace(name=self.name, C=C, table=np.asarray(table, np.float64),
-                                   support=k.support, null_prec=self._null_prec(C, params))
+            return self._namespace(C, np.asarray(table, np.float64), params)
         C = check_finite(params["C"], f"{where}: C")
         check_shape(C, (y.dim, x.dim), f"{where}: C mapping '{x.name}' to '{y.name}'")
         cov = params["covariance"]
@@ -192,8 +220,18 @@ class SwitchingGaussianObservation(Factor):
         s2 = params["nullspace_variance"]
         if s2 is not None and not (np.isfinite(float(s2)) and float(s2) > 0):
             raise ValueError(f"{where}: nullspace_variance must be finite and > 0, got {s2}")
-        return SimpleNamespace(name=self.name, C=C, table=table, support=k.support,
-                               null_prec=self._null_prec(C, params))
+        return self._namespace(C, table, params)
+
+    def _namespace(self, C: np.ndarray, table: np.ndarray, params: dict[str, Any]
+                   ) -> SimpleNamespace:
+        """The prepared parameters, with what the rules derive from C alone precomputed:
+        Cᵀ, the nullspace precision, and whether Cᵀ Λ C is exact (C selects coordinates)."""
+        nonzero = C != 0
+        exact = bool(np.all((C == 0) | (C == 1)) and np.all(nonzero.sum(axis=0) <= 1))
+        return SimpleNamespace(name=self.name, C=C, Ct=np.ascontiguousarray(C.T), dy=C.shape[0],
+                               table=table, support=self.roles["k"].support,
+                               null_prec=self._null_prec(C, params), exact_lift=exact,
+                               weights_memo=[None, None])
 
     def _null_prec(self, C: np.ndarray, params: dict[str, Any]) -> np.ndarray | None:
         """σ⁻² (I − C⁺C): the diffuse prior's precision on the nullspace of C (or None)."""

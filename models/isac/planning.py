@@ -255,31 +255,56 @@ def _canonical(batch, *msgs):
             np.broadcast_to(g.prec, (*batch, *g.prec.shape[-2:])))
 
 
+def _stacked(values: list[np.ndarray], batch: tuple, core: tuple) -> np.ndarray:
+    """``values`` (each ``(..., *core)``) stacked along a horizon axis after the batch."""
+    shape = (*batch, *core)
+    if any(v.shape != shape for v in values):
+        values = [np.broadcast_to(v, shape) for v in values]
+    return np.stack(values, axis=len(batch))
+
+
 def _extract_actions(result, T: int, batch: tuple) -> dict:
     """The decisions and the action posteriors q(u_τ), q(k_{τ+1}), from the engine's run.
 
     q(u_τ) is the product of the control prior ⑨ and the transition's message ⑩ (both in
     canonical form: precisions add), q(k_{τ+1}) the product of p_k and the evidence ⑧; the
-    products are taken for all τ at once (stacked over the horizon).
+    products are taken for all τ at once (stacked over the horizon). The decisions are the
+    clamps the engine's ``Decide`` steps left on u_τ and k_{τ+1}.
     """
-    msg, decided = result.message, result.decisions
-
-    def stacked(values, core):
-        return np.stack([np.broadcast_to(v, (*batch, *core)) for v in values], axis=len(batch))
-
-    prec = stacked([as_canonical(msg(f"prior_u{j}", f"u{j}")).prec
-                    + as_canonical(msg(f"transition{j}", f"u{j}")).prec for j in range(T)], (2, 2))
+    msg, clamp = result.message, result.clamp
+    prior_prec = _prior_precisions(result, T)
+    prec = _stacked([msg(f"transition{j}", f"u{j}").prec for j in range(T)], batch, (2, 2))
+    prec = prec + prior_prec
     a, b, d = prec[..., 0, 0], 0.5 * (prec[..., 0, 1] + prec[..., 1, 0]), prec[..., 1, 1]
-    det = a * d - b * b  # q(u) is proper: R_goal ≻ 0
-    u_cov = np.stack([np.stack([d, -b], -1), np.stack([-b, a], -1)], -2) / det[..., None, None]
-    nK = len(result.message("prior_k1", "k1").support)
-    log_q = stacked([msg(f"prior_k{j}", f"k{j}").log_p + msg(f"observation{j}", f"k{j}").log_p
-                     for j in range(1, T + 1)], (nK,))
+    r = 1.0 / (a * d - b * b)  # q(u) is proper: R_goal ≻ 0
+    u_cov = np.empty(prec.shape)
+    u_cov[..., 0, 0], u_cov[..., 1, 1] = d * r, a * r
+    u_cov[..., 0, 1] = u_cov[..., 1, 0] = -b * r
+    support = msg("prior_k1", "k1").support
+    nK = len(support)
+    log_q = _stacked([msg(f"observation{j}", f"k{j}").log_p for j in range(1, T + 1)], batch,
+                     (nK,))
+    log_q = log_q + np.stack([msg(f"prior_k{j}", f"k{j}").log_p for j in range(1, T + 1)], -2)
     log_q = log_q - logsumexp(log_q, axis=-1, keepdims=True)
-    u = stacked([decided[f"u{j}"] for j in range(T)], (2,))
-    k = stacked([decided[f"k{j}"] for j in range(1, T + 1)], ())
-    return {"u_horizon": u, "u_cov": u_cov, "k_horizon": k.astype(np.int64),
-            "log_q_k_horizon": log_q}
+    u = _stacked([clamp(f"u{j}").mean for j in range(T)], batch, (2,))
+    k_index = _stacked([clamp(f"k{j}").index for j in range(1, T + 1)], batch, ())
+    k = np.asarray(support.labels, dtype=np.int64)[k_index]
+    return {"u_horizon": u, "u_cov": u_cov, "k_horizon": k, "log_q_k_horizon": log_q}
+
+
+def _prior_precisions(result, T: int) -> np.ndarray:
+    """The control priors' precisions R_goal, ``(T, 2, 2)`` (static: read once per program)."""
+    first = result.message("prior_u0", "u0")
+    cached = _PRIOR_U_PRECISION.get(id(first))
+    if cached is None or cached[0] is not first:
+        prec = np.stack([as_canonical(result.message(f"prior_u{j}", f"u{j}")).prec
+                         for j in range(T)])
+        prec.flags.writeable = False
+        cached = _PRIOR_U_PRECISION[id(first)] = (first, prec)  # keeps `first` alive: ids stay unique
+    return cached[1]
+
+
+_PRIOR_U_PRECISION: dict[int, tuple] = {}
 
 
 def _predicted_positions(result, T: int, batch: tuple) -> np.ndarray:
