@@ -300,7 +300,8 @@ def _prior_precisions(result, T: int) -> np.ndarray:
         prec = np.stack([as_canonical(result.message(f"prior_u{j}", f"u{j}")).prec
                          for j in range(T)])
         prec.flags.writeable = False
-        cached = _PRIOR_U_PRECISION[id(first)] = (first, prec)  # keeps `first` alive: ids stay unique
+        # the entry keeps `first` alive, so its id cannot be reused by another message
+        cached = _PRIOR_U_PRECISION[id(first)] = (first, prec)
     return cached[1]
 
 
