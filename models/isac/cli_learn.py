@@ -34,6 +34,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="zero-pad the delay transform to 400·q points (a 10/q ns grid)")
     t.add_argument("--k-balanced", action="store_true", default=None,
                    help="Stage-1 MSE balanced over k (each k's error over its running mean)")
+    t.add_argument("--coord-channels", action="store_true", default=None,
+                   help="append angle-bin and delay-bin coordinate planes (CoordConv)")
     t.add_argument("--lr", type=float, default=None, help="Adam learning rate")
     t.add_argument("--seed", type=int, default=None, help="seed (default 0)")
     t.add_argument("--device", default=None, help="auto (default), cpu or cuda")
@@ -64,7 +66,8 @@ def run_train(args: argparse.Namespace) -> int:
         ckm_epochs=args.ckm_epochs, width=args.width, backbone_depth=args.backbone_depth,
         representation=args.representation, k_channel=args.k_channel, window=args.window,
         per_k_norm=args.per_k_norm, k_balanced=args.k_balanced,
-        delay_oversampling=args.delay_oversampling, lr=args.lr,
+        delay_oversampling=args.delay_oversampling, coord_channels=args.coord_channels,
+        lr=args.lr,
         seed=args.seed, device=args.device,
         num_threads=args.threads)
     out = train(args.data, args.out, config)

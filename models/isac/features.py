@@ -42,6 +42,10 @@ Normalisation (documented contract, keeps the information that makes the varianc
   (the first ``n_delay`` bins then cover ``n_delay · 10/q`` ns). With ``q = 2`` (the default of
   the presets) even the full band is sampled twice per resolution cell, so wide and narrow
   bands give alike, smooth delay profiles that differ only in their sharpness.
+* ``coord_channels=True`` appends two constant planes holding each pixel's angle-bin and
+  delay-bin coordinate (CoordConv). A convolutional backbone with global average pooling is
+  translation-invariant, so without them the *absolute* delay — the range, the very quantity
+  the bandwidth refines — is only readable through the zero-padding at the map's border.
 * Optionally a third channel holds ``k / 400`` as a constant plane (``k_channel=True``), which
   conditions the backbone on ``k`` (issue 4 option; compared in the docs).
 """
@@ -95,6 +99,7 @@ class FeatureConfig:
     k_channel: bool = False
     window: str = "none"
     delay_oversampling: int = 1
+    coord_channels: bool = False
 
     def __post_init__(self) -> None:
         if self.representation not in REPRESENTATIONS:
@@ -112,7 +117,7 @@ class FeatureConfig:
 
     @property
     def in_channels(self) -> int:
-        return 2 + int(self.k_channel)
+        return 2 + int(self.k_channel) + 2 * int(self.coord_channels)
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -194,6 +199,12 @@ def make_features(cfr_noisy: np.ndarray, k: np.ndarray, config: FeatureConfig) -
     out = np.empty((n, config.in_channels, *planes[0].shape[1:]), dtype=np.float32)
     out[:, 0] = planes[0]
     out[:, 1] = planes[1]
+    c = 2
     if config.k_channel:
-        out[:, 2] = (k.astype(np.float32) / N_SUBCARRIERS)[:, None, None]
+        out[:, c] = (k.astype(np.float32) / N_SUBCARRIERS)[:, None, None]
+        c += 1
+    if config.coord_channels:  # absolute angle-bin and delay-bin coordinates (CoordConv)
+        rows, cols = out.shape[2], out.shape[3]
+        out[:, c] = np.linspace(-1.0, 1.0, rows, dtype=np.float32)[:, None]
+        out[:, c + 1] = np.linspace(0.0, 1.0, cols, dtype=np.float32)[None, :]
     return out

@@ -123,3 +123,12 @@ def test_bad_input_is_refused_by_name():
         FeatureConfig(ref=0.0)
     with pytest.raises(ValueError, match="cfr"):
         reference_amplitude(np.zeros((2, 16, 400), np.complex64))
+
+
+def test_coordinate_planes_hold_bin_positions():
+    cfg = FeatureConfig(coord_channels=True, k_channel=True)
+    assert cfg.in_channels == 5
+    x = make_features(single_path(2e-7, n=2), np.array([50, 400]), cfg)
+    assert np.allclose(x[:, 2], [[[0.125]], [[1.0]]])
+    assert np.allclose(x[0, 3, :, 0], np.linspace(-1, 1, 16))
+    assert np.allclose(x[1, 4, 5, :], np.linspace(0, 1, 128))
