@@ -47,13 +47,18 @@ def eye(d: int) -> np.ndarray:
 
 
 def mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Batched matrix product ``a @ b``. When ``b`` has no batch dimensions this is
-    ``a.dot(b)`` (the same numbers; ``dot`` costs about half of ``matmul`` on 4 × 4)."""
-    return a.dot(b) if b.ndim == 2 else a @ b
+    """Batched matrix product ``a @ b``. When ``b`` has no batch dimensions this is one GEMM
+    over the flattened batch of ``a`` (``ndarray.dot`` and ``matmul`` loop over the batch: on
+    1000 4 × 4 matrices the GEMM is ~25× faster); the same numbers either way."""
+    if b.ndim != 2:
+        return a @ b
+    if a.ndim <= 2:
+        return a.dot(b)
+    return (a.reshape(-1, a.shape[-1]) @ b).reshape(*a.shape[:-1], b.shape[-1])
 
 
 def mv(A: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Batched matrix–vector product ``A x`` for ``A`` (..., m, n) and ``x`` (..., n)."""
     if A.ndim == 2:
         return x.dot(A.T)
-    return (A @ x[..., None])[..., 0]
+    return np.einsum("...ij,...j->...i", A, x)

@@ -145,7 +145,7 @@ def _pull_back_canonical(
     # Aᵀ W A is symmetric in exact arithmetic (W = Λ (I + Σ Λ)⁻¹); the asymmetry from rounding
     # does not grow along a chain and beliefs are symmetrised, so it is not re-symmetrised.
     e = mv(M_inv, eta)
-    return CanonicalGaussian(e.dot(A) if A.ndim == 2 else mv(At, e), mm(mm(At, W), A))
+    return CanonicalGaussian(mm(e, A) if A.ndim == 2 else mv(At, e), mm(mm(At, W), A))
 
 
 _ZERO_OFFSET: dict[int, np.ndarray] = {}

@@ -68,13 +68,13 @@ def _lift(p: SimpleNamespace, mean: np.ndarray, lam: np.ndarray) -> CanonicalGau
     else:
         lam_inv = spd_inverse(lam, f"factor '{p.name}'", what)
     C = p.C
-    lam_inv_C = lam_inv.dot(C)  # (..., dy, dx)
-    prec = lam_inv_C.swapaxes(-1, -2).dot(C)  # Cᵀ Λ⁻¹ C (Λ⁻¹ is exactly symmetric)
+    lam_inv_C = mm(lam_inv, C)  # (..., dy, dx)
+    prec = mm(lam_inv_C.swapaxes(-1, -2), C)  # Cᵀ Λ⁻¹ C (Λ⁻¹ is exactly symmetric)
     if not p.exact_lift:
         prec = sym(prec)
     if p.null_prec is not None:
         prec += p.null_prec
-    return CanonicalGaussian(mv(lam_inv, mean).dot(C), prec)
+    return CanonicalGaussian(mm(mv(lam_inv, mean), C), prec)
 
 
 def _weights(p: SimpleNamespace, msg_k: Categorical) -> np.ndarray:
@@ -126,7 +126,7 @@ def to_k(p: SimpleNamespace, msg_y: Any, msg_x: Any) -> Categorical:
     gx, gy = as_moment(msg_x), as_moment(msg_y)
     C, Ct = p.C, p.Ct
     diff = mv(C, gx.mean) - gy.mean
-    S = gy.cov + gx.cov.dot(Ct).swapaxes(-1, -2).dot(Ct)  # P_y + C P_x Cᵀ
+    S = gy.cov + mm(mm(gx.cov, Ct).swapaxes(-1, -2), Ct)  # P_y + C P_x Cᵀ
     name, what = f"factor '{p.name}'", "per-k evidence covariance"
     if p.dy == 2:
         return Categorical(p.support, evidence2(S, p.table, diff, name, what))
