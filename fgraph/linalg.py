@@ -91,7 +91,7 @@ def matvec(A: np.ndarray, v: np.ndarray) -> np.ndarray:
     An unbatched ``A`` is one GEMM over the whole batch of vectors.
     """
     if A.ndim == 2:
-        return v @ A.T
+        return v.dot(A.T) if v.ndim <= 2 else v @ A.T
     return np.einsum("...ij,...j->...i", A, v)
 
 
@@ -129,8 +129,12 @@ def sandwich(A: np.ndarray, M: np.ndarray) -> np.ndarray:
         rows = 0.5 * (rows + rows.swapaxes(-1, -2))
         flat = M.reshape(-1, d * d) @ rows.reshape(-1, d * d).T  # (N, pairs)
         return flat[:, gather].reshape(*M.shape[:-2], m, m)
-    if A.ndim == 2 and M.ndim == 2:
-        out = A @ M @ A.T
+    if A.ndim == 2 and M.ndim == 2:  # ndarray.dot: a third of matmul's call overhead
+        out = A.dot(M).dot(A.T)
+        sym = out.T.copy()  # `out += out.T` would buffer the overlapping operand (slower)
+        sym += out
+        sym *= 0.5
+        return sym
     else:
         out = matmul(A @ M, A.swapaxes(-1, -2)) if A.ndim == 2 else A @ M @ A.swapaxes(-1, -2)
     out += out.swapaxes(-1, -2)  # numpy buffers the overlapping operand

@@ -42,9 +42,10 @@ def _absorb(p: SimpleNamespace, msgs: Sequence[Any], skip: int) -> tuple[Any, An
             continue
         g = as_moment(msg)
         A = p.matrices[j]
-        offset = offset + (A @ g.mean[..., None])[..., 0]
+        offset = offset + mv(A, g.mean)
         if not isinstance(g, PointMass):
-            noise = noise + A @ g.cov @ A.swapaxes(-1, -2)
+            noise = noise + (mm(mm(A, g.cov), p.transposed[j]) if A.ndim == 2
+                             else A @ g.cov @ A.swapaxes(-1, -2))
     return offset, noise
 
 
