@@ -20,6 +20,7 @@ __all__ = [
     "chol_soa",
     "forward_soa",
     "from_soa",
+    "inverse4",
     "logdet_soa",
     "spd_inverse_soa",
     "to_soa",
@@ -125,3 +126,45 @@ def spd_inverse_soa(E: np.ndarray) -> np.ndarray:
 def logdet_soa(L: Factor) -> np.ndarray:
     """``log det`` from the SoA factor (its diagonal holds reciprocals)."""
     return -2.0 * sum(np.log(L[j][j]) for j in range(len(L)))
+
+
+def inverse4(M: np.ndarray) -> np.ndarray:
+    """Inverse of a batch of general 4 × 4 matrices (..., 4, 4) by the adjugate, each entry
+    one vectorised operation over the batch: the 2 × 2 minors of rows (0, 1) and of rows
+    (2, 3) (Laplace expansion), the determinant from them, the adjugate over it.
+
+    For matrices that are non-singular and well conditioned by construction (``I + P Λ``
+    with P, Λ ⪰ 0 has every eigenvalue ≥ 1, so det ≥ 1): on 1000 matrices this is several
+    times faster than one LAPACK call per matrix, to the same accuracy (tested).
+    """
+    batch = M.shape[:-2]
+    E = to_soa(M)  # (4, 4, N): E[i, j] is entry (i, j) over the batch
+    a00, a01, a02, a03 = E[0]
+    a10, a11, a12, a13 = E[1]
+    a20, a21, a22, a23 = E[2]
+    a30, a31, a32, a33 = E[3]
+    s0 = a00 * a11 - a10 * a01
+    s1 = a00 * a12 - a10 * a02
+    s2 = a00 * a13 - a10 * a03
+    s3 = a01 * a12 - a11 * a02
+    s4 = a01 * a13 - a11 * a03
+    s5 = a02 * a13 - a12 * a03
+    c5 = a22 * a33 - a32 * a23
+    c4 = a21 * a33 - a31 * a23
+    c3 = a21 * a32 - a31 * a22
+    c2 = a20 * a33 - a30 * a23
+    c1 = a20 * a32 - a30 * a22
+    c0 = a20 * a31 - a30 * a21
+    det = s0 * c5 - s1 * c4 + s2 * c3 + s3 * c2 - s4 * c1 + s5 * c0
+    adj = np.array((
+        a11 * c5 - a12 * c4 + a13 * c3, a02 * c4 - a01 * c5 - a03 * c3,
+        a31 * s5 - a32 * s4 + a33 * s3, a22 * s4 - a21 * s5 - a23 * s3,
+        a12 * c2 - a10 * c5 - a13 * c1, a00 * c5 - a02 * c2 + a03 * c1,
+        a32 * s2 - a30 * s5 - a33 * s1, a20 * s5 - a22 * s2 + a23 * s1,
+        a10 * c4 - a11 * c2 + a13 * c0, a01 * c2 - a00 * c4 - a03 * c0,
+        a30 * s4 - a31 * s2 + a33 * s0, a21 * s2 - a20 * s4 - a23 * s0,
+        a11 * c1 - a10 * c3 - a12 * c0, a00 * c3 - a01 * c1 + a02 * c0,
+        a31 * s1 - a30 * s3 - a32 * s0, a20 * s3 - a21 * s1 + a22 * s0,
+    ))  # (16, N), row-major entries of adj(M)
+    adj *= 1.0 / det
+    return from_soa(adj.reshape(4, 4, -1), batch)

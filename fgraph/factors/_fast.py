@@ -11,13 +11,21 @@ from __future__ import annotations
 
 import numpy as np
 
+from fgraph.soa import inverse4
+
 __all__ = ["eye", "inv_nonsingular", "mm", "mv", "solve_nonsingular", "sym"]
+
+#: batches of 4 × 4 matrices at least this large are inverted by the vectorised adjugate
+ADJUGATE_MIN_BATCH = 32
 
 try:  # the gufuncs behind numpy.linalg (present in numpy 1.x and 2.x)
     from numpy.linalg import _umath_linalg as _gu
 
     def inv_nonsingular(a: np.ndarray) -> np.ndarray:
-        """Inverse of a batch of matrices known to be well-conditioned and non-singular."""
+        """Inverse of a batch of matrices known to be well-conditioned and non-singular
+        (a large batch of 4 × 4 ones by :func:`fgraph.soa.inverse4`, vectorised over it)."""
+        if a.ndim > 2 and a.shape[-1] == 4 and a.size >= ADJUGATE_MIN_BATCH * 16:
+            return inverse4(a)
         return _gu.inv(a, signature="d->d")
 
     def solve_nonsingular(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -25,12 +25,13 @@ from fgraph import (
     compile,
 )
 from fgraph.categorical import Categorical, Support, gaussian_on_support
-from fgraph.factors._fast import mm, mv
+from fgraph.factors._fast import inv_nonsingular, mm, mv
 from fgraph.factors._small import evidence2, general_inverse2, spd_inverse2
 from fgraph.factors.evidence import OneHot, one_hot
 from fgraph.gaussian import CanonicalGaussian, MomentGaussian
 from fgraph.linalg import spd_solve
 from fgraph.products import multiply
+from fgraph.soa import inverse4
 
 
 def _spd(rng, batch, d=2, jitter=0.1):
@@ -290,3 +291,23 @@ def test_decisions_leave_their_clamps_readable():
     np.testing.assert_array_equal(res.clamp("x").mean, g.factor("px").prepared.message.mean)
     with pytest.raises(ValueError, match="'nope'"):
         res.clamp("nope")
+
+
+# ----------------------------------------------------------------- batched 4 × 4 inverse
+
+
+@pytest.mark.parametrize("batch", [(40,), (5, 13), (300,)])
+def test_inverse4_of_i_plus_p_lambda_equals_lapack_and_looped(batch):
+    """The vectorised adjugate (used by ``inv_nonsingular`` for large batches) equals
+    LAPACK's inverse and the looped single-matrix inverses to 1e-12 (relative to the
+    largest entry), on I + P Λ with P, Λ ⪰ 0 (the matrices the rules invert)."""
+    rng = np.random.default_rng(12)
+    M = np.eye(4) + _spd(rng, batch, 4, 0.0) @ _spd(rng, batch, 4, 0.0)
+    got = inverse4(M)
+    scale = np.abs(got).max(axis=(-1, -2), keepdims=True)
+    np.testing.assert_array_less(np.abs(got - np.linalg.inv(M)) / scale, 1e-12)
+    fast = inv_nonsingular(M)  # the dispatching entry point takes the adjugate here
+    np.testing.assert_array_equal(fast, got)
+    looped = np.stack([inv_nonsingular(m) for m in M.reshape(-1, 4, 4)]).reshape(M.shape)
+    np.testing.assert_array_less(np.abs(fast - looped) / scale, 1e-12)
+    np.testing.assert_allclose(got @ M, np.broadcast_to(np.eye(4), M.shape), atol=1e-12)
