@@ -95,8 +95,14 @@ def _mix_table(p: SimpleNamespace, msg_k: Categorical) -> np.ndarray:
     """Σₖ wₖ Σₖ (..., dy, dy) for the normalised message on k; under a decided k (one-hot)
     the component itself."""
     table = p.table
-    if msg_k.__class__ is OneHot and (table.ndim == 3 or msg_k.index.ndim == 0):
-        return table[..., msg_k.index, :, :] if table.ndim > 3 else table[msg_k.index]
+    if msg_k.__class__ is OneHot:
+        index = msg_k.index
+        if table.ndim == 3 or index.ndim == 0:
+            return table[..., index, :, :] if table.ndim > 3 else table[index]
+        if table.shape[:-3] == index.shape:  # one table and one decided k per batch element
+            K, d = table.shape[-3], table.shape[-1]
+            flat = table.reshape(-1, K, d, d)
+            return flat[np.arange(flat.shape[0]), index.reshape(-1)].reshape(*index.shape, d, d)
     w = _weights(p, msg_k)
     if table.ndim == 3:  # a shared table: one GEMM over the batch of weights
         K, d = table.shape[0], table.shape[-1]

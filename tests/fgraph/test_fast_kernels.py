@@ -138,7 +138,7 @@ def _switching(batch_table=False, rng=None):
     y, s = GaussianVariable("y", 2), GaussianVariable("s", 4)
     k = DiscreteVariable("k", Support((50, 100, 200, 400)))
     C = np.hstack([np.eye(2), np.zeros((2, 2))])
-    table = _spd(rng, (3, 4) if batch_table else (4,))
+    table = _spd(rng, (3, 4) if batch_table else (4,))  # (3, K) tables: one per element
     return SwitchingGaussianObservation("obs", y, s, k, C, table, 1e4), k
 
 
