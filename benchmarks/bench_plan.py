@@ -12,12 +12,15 @@ from __future__ import annotations
 
 import argparse
 import os
+import platform
 import time
 
 import numpy as np
 
 from models.isac import IsacConfig, plan
 from models.isac import reference as ref
+from models.isac.efe import efe_steps
+from models.isac.planning import _updates, planning_program, query_ckm
 
 
 def ckm(positions: np.ndarray, k: np.ndarray) -> np.ndarray:
@@ -38,6 +41,33 @@ def random_desired(rng: np.random.Generator, batch: tuple = (), start=None, hori
     origin = rng.uniform(-50, 50, (*batch, 1, 2)) if start is None else np.asarray(start)
     step = rng.normal(0, 0.15, (*batch, 1, 2)) + np.array([0.1, 0.0])
     return origin + step * np.arange(1, horizon + 1)[:, None]
+
+
+def cpu_model() -> str:
+    """The CPU's model name (Linux), else the platform's machine type."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.machine()
+
+
+def breakdown(mean, cov, desired, cfg: IsacConfig, repeats: int) -> dict:
+    """Median CPU time of the parts of one plan: the engine's run of the compiled schedule,
+    the EFE of the chosen actions, and the whole call (the rest is checks, the CKM query and
+    reading the results)."""
+    program = planning_program(cfg, desired.shape[-2])
+    var = query_ckm(ckm, desired, cfg)
+    updates = _updates(mean, cov, desired, var)
+    p = plan(mean, cov, desired, ckm, cfg)
+    return interleaved({
+        "run": lambda: program.run(updates, check=False),
+        "efe": lambda: efe_steps(mean, cov, p.u_horizon, p.u_cov, p.log_q_k_horizon,
+                                 desired, var, cfg),
+        "plan": lambda: plan(mean, cov, desired, ckm, cfg)}, repeats)
 
 
 def interleaved(fns: dict, repeats: int) -> dict:
@@ -66,8 +96,10 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     cfg = IsacConfig()
+    print(f"machine: {cpu_model()}, {os.cpu_count()} CPUs, load average "
+          f"{os.getloadavg()[0]:.1f} (run with OMP_NUM_THREADS=1 on a quiet machine)")
     print(f"T = {cfg.horizon}, |K| = {len(cfg.subcarriers)}; median CPU time of {args.repeats} "
-          f"runs; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+          "runs, the functions compared interleaved")
 
     mean, cov = random_belief(rng)
     desired = random_desired(rng, start=mean[:2])
@@ -78,6 +110,10 @@ def main(argv=None) -> None:
     print(f"  fgraph plan (compiled schedule)     {t_plan * 1e3:8.3f} ms   (target <= 0.5 ms)")
     print(f"  numpy transcription (reference)     {t_ref * 1e3:8.3f} ms")
     print(f"  ratio plan / transcription          {t_plan / t_ref:8.2f}")
+    parts = breakdown(mean, cov, desired, cfg, args.repeats)
+    print(f"  of which: engine run {parts['run'] * 1e3:.3f} ms, EFE {parts['efe'] * 1e3:.3f} ms, "
+          f"rest {(parts['plan'] - parts['run'] - parts['efe']) * 1e3:.3f} ms "
+          "(checks, CKM query, results)")
 
     n = args.agents
     mean, cov = random_belief(rng, (n,))
