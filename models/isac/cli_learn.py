@@ -31,7 +31,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     t.add_argument("--per-k-norm", action="store_true", default=None,
                    help="one set of batch-norm statistics and affine parameters per k")
     t.add_argument("--delay-oversampling", type=int, default=None,
-                   help="zero-pad the delay transform to 400·q points (a 10/q ns grid)")
+                   help="zero-pad the delay transform to 400·q points, a 10/q ns grid (default 2)")
     t.add_argument("--k-balanced", action="store_true", default=None,
                    help="Stage-1 MSE balanced over k (each k's error over its running mean)")
     t.add_argument("--coord-channels", action="store_true", default=None,

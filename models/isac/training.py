@@ -53,7 +53,7 @@ class TrainConfig:
     width: int = 64
     representation: str = "angle_delay"
     n_delay: int = 128
-    delay_oversampling: int = 1
+    delay_oversampling: int = 2
     k_channel: bool = False
     window: str = "none"
     per_k_norm: bool = False
@@ -93,7 +93,7 @@ class TrainConfig:
         """``quick`` (ResNet-18, width 16, minutes on 2 CPU cores), ``paper`` or ``tiny``."""
         presets = {
             "paper": {},
-            "quick": dict(backbone_depth=18, width=16, epochs=15, stage2_epochs=4,
+            "quick": dict(backbone_depth=18, width=16, epochs=30, stage2_epochs=4,
                           head_passes=4, ckm_epochs=60, ckm_positions=3000, ckm_noise_draws=1,
                           lr=1e-3),
             "tiny": dict(backbone_depth=18, width=4, epochs=1, stage2_epochs=1,
