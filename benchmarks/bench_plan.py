@@ -111,9 +111,10 @@ def main(argv=None) -> None:
     print(f"  numpy transcription (reference)     {t_ref * 1e3:8.3f} ms")
     print(f"  ratio plan / transcription          {t_plan / t_ref:8.2f}")
     parts = breakdown(mean, cov, desired, cfg, args.repeats)
-    print(f"  of which: engine run {parts['run'] * 1e3:.3f} ms, EFE {parts['efe'] * 1e3:.3f} ms, "
-          f"rest {(parts['plan'] - parts['run'] - parts['efe']) * 1e3:.3f} ms "
-          "(checks, CKM query, results)")
+    whole = parts["plan"]
+    print(f"  breakdown (its own interleaved runs; plan {whole * 1e3:.3f} ms): engine run "
+          f"{parts['run'] / whole:.0%}, EFE {parts['efe'] / whole:.0%}, the rest (checks, CKM "
+          f"query, results) {(whole - parts['run'] - parts['efe']) / whole:.0%}")
 
     n = args.agents
     mean, cov = random_belief(rng, (n,))

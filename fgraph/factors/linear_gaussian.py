@@ -42,7 +42,8 @@ def _absorb(p: SimpleNamespace, msgs: Sequence[Any], skip: int) -> tuple[Any, An
             continue
         g = as_moment(msg)
         A = p.matrices[j]
-        offset = offset + mv(A, g.mean)
+        shift = mv(A, g.mean)
+        offset = shift if offset is _ZERO_OFFSET.get(shift.shape[-1]) else offset + shift
         if not isinstance(g, PointMass):
             noise = noise + (mm(mm(A, g.cov), p.transposed[j]) if A.ndim == 2
                              else A @ g.cov @ A.swapaxes(-1, -2))
