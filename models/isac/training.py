@@ -4,6 +4,7 @@
   the ``stage1`` split with data from all k: every epoch each sample gets a k drawn uniformly
   from K and a fresh noise draw. With ``k_balanced`` each sample's squared error is divided by
   a running mean (detached) of its own k's, so every k pulls on the shared backbone equally.
+  With ``cosine_lr`` the Stage-1 learning rate follows ``lr · (1 + cos(π e / epochs)) / 2``.
 * **Stage 2** freezes the backbone (batch norm in inference mode) and trains the |K| variance
   heads with the Gaussian NLL (the ``L_var`` of Sec. IV-C, :func:`gaussian_nll`) on the disjoint
   ``stage2`` split. An epoch is one fresh noise draw of the split for every k through the frozen
@@ -59,6 +60,7 @@ class TrainConfig:
     per_k_norm: bool = False
     k_balanced: bool = False
     coord_channels: bool = False
+    cosine_lr: bool = False
     epochs: int = 200
     stage2_epochs: int = 200
     head_passes: int = 4
@@ -189,6 +191,9 @@ def _stage1(run: _Run, model: Localizer, data) -> None:
     n = len(data)
     for epoch in tqdm(range(start, cfg.epochs), desc="stage 1 (backbone + position)",
                       initial=start, total=cfg.epochs, leave=False):
+        if cfg.cosine_lr:  # a function of the epoch alone, so resuming needs no extra state
+            for group in opt.param_groups:
+                group["lr"] = cfg.lr * 0.5 * (1 + np.cos(np.pi * epoch / cfg.epochs))
         model.train()
         order = run.rng.permutation(n)
         if cfg.per_k_norm:  # one k per batch, so each k's batch norm sees a full batch
