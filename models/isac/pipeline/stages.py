@@ -199,16 +199,6 @@ def run_horizon(ctx: StageContext) -> dict[str, Any]:
     return {"seeds": {"closed-loop run seeds": seeds}}
 
 
-class _CkmMap:
-    """The CKM as a variance map (``variances(positions, k)``) for the trajectory figure."""
-
-    def __init__(self, ckm: Any) -> None:
-        self.ckm = ckm
-
-    def variances(self, positions: Any, k: Any) -> Any:
-        return self.ckm(positions, k)
-
-
 def trajectory_shard(isac: Mapping[str, Any], seed: int, method: str,
                      sensor: Mapping[str, Any], ckm: Mapping[str, Any]) -> dict[str, Any]:
     """Shard function: one recorded closed-loop run (true states and selected k)."""
@@ -244,9 +234,10 @@ def run_trajectory(ctx: StageContext) -> dict[str, Any]:
     result = ctx.run_shards([shard])["trajectory"]
     states, k = result["states"], result["k"]
     if sensor_spec.get("name") == "analytic":
-        the_map, what = _component("sensor", canonical_json(sensor_spec)), "sensor variances"
-    else:
-        the_map, what = _CkmMap(_component("ckm", canonical_json(ckm_spec))), "CKM variances"
+        the_map = _component("sensor", canonical_json(sensor_spec)).variances
+        what = "sensor variances"
+    else:  # the learned CKM, a callable (positions, k) -> variances
+        the_map, what = _component("ckm", canonical_json(ckm_spec)), "CKM variances"
     plot_trajectory(states, k, the_map, config, ctx.work_dir / "trajectory",
                     map_k=int(section["map_k"]))
     counts = {int(v): int((k == v).sum()) for v in config.subcarriers}
