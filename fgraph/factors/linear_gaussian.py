@@ -34,19 +34,37 @@ from fgraph.variables import GaussianVariable
 __all__ = ["LinearGaussian"]
 
 
+def _pushed(p: SimpleNamespace, j: int, g: MomentGaussian) -> tuple[Any, Any]:
+    """(Aⱼ m, sym(Aⱼ P Aⱼᵀ)) of input j's moment message (``None`` covariance for a point mass),
+    remembered for the last message: the rule toward another input and the rule toward the
+    output read the same message on input j (one product step of the compiled program: the
+    forward belief q(s_τ) that both the control message and the prediction integrate)."""
+    key = ("pushed", j)
+    memo = p.cache.get(key)
+    if memo is not None and memo[0] is g:
+        return memo[1], memo[2]
+    A = p.matrices[j]
+    mean = mv(A, g.mean)
+    if isinstance(g, PointMass):
+        cov = None
+    elif A.ndim == 2:
+        cov = sym(mm(mm(A, g.cov), p.transposed[j]))
+    else:
+        cov = sym(A @ g.cov @ A.swapaxes(-1, -2))
+    p.cache[key] = (g, mean, cov)
+    return mean, cov
+
+
 def _absorb(p: SimpleNamespace, msgs: Sequence[Any], skip: int) -> tuple[Any, Any]:
     """Offset and noise after integrating every input except ``skip`` (moment messages)."""
     offset, noise = p.offset, p.noise_cov
     for j, msg in enumerate(msgs):
         if j == skip:
             continue
-        g = as_moment(msg)
-        A = p.matrices[j]
-        shift = mv(A, g.mean)
+        shift, cov = _pushed(p, j, as_moment(msg))
         offset = shift if offset is _ZERO_OFFSET.get(shift.shape[-1]) else offset + shift
-        if not isinstance(g, PointMass):
-            noise = noise + (mm(mm(A, g.cov), p.transposed[j]) if A.ndim == 2
-                             else A @ g.cov @ A.swapaxes(-1, -2))
+        if cov is not None:
+            noise = noise + cov
     return offset, noise
 
 
@@ -54,17 +72,16 @@ def to_output(p: SimpleNamespace, *inputs: Any) -> MomentGaussian | CanonicalGau
     """Message to y: the inputs pushed forward through the map (moment form),
     N(Σᵢ Aᵢ mᵢ + b, Σ + Σᵢ Aᵢ Pᵢ Aᵢᵀ); canonical form if the first input is improper."""
     offset, noise = _absorb(p, inputs, skip=0) if len(inputs) > 1 else (p.offset, p.noise_cov)
-    A = p.matrices[0]
     g = inputs[0]
     if isinstance(g, CanonicalGaussian):
         try:
             g = to_moment(g)
         except ValueError:  # an improper input (e.g. loopy BP's uniform start)
-            return _push_forward_canonical(p, g, A, offset, noise)
-    mean = mv(A, g.mean)
+            return _push_forward_canonical(p, g, p.matrices[0], offset, noise)
+    mean, cov = _pushed(p, 0, g)
     if offset is not _ZERO_OFFSET.get(offset.shape[-1]):
         mean = mean + offset
-    return MomentGaussian(mean, sym(mm(mm(A, g.cov), A.swapaxes(-1, -2))) + noise)
+    return MomentGaussian(mean, noise if cov is None else cov + noise)
 
 
 def _push_forward_canonical(

@@ -311,3 +311,30 @@ def test_inverse4_of_i_plus_p_lambda_equals_lapack_and_looped(batch):
     looped = np.stack([inv_nonsingular(m) for m in M.reshape(-1, 4, 4)]).reshape(M.shape)
     np.testing.assert_array_less(np.abs(fast - looped) / scale, 1e-12)
     np.testing.assert_allclose(got @ M, np.broadcast_to(np.eye(4), M.shape), atol=1e-12)
+
+
+def test_pushed_input_is_shared_by_the_output_and_input_rules_and_follows_new_messages():
+    """LinearGaussian remembers (A m, A P Aᵀ) of the last message on an input: the rule to
+    the output and the rule to another input agree with the closed forms, for the same message
+    object and for a new one."""
+    rng = np.random.default_rng(13)
+    s, u, y = GaussianVariable("s", 3), GaussianVariable("u", 2), GaussianVariable("y", 3)
+    A, B, Q = rng.standard_normal((3, 3)), rng.standard_normal((3, 2)), _spd(rng, (), 3)
+    f = LinearGaussian("t", y, [s, u], [A, B], Q)
+    lam = CanonicalGaussian(rng.standard_normal(3), _spd(rng, (), 3))
+    u_msg = MomentGaussian(rng.standard_normal(2), _spd(rng, (), 2))
+    for _ in range(2):
+        belief = MomentGaussian(rng.standard_normal(3), _spd(rng, (), 3))
+        for _again in range(2):  # the second pass hits the memo
+            out = f.message("y", {"s": belief, "u": u_msg})
+            np.testing.assert_allclose(out.mean, A @ belief.mean + B @ u_msg.mean, rtol=1e-12)
+            np.testing.assert_allclose(
+                out.cov, A @ belief.cov @ A.T + B @ u_msg.cov @ B.T + Q, rtol=1e-12)
+            to_u = f.message("u", {"y": lam, "s": belief})
+            # closed form: N(y; A m + B u, Q + A P Aᵀ) against exp(−½ yᵀΛy + ηᵀy), in u
+            S = Q + A @ belief.cov @ A.T
+            M = np.linalg.inv(np.eye(3) + lam.prec @ S)
+            W = M @ lam.prec
+            e = M @ (lam.eta - lam.prec @ (A @ belief.mean))
+            np.testing.assert_allclose(to_u.prec, B.T @ W @ B, rtol=1e-11, atol=1e-13)
+            np.testing.assert_allclose(to_u.eta, B.T @ e, rtol=1e-11, atol=1e-13)
