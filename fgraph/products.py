@@ -79,7 +79,7 @@ def _fuse(mom: MomentGaussian, eta: np.ndarray, prec: np.ndarray) -> MomentGauss
     M = eye(P.shape[-1]) + mm(P, prec)
     M_inv = general_inverse2(M) if M.shape[-1] == 2 else inv_nonsingular(M)
     cov = mm(M_inv, P)
-    mean = mv(M_inv, mom.mean) + mv(cov, eta)
+    mean = mv(M_inv, mom.mean + mv(P, eta))  # M⁻¹ (m + P η)
     # M⁻¹ P is symmetric in exact arithmetic; rules symmetrise what they pass on and
     # beliefs are symmetrised in `_belief`, so rounding cannot accumulate.
     return MomentGaussian(mean, cov)

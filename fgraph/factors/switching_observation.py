@@ -64,9 +64,9 @@ def _lift(p: SimpleNamespace, mean: np.ndarray, lam: np.ndarray) -> CanonicalGau
     precision Cᵀ Λ⁻¹ C and information Cᵀ Λ⁻¹ m (the inverse in closed form for dy = 2)."""
     what = "collapsed observation-space covariance"
     if p.dy == 2:
-        lam_inv = spd_inverse2(lam, f"factor '{p.name}'", what)
+        lam_inv = spd_inverse2(lam, p.where, what)
     else:
-        lam_inv = spd_inverse(lam, f"factor '{p.name}'", what)
+        lam_inv = spd_inverse(lam, p.where, what)
     C = p.C
     lam_inv_C = mm(lam_inv, C)  # (..., dy, dx)
     prec = mm(lam_inv_C.swapaxes(-1, -2), C)  # Cᵀ Λ⁻¹ C (Λ⁻¹ is exactly symmetric)
@@ -130,10 +130,10 @@ def to_k(p: SimpleNamespace, msg_y: Any, msg_x: Any) -> Categorical:
     """Forward message ⑧: per-k evidence log N(C m_x; m_y, P_y + Σₖ + C P_x Cᵀ), the 2 × 2
     algebra in closed form (vectorised over K and the batch) for dy = 2."""
     gx, gy = as_moment(msg_x), as_moment(msg_y)
-    C, Ct = p.C, p.Ct
-    diff = mv(C, gx.mean) - gy.mean
+    Ct = p.Ct
+    diff = mm(gx.mean, Ct) - gy.mean
     S = gy.cov + mm(mm(gx.cov, Ct).swapaxes(-1, -2), Ct)  # P_y + C P_x Cᵀ
-    name, what = f"factor '{p.name}'", "per-k evidence covariance"
+    name, what = p.where, "per-k evidence covariance"
     if p.dy == 2:
         return Categorical(p.support, evidence2(S, p.table, diff, name, what))
     V = S[..., None, :, :] + p.table
@@ -234,7 +234,8 @@ class SwitchingGaussianObservation(Factor):
         Cᵀ, the nullspace precision, and whether Cᵀ Λ C is exact (C selects coordinates)."""
         nonzero = C != 0
         exact = bool(np.all((C == 0) | (C == 1)) and np.all(nonzero.sum(axis=0) <= 1))
-        return SimpleNamespace(name=self.name, C=C, Ct=np.ascontiguousarray(C.T), dy=C.shape[0],
+        return SimpleNamespace(name=self.name, where=f"factor '{self.name}'", C=C,
+                               Ct=np.ascontiguousarray(C.T), dy=C.shape[0],
                                table=table, support=self.roles["k"].support,
                                null_prec=self._null_prec(C, params), exact_lift=exact,
                                weights_memo=[None, None])
