@@ -70,22 +70,39 @@ def evidence2(S: np.ndarray, table: np.ndarray, diff: np.ndarray, name: str,
     """log N(diff; 0, S + table_k) for every k: ``S`` (..., 2, 2), ``table`` (..., K, 2, 2),
     ``diff`` (..., 2) -> (..., K); batch dims broadcast. ``ValueError`` naming ``name`` where
     some S + table_k is not positive definite."""
+    if S.ndim == 2 and diff.ndim == 1 and table.ndim == 3:
+        return _evidence2_one(S, table, diff, name, what)
     t00, t10, t11 = table[..., 0, 0], table[..., 1, 0], table[..., 1, 1]
-    if S.ndim == 2 and diff.ndim == 1:  # one agent: the 2 × 2 part on Python floats
-        (s00, _), (s10, s11) = S.tolist()
-        dx, dy = diff.tolist()
-        a, b, d = t00 + s00, t10 + s10, t11 + s11
-        xx, xy, yy = dx * dx, -2.0 * dx * dy, dy * dy
-    else:
-        a = t00 + S[..., 0, 0, None]
-        b = t10 + S[..., 1, 0, None]
-        d = t11 + S[..., 1, 1, None]
-        dx, dy = diff[..., 0, None], diff[..., 1, None]
-        xx, xy, yy = dx * dx, -2.0 * dx * dy, dy * dy
+    a = t00 + S[..., 0, 0, None]
+    b = t10 + S[..., 1, 0, None]
+    d = t11 + S[..., 1, 1, None]
+    dx, dy = diff[..., 0, None], diff[..., 1, None]
     det = a * d - b * b
     if not (a.min() > 0.0 and det.min() > 0.0 and det.max() < math.inf):  # False for NaN
-        V = np.broadcast_to(S[..., None, :, :], np.broadcast_shapes(
-            S[..., None, :, :].shape, table.shape)) + table
-        _raise_not_pd(V, name, what, "")
-    quad = (d * xx + b * xy + a * yy) / det
+        _raise_not_pd(_stack_v(S, table), name, what, "")
+    quad = (d * (dx * dx) - b * (2.0 * dx * dy) + a * (dy * dy)) / det
     return -0.5 * (quad + np.log(det)) - _LOG_2PI
+
+
+def _evidence2_one(S: np.ndarray, table: np.ndarray, diff: np.ndarray, name: str,
+                   what: str) -> np.ndarray:
+    """:func:`evidence2` for one matrix S and one table (K, 2, 2), on Python floats (a
+    reduction on a tiny array costs more than the K closed forms)."""
+    (s00, _), (s10, s11) = S.tolist()
+    dx, dy = diff.tolist()
+    xx, xy, yy = dx * dx, 2.0 * dx * dy, dy * dy
+    log = math.log
+    out = []
+    for (t00, _), (t10, t11) in table.tolist():
+        a, b, d = t00 + s00, t10 + s10, t11 + s11
+        det = a * d - b * b
+        if not (0.0 < a < math.inf and 0.0 < det < math.inf):  # False for NaN
+            _raise_not_pd(_stack_v(S, table), name, what, "")
+        out.append(-0.5 * ((d * xx - b * xy + a * yy) / det + log(det)) - _LOG_2PI)
+    return np.array(out)
+
+
+def _stack_v(S: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """The matrices S + table_k (..., K, 2, 2), for the error message."""
+    Sk = S[..., None, :, :]
+    return np.broadcast_to(Sk, np.broadcast_shapes(Sk.shape, table.shape)) + table
