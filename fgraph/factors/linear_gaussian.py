@@ -157,14 +157,17 @@ def _pull_back_canonical(
     precision Aᵀ W A, information Aᵀ e. The inverse keeps a batch-shared Λ_y shared."""
     lam = msg_y.prec
     M_inv = inv_nonsingular(eye(lam.shape[-1]) + mm(lam, noise))
-    W = mm(M_inv, lam)
     eta = msg_y.eta
     if offset is not _ZERO_OFFSET.get(offset.shape[-1]):
         eta = eta - mv(lam, offset)
     # Aᵀ W A is symmetric in exact arithmetic (W = Λ (I + Σ Λ)⁻¹); the asymmetry from rounding
     # does not grow along a chain and beliefs are symmetrised, so it is not re-symmetrised.
+    if A.ndim == 2 and M_inv.ndim == 2:  # one matrix: Z = Aᵀ M⁻¹, then Z Λ A and Z η
+        Z = At.dot(M_inv)
+        return CanonicalGaussian(mv(Z, eta), Z.dot(lam).dot(A))
     e = mv(M_inv, eta)
-    return CanonicalGaussian(mm(e, A) if A.ndim == 2 else mv(At, e), mm(mm(At, W), A))
+    return CanonicalGaussian(mm(e, A) if A.ndim == 2 else mv(At, e),
+                             mm(mm(At, mm(M_inv, lam)), A))
 
 
 _ZERO_OFFSET: dict[int, np.ndarray] = {}

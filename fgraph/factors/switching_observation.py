@@ -74,7 +74,10 @@ def _lift(p: SimpleNamespace, mean: np.ndarray, lam: np.ndarray) -> CanonicalGau
         prec = sym(prec)
     if p.null_prec is not None:
         prec += p.null_prec
-    return CanonicalGaussian(mm(mv(lam_inv, mean), C), prec)
+    # information Cᵀ Λ⁻¹ m = (Λ⁻¹ C)ᵀ m (Λ⁻¹ symmetric)
+    eta = mean.dot(lam_inv_C) if lam_inv_C.ndim == 2 else np.einsum(
+        "...a,...ai->...i", mean, lam_inv_C)
+    return CanonicalGaussian(eta, prec)
 
 
 def _weights(p: SimpleNamespace, msg_k: Categorical) -> np.ndarray:
