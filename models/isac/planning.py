@@ -15,7 +15,6 @@ from functools import cached_property, partial
 import numpy as np
 
 from fgraph import multiply
-from fgraph.categorical import logsumexp
 from fgraph.gaussian import as_canonical, as_moment
 
 from .config import IsacConfig
@@ -260,6 +259,8 @@ def _stacked(values: list[np.ndarray], batch: tuple, core: tuple) -> np.ndarray:
     shape = (*batch, *core)
     if any(v.shape != shape for v in values):
         values = [np.broadcast_to(v, shape) for v in values]
+    if not batch:
+        return np.array(values)  # one C-level copy (np.stack costs ~4× more on small arrays)
     return np.stack(values, axis=len(batch))
 
 
@@ -272,7 +273,7 @@ def _extract_actions(result, T: int, batch: tuple) -> dict:
     clamps the engine's ``Decide`` steps left on u_τ and k_{τ+1}.
     """
     msg, clamp = result.message, result.clamp
-    prior_prec = _prior_precisions(result, T)
+    prior_prec, prior_log_p, labels = _static_priors(result, T)
     prec = _stacked([msg(f"transition{j}", f"u{j}").prec for j in range(T)], batch, (2, 2))
     prec = prec + prior_prec
     a, b, d = prec[..., 0, 0], 0.5 * (prec[..., 0, 1] + prec[..., 1, 0]), prec[..., 1, 1]
@@ -280,32 +281,37 @@ def _extract_actions(result, T: int, batch: tuple) -> dict:
     u_cov = np.empty(prec.shape)
     u_cov[..., 0, 0], u_cov[..., 1, 1] = d * r, a * r
     u_cov[..., 0, 1] = u_cov[..., 1, 0] = -b * r
-    support = msg("prior_k1", "k1").support
-    nK = len(support)
     log_q = _stacked([msg(f"observation{j}", f"k{j}").log_p for j in range(1, T + 1)], batch,
-                     (nK,))
-    log_q = log_q + np.stack([msg(f"prior_k{j}", f"k{j}").log_p for j in range(1, T + 1)], -2)
-    log_q = log_q - logsumexp(log_q, axis=-1, keepdims=True)
+                     (len(labels),))
+    log_q = log_q + prior_log_p
+    log_q -= log_q.max(axis=-1, keepdims=True)  # finite: p_k and the evidence are finite
+    log_q -= np.log(np.exp(log_q).sum(axis=-1, keepdims=True))
     u = _stacked([clamp(f"u{j}").mean for j in range(T)], batch, (2,))
     k_index = _stacked([clamp(f"k{j}").index for j in range(1, T + 1)], batch, ())
-    k = np.asarray(support.labels, dtype=np.int64)[k_index]
-    return {"u_horizon": u, "u_cov": u_cov, "k_horizon": k, "log_q_k_horizon": log_q}
+    return {"u_horizon": u, "u_cov": u_cov, "k_horizon": labels[k_index],
+            "log_q_k_horizon": log_q}
 
 
-def _prior_precisions(result, T: int) -> np.ndarray:
-    """The control priors' precisions R_goal, ``(T, 2, 2)`` (static: read once per program)."""
+def _static_priors(result, T: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The goal priors' parameters as the engine's messages carry them, stacked over the
+    horizon: R_goal ``(T, 2, 2)`` (control priors ⑨), log p_k ``(T, |K|)`` and the labels of K.
+    They are static parameters of the compiled program, so they are read once per program."""
     first = result.message("prior_u0", "u0")
-    cached = _PRIOR_U_PRECISION.get(id(first))
+    cached = _STATIC_PRIORS.get(id(first))
     if cached is None or cached[0] is not first:
         prec = np.stack([as_canonical(result.message(f"prior_u{j}", f"u{j}")).prec
                          for j in range(T)])
-        prec.flags.writeable = False
+        pk = [result.message(f"prior_k{j}", f"k{j}") for j in range(1, T + 1)]
+        log_p = np.stack([m.log_p for m in pk])
+        labels = np.asarray(pk[0].support.labels, dtype=np.int64)
+        for arr in (prec, log_p, labels):
+            arr.flags.writeable = False
         # the entry keeps `first` alive, so its id cannot be reused by another message
-        cached = _PRIOR_U_PRECISION[id(first)] = (first, prec)
-    return cached[1]
+        cached = _STATIC_PRIORS[id(first)] = (first, prec, log_p, labels)
+    return cached[1:]
 
 
-_PRIOR_U_PRECISION: dict[int, tuple] = {}
+_STATIC_PRIORS: dict[int, tuple] = {}
 
 
 def _predicted_positions(result, T: int, batch: tuple) -> np.ndarray:
