@@ -210,9 +210,9 @@ def plan(mean, cov, desired, ckm, config: IsacConfig) -> Plan:
     var = query_ckm(ckm, desired, config)  # (..., T, |K|, 2), one call
     result = program.run(_updates(mean, cov, desired, var), check=False)
     if config.ckm_at == "predicted":  # option: re-plan with the CKM at the predicted positions
-        var = query_ckm(ckm, _predicted_positions(result, T, _batch(result, var)), config)
+        var = query_ckm(ckm, _predicted_positions(result, T, _batch(mean, var)), config)
         result = program.run(_updates(mean, cov, desired, var), check=False)
-    batch = _batch(result, var)
+    batch = _batch(mean, var)
     out = _extract_actions(result, T, batch)
     var_b = np.broadcast_to(var, (*batch, *var.shape[-3:]))
     desired_b = np.broadcast_to(desired, batch + desired.shape[-2:])
@@ -238,8 +238,9 @@ def _updates(mean, cov, desired, var) -> dict:
     return updates
 
 
-def _batch(result, var: np.ndarray) -> tuple[int, ...]:
-    return np.broadcast_shapes(result.belief("s0").mean.shape[:-1], var.shape[:-3])
+def _batch(mean: np.ndarray, var: np.ndarray) -> tuple[int, ...]:
+    """The plan's batch: the belief's batch broadcast with the desired window's (``var``)."""
+    return np.broadcast_shapes(mean.shape[:-1], var.shape[:-3])
 
 
 def _moment(batch, *msgs):
