@@ -145,19 +145,19 @@ def query_ckm(ckm, positions: np.ndarray, config: IsacConfig) -> np.ndarray:
     """
     K = config.K()
     positions = np.asarray(positions, dtype=float)
-    lead = positions.shape[:-1]
-    flat_pos = np.broadcast_to(positions[..., None, :], (*lead, len(K), 2)).reshape(-1, 2)
-    flat_k = np.broadcast_to(K, (*lead, len(K))).reshape(-1)
+    lead, nK = positions.shape[:-1], len(K)
+    flat_pos = np.repeat(positions.reshape(-1, 2), nK, axis=0)  # each position, |K| times
+    flat_k = np.tile(K, flat_pos.shape[0] // nK)
     var = np.asarray(ckm(flat_pos, flat_k), dtype=float)
     n = flat_pos.shape[0]
     if var.shape != (n, 2):
         raise ValueError(f"ckm returned variances of shape {var.shape}, expected ({n}, 2) for "
                          f"{n} (position, k) queries")
-    if not np.all(np.isfinite(var)):
-        raise ValueError("ckm returned NaN or inf variances")
-    if np.any(var <= 0):
+    if n and not (var.min() > 0.0 and var.max() < np.inf):  # one pass each; False for NaN
+        if not np.all(np.isfinite(var)):
+            raise ValueError("ckm returned NaN or inf variances")
         raise ValueError(f"ckm returned non-positive variances (min {var.min():.3g})")
-    return var.reshape((*lead, len(K), 2))
+    return var.reshape((*lead, nK, 2))
 
 
 def _check_desired(desired, batch: tuple) -> np.ndarray:
