@@ -21,6 +21,7 @@ Rules (the paper's Sec. IV-B):
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from types import SimpleNamespace
@@ -34,7 +35,7 @@ from fgraph.factors._small import evidence2, spd_inverse2
 from fgraph.factors.base import Factor, Rule
 from fgraph.factors.evidence import OneHot
 from fgraph.gaussian import CanonicalGaussian, MomentGaussian, as_moment, logpdf
-from fgraph.linalg import spd_inverse, spd_solve, symmetrize
+from fgraph.linalg import _raise_not_pd, spd_inverse, spd_solve, symmetrize
 from fgraph.mixture import GaussianMixture
 from fgraph.mixture import logpdf as mixture_logpdf
 from fgraph.validation import check_covariance, check_finite, check_shape
@@ -63,6 +64,8 @@ def _lift(p: SimpleNamespace, mean: np.ndarray, lam: np.ndarray) -> CanonicalGau
     """N(Cx; m, Λ) as a function of x, in canonical form (+ σ⁻² on the nullspace of C):
     precision Cᵀ Λ⁻¹ C and information Cᵀ Λ⁻¹ m (the inverse in closed form for dy = 2)."""
     what = "collapsed observation-space covariance"
+    if p.dy == 2 and lam.ndim == 2 and mean.ndim == 1 and p.exact_lift:
+        return _lift_one(p, mean, lam, what)
     if p.dy == 2:
         lam_inv = spd_inverse2(lam, p.where, what)
     else:
@@ -78,6 +81,29 @@ def _lift(p: SimpleNamespace, mean: np.ndarray, lam: np.ndarray) -> CanonicalGau
     eta = mean.dot(lam_inv_C) if lam_inv_C.ndim == 2 else np.einsum(
         "...a,...ai->...i", mean, lam_inv_C)
     return CanonicalGaussian(eta, prec)
+
+
+def _lift_one(p: SimpleNamespace, mean: np.ndarray, lam: np.ndarray,
+              what: str) -> CanonicalGaussian:
+    """:func:`_lift` for one 2 × 2 Λ and a C that selects coordinates (column i of C is the
+    unit vector e_{r(i)} or zero), on Python floats: (Cᵀ Λ⁻¹ C)_ij = (Λ⁻¹)_{r(i) r(j)} and
+    (Cᵀ Λ⁻¹ m)_i = (Λ⁻¹ m)_{r(i)}, plus the nullspace precision."""
+    (a, _), (b, d) = lam.tolist()
+    det = a * d - b * b
+    if not (0.0 < a < math.inf and 0.0 < det < math.inf):  # False for NaN
+        _raise_not_pd(lam, p.where, what, "")
+    r = 1.0 / det
+    inv = ((d * r, -b * r), (-b * r, a * r))
+    m0, m1 = mean.tolist()
+    v = (inv[0][0] * m0 + inv[0][1] * m1, inv[1][0] * m0 + inv[1][1] * m1)
+    prec = [row[:] for row in p.null_rows]
+    eta = [0.0] * len(prec)
+    for i, ri in p.col_rows:
+        eta[i] = v[ri]
+        row, inv_r = prec[i], inv[ri]
+        for j, rj in p.col_rows:
+            row[j] += inv_r[rj]
+    return CanonicalGaussian(np.array(eta), np.array(prec))
 
 
 def _weights(p: SimpleNamespace, msg_k: Categorical) -> np.ndarray:
@@ -237,11 +263,17 @@ class SwitchingGaussianObservation(Factor):
         Cᵀ, the nullspace precision, and whether Cᵀ Λ C is exact (C selects coordinates)."""
         nonzero = C != 0
         exact = bool(np.all((C == 0) | (C == 1)) and np.all(nonzero.sum(axis=0) <= 1))
+        null_prec = self._null_prec(C, params)
+        dx = C.shape[-1]
+        col_rows = tuple((i, int(np.argmax(nonzero[:, i]))) for i in range(dx)
+                         if exact and nonzero[:, i].any())
         return SimpleNamespace(name=self.name, where=f"factor '{self.name}'", C=C,
                                Ct=np.ascontiguousarray(C.T), dy=C.shape[0],
                                table=table, support=self.roles["k"].support,
-                               null_prec=self._null_prec(C, params), exact_lift=exact,
-                               weights_memo=[None, None])
+                               null_prec=null_prec, exact_lift=exact and C.ndim == 2,
+                               col_rows=col_rows, weights_memo=[None, None],
+                               null_rows=(np.zeros((dx, dx)) if null_prec is None
+                                          else null_prec).tolist())
 
     def _null_prec(self, C: np.ndarray, params: dict[str, Any]) -> np.ndarray | None:
         """σ⁻² (I − C⁺C): the diffuse prior's precision on the nullspace of C (or None)."""

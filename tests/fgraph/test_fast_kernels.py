@@ -338,3 +338,25 @@ def test_pushed_input_is_shared_by_the_output_and_input_rules_and_follows_new_me
             e = M @ (lam.eta - lam.prec @ (A @ belief.mean))
             np.testing.assert_allclose(to_u.prec, B.T @ W @ B, rtol=1e-11, atol=1e-13)
             np.testing.assert_allclose(to_u.eta, B.T @ e, rtol=1e-11, atol=1e-13)
+
+
+def test_switching_to_s_one_agent_equals_the_batched_path_and_names_bad_input():
+    """One agent's lift (Python floats for a coordinate-selecting C) equals the batched
+    numpy path, and an indefinite collapsed covariance names the factor."""
+    rng = np.random.default_rng(14)
+    f, k = _switching(rng=rng)
+    prior = gaussian_on_support(k.support, 0.0, 1e-5)
+    goals = MomentGaussian(rng.standard_normal((6, 2)), 0.5 * _spd(rng, (6,)))
+    batched = f.message("s", {"y": goals, "k": prior})
+    for n in range(6):
+        one = f.message("s", {"y": MomentGaussian(goals.mean[n], goals.cov[n]), "k": prior})
+        np.testing.assert_allclose(one.prec, batched.prec[n], rtol=1e-14, atol=1e-15)
+        np.testing.assert_allclose(one.eta, batched.eta[n], rtol=1e-14, atol=1e-15)
+        lam_bar = goals.cov[n] + np.einsum("k,kij->ij", prior.probs(), f.prepared.table)
+        want = np.zeros((4, 4))
+        want[:2, :2] = np.linalg.inv(lam_bar)
+        want[2:, 2:] = 1e-4 * np.eye(2)  # the nullspace precision 1 / σ²
+        np.testing.assert_allclose(one.prec, want, rtol=1e-12, atol=1e-15)
+    bad = MomentGaussian(np.zeros(2), np.array([[1.0, 30.0], [30.0, 1.0]]))
+    with pytest.raises(ValueError, match="factor 'obs': collapsed observation-space covariance"):
+        f.message("s", {"y": bad, "k": prior})
