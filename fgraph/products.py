@@ -76,6 +76,9 @@ def multiply(msgs: list[Any]) -> Any:
 def _fuse(mom: MomentGaussian, eta: np.ndarray, prec: np.ndarray) -> MomentGaussian:
     """N(m, P) · exp(−½ xᵀΛx + ηᵀx) in moment form, without inverting P."""
     P = mom.cov
+    if P.shape[-1] == 2 and P.ndim == 2 and prec.ndim == 2 and eta.ndim == 1 and (
+            mom.mean.ndim == 1):
+        return _fuse2(mom, eta, prec)
     M = eye(P.shape[-1]) + mm(P, prec)
     M_inv = general_inverse2(M) if M.shape[-1] == 2 else inv_nonsingular(M)
     cov = mm(M_inv, P)
@@ -83,6 +86,25 @@ def _fuse(mom: MomentGaussian, eta: np.ndarray, prec: np.ndarray) -> MomentGauss
     # M⁻¹ P is symmetric in exact arithmetic; rules symmetrise what they pass on and
     # beliefs are symmetrised in `_belief`, so rounding cannot accumulate.
     return MomentGaussian(mean, cov)
+
+
+def _fuse2(mom: MomentGaussian, eta: np.ndarray, prec: np.ndarray) -> MomentGaussian:
+    """:func:`_fuse` for one 2 × 2 pair on Python floats (e.g. q(u) of a control decision):
+    M = I + P Λ, covariance M⁻¹ P and mean M⁻¹ (m + P η), M inverted in closed form
+    (det M ≥ 1)."""
+    (p00, p01), (p10, p11) = mom.cov.tolist()
+    (l00, l01), (l10, l11) = prec.tolist()
+    m0, m1 = mom.mean.tolist()
+    e0, e1 = eta.tolist()
+    a, b = 1.0 + p00 * l00 + p01 * l10, p00 * l01 + p01 * l11
+    c, d = p10 * l00 + p11 * l10, 1.0 + p10 * l01 + p11 * l11
+    r = 1.0 / (a * d - b * c)
+    i00, i01, i10, i11 = d * r, -b * r, -c * r, a * r
+    r0, r1 = m0 + p00 * e0 + p01 * e1, m1 + p10 * e0 + p11 * e1
+    return MomentGaussian(
+        np.array((i00 * r0 + i01 * r1, i10 * r0 + i11 * r1)),
+        np.array(((i00 * p00 + i01 * p10, i00 * p01 + i01 * p11),
+                  (i10 * p00 + i11 * p10, i10 * p01 + i11 * p11))))
 
 
 def stack(msgs: list[Any]) -> Any:

@@ -360,3 +360,21 @@ def test_switching_to_s_one_agent_equals_the_batched_path_and_names_bad_input():
     bad = MomentGaussian(np.zeros(2), np.array([[1.0, 30.0], [30.0, 1.0]]))
     with pytest.raises(ValueError, match="factor 'obs': collapsed observation-space covariance"):
         f.message("s", {"y": bad, "k": prior})
+
+
+@pytest.mark.parametrize("d", [2, 3, 4])
+def test_moment_times_canonical_equals_the_information_sum_one_and_batched(d):
+    """The fused product N(m, P) · exp(−½ xᵀΛx + ηᵀx) (one pair on Python floats for d = 2,
+    numpy otherwise; batched) equals the canonical sum converted back, and batched == looped."""
+    rng = np.random.default_rng(15 + d)
+    P, lam = _spd(rng, (5,), d), _spd(rng, (5,), d, jitter=0.0)
+    m, eta = rng.standard_normal((5, d)), rng.standard_normal((5, d))
+    batched = multiply([MomentGaussian(m, P), CanonicalGaussian(eta, lam)])
+    for n in range(5):
+        one = multiply([MomentGaussian(m[n], P[n]), CanonicalGaussian(eta[n], lam[n])])
+        cov = np.linalg.inv(np.linalg.inv(P[n]) + lam[n])
+        np.testing.assert_allclose(one.cov, cov, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(one.mean, cov @ (np.linalg.solve(P[n], m[n]) + eta[n]),
+                                   rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(one.cov, batched.cov[n], rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(one.mean, batched.mean[n], rtol=1e-12, atol=1e-14)
