@@ -193,7 +193,7 @@ def _stage1(run: _Run, model: Localizer, data) -> None:
                       initial=start, total=cfg.epochs, leave=False):
         if cfg.cosine_lr:  # a function of the epoch alone, so resuming needs no extra state
             for group in opt.param_groups:
-                group["lr"] = cfg.lr * 0.5 * (1 + np.cos(np.pi * epoch / cfg.epochs))
+                group["lr"] = float(cfg.lr * 0.5 * (1 + np.cos(np.pi * epoch / cfg.epochs)))
         model.train()
         order = run.rng.permutation(n)
         if cfg.per_k_norm:  # one k per batch, so each k's batch norm sees a full batch

@@ -89,7 +89,8 @@ def test_resume_equals_an_uninterrupted_run(tmp_path, monkeypatch, k_balanced):
     import models.isac.training as training
 
     data = tiny_dataset()
-    full = train(data, tmp_path / "full", tiny_config(epochs=2, k_balanced=k_balanced))
+    options = {"k_balanced": k_balanced, "cosine_lr": k_balanced}
+    full = train(data, tmp_path / "full", tiny_config(epochs=2, **options))
     resumed = tmp_path / "resumed"
 
     def interrupt(*args, **kwargs):
@@ -98,10 +99,10 @@ def test_resume_equals_an_uninterrupted_run(tmp_path, monkeypatch, k_balanced):
     with monkeypatch.context() as m:  # killed right after stage-1 epoch 1 was checkpointed
         m.setattr(training, "_stage2", interrupt)
         with pytest.raises(KeyboardInterrupt):
-            train(data, resumed, tiny_config(epochs=1, k_balanced=k_balanced))
+            train(data, resumed, tiny_config(epochs=1, **options))
     assert load_state(resumed / "localizer.pt")["epoch"] == 1
     assert not (resumed / "ckm.pt").exists()
-    train(data, resumed, tiny_config(epochs=2, k_balanced=k_balanced))  # resumes at epoch 2
+    train(data, resumed, tiny_config(epochs=2, **options))  # resumes at stage-1 epoch 2
     for name in ("localizer.pt", "ckm.pt"):
         a, b = _params(full / name), _params(resumed / name)
         assert a.keys() == b.keys()
