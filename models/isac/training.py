@@ -95,7 +95,7 @@ class TrainConfig:
         """``quick`` (ResNet-18, width 16, minutes on 2 CPU cores), ``paper`` or ``tiny``."""
         presets = {
             "paper": {},
-            "quick": dict(backbone_depth=18, width=16, epochs=30, stage2_epochs=4,
+            "quick": dict(backbone_depth=18, width=16, epochs=60, cosine_lr=True, stage2_epochs=6,
                           head_passes=4, ckm_epochs=60, ckm_positions=3000, ckm_noise_draws=1,
                           lr=1e-3),
             "tiny": dict(backbone_depth=18, width=4, epochs=1, stage2_epochs=1,
