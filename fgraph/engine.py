@@ -10,8 +10,10 @@ Semantics (see :mod:`fgraph.schedule`): a step ``Message(f, v)`` calls ``f``'s r
 to f is implicit: the clamp if u is observed (an Evidence factor) or decided, else the product
 of the messages u's other factors have sent so far (a variable no other factor has reached
 yet sends the uniform message). Which messages exist at each step is known when compiling, so
-the run itself does no bookkeeping. Every message carries leading batch dimensions, so one run
-serves a whole batch (e.g. many agents or chains).
+the run itself does no bookkeeping: such a product is a step of its own, and a product that
+several rules read is formed once as long as none of its inputs is rewritten in between
+(common-subexpression elimination at compile time). Every message carries leading batch
+dimensions, so one run serves a whole batch (e.g. many agents or chains).
 
 A belief is the product of all messages into a variable (the clamp, if clamped). Gaussian
 beliefs come back in moment form when proper, canonical form otherwise.
