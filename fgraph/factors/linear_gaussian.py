@@ -27,7 +27,7 @@ from fgraph.factors._fast import eye, inv_nonsingular, mm, mv, sym
 from fgraph.factors.base import Factor, Rule
 from fgraph.factors.evidence import PointMass
 from fgraph.gaussian import CanonicalGaussian, MomentGaussian, as_moment, logpdf, to_moment
-from fgraph.linalg import cholesky
+from fgraph.linalg import cholesky, sandwich
 from fgraph.validation import check_covariance, check_finite, check_shape
 from fgraph.variables import GaussianVariable
 
@@ -47,6 +47,8 @@ def _pushed(p: SimpleNamespace, j: int, g: MomentGaussian) -> tuple[Any, Any]:
     mean = mv(A, g.mean)
     if isinstance(g, PointMass):
         cov = None
+    elif A.ndim == 2 and g.cov.ndim > 2:  # one GEMM over the batch, exactly symmetric
+        cov = sandwich(A, g.cov)
     elif A.ndim == 2:
         cov = sym(mm(mm(A, g.cov), p.transposed[j]))
     else:
