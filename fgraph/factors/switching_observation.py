@@ -35,7 +35,7 @@ from fgraph.factors._small import evidence2, spd_inverse2
 from fgraph.factors.base import Factor, Rule
 from fgraph.factors.evidence import OneHot
 from fgraph.gaussian import CanonicalGaussian, MomentGaussian, as_moment, logpdf
-from fgraph.linalg import _raise_not_pd, spd_inverse, spd_solve, symmetrize
+from fgraph.linalg import _raise_not_pd, sandwich, spd_inverse, spd_solve, symmetrize
 from fgraph.mixture import GaussianMixture
 from fgraph.mixture import logpdf as mixture_logpdf
 from fgraph.validation import check_covariance, check_finite, check_shape
@@ -161,7 +161,8 @@ def to_k(p: SimpleNamespace, msg_y: Any, msg_x: Any) -> Categorical:
     gx, gy = as_moment(msg_x), as_moment(msg_y)
     Ct = p.Ct
     diff = mm(gx.mean, Ct) - gy.mean
-    S = gy.cov + mm(mm(gx.cov, Ct).swapaxes(-1, -2), Ct)  # P_y + C P_x Cᵀ
+    P = gx.cov
+    S = gy.cov + (sandwich(p.C, P) if P.ndim > 2 else mm(mm(P, Ct).swapaxes(-1, -2), Ct))
     name, what = p.where, "per-k evidence covariance"
     if p.dy == 2:
         return Categorical(p.support, evidence2(S, p.table, diff, name, what))
