@@ -20,6 +20,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     t.add_argument("--preset", default="quick", choices=PRESETS, help="default: quick")
     t.add_argument("--epochs", type=int, default=None, help="Stage-1 epochs (preset's default)")
     t.add_argument("--stage2-epochs", type=int, default=None, help="Stage-2 epochs")
+    t.add_argument("--head-passes", type=int, default=None,
+                   help="passes of the variance heads over each Stage-2 noise draw")
     t.add_argument("--ckm-epochs", type=int, default=None, help="CKM epochs")
     t.add_argument("--width", type=int, default=None, help="backbone width")
     t.add_argument("--backbone-depth", type=int, default=None, choices=(18, 34))
@@ -65,6 +67,7 @@ def run_train(args: argparse.Namespace) -> int:
 
     config = with_overrides(
         TrainConfig.preset(args.preset), epochs=args.epochs, stage2_epochs=args.stage2_epochs,
+        head_passes=args.head_passes,
         ckm_epochs=args.ckm_epochs, width=args.width, backbone_depth=args.backbone_depth,
         representation=args.representation, k_channel=args.k_channel, window=args.window,
         per_k_norm=args.per_k_norm, k_balanced=args.k_balanced,
