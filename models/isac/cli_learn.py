@@ -38,8 +38,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="Stage-1 MSE balanced over k (each k's error over its running mean)")
     t.add_argument("--coord-channels", action="store_true", default=None,
                    help="append angle-bin and delay-bin coordinate planes (CoordConv)")
-    t.add_argument("--cosine-lr", action="store_true", default=None,
-                   help="cosine decay of the Stage-1 learning rate over the epochs")
+    t.add_argument("--cosine-lr", action=argparse.BooleanOptionalAction, default=None,
+                   help="cosine decay of the Stage-1 learning rate (on in quick, off in paper)")
     t.add_argument("--lr", type=float, default=None, help="Adam learning rate")
     t.add_argument("--seed", type=int, default=None, help="seed (default 0)")
     t.add_argument("--device", default=None, help="auto (default), cpu or cuda")
