@@ -16,6 +16,9 @@ priors of eqs. ``prior_u``, ``prior_k`` (normalised on K) and ``prior_y``.
 
 from __future__ import annotations
 
+from functools import lru_cache
+from typing import NamedTuple
+
 import numpy as np
 
 from fgraph.linalg import matvec, sandwich
@@ -38,6 +41,29 @@ def k_index(k, config: IsacConfig) -> np.ndarray:
         raise ValueError(f"k={np.asarray(k)[bad].ravel()[0].item()!r} is not in "
                          f"K={config.subcarriers}")
     return idx_c
+
+
+class _Constants(NamedTuple):
+    A: np.ndarray
+    B: np.ndarray
+    Q: np.ndarray
+    Qg: np.ndarray
+    R: np.ndarray
+    log_pk: np.ndarray
+    logdet_R: float
+    log_Zy: float
+
+
+@lru_cache(maxsize=64)
+def _constants(config: IsacConfig) -> _Constants:
+    """The model's static matrices, built once per (frozen, hashable) config; read-only."""
+    arrays = [config.A(), config.B(), config.Q(), config.Q_goal(), config.R_goal(),
+              config.log_prior_k()]
+    for arr in arrays:
+        arr.setflags(write=False)
+    Qg, R = arrays[3], arrays[4]
+    return _Constants(*arrays, logdet_R=float(np.linalg.slogdet(R)[1]),
+                      log_Zy=LOG_2PI - 0.5 * float(np.linalg.slogdet(Qg)[1]))
 
 
 def _kl_categorical(log_q: np.ndarray, log_p: np.ndarray) -> np.ndarray:
@@ -66,9 +92,7 @@ def efe_steps(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
     ckm_var:
         The observation variances the plan used, Σ̂^ckm(k) diagonals, ``(..., T, |K|, 2)``.
     """
-    A, B, Q = config.A(), config.B(), config.Q()
-    Qg, R = config.Q_goal(), config.R_goal()
-    log_pk = config.log_prior_k()
+    A, B, Q, Qg, R, log_pk, logdet_R, log_Zy = _constants(config)
     u_mean, u_cov = np.asarray(u_mean, float), np.asarray(u_cov, float)
     log_q_k, desired = np.asarray(log_q_k, float), np.asarray(desired, float)
     ckm_var = np.asarray(ckm_var, float)
@@ -83,14 +107,13 @@ def efe_steps(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
     if np.any(np.isnan(log_q_k)) or np.any(log_q_k > 1e-9):
         raise ValueError("efe_steps: log_q_k must be normalised log-probabilities (<= 0, no NaN)")
     # KL[N(m, P) ‖ N(0, R⁻¹)] = ½ (tr(R P) + mᵀ R m − d − log det(R P))
-    tr_RP = np.einsum("de,...ed->...", R, u_cov)
-    mRm = np.einsum("...d,de,...e->...", u_mean, R, u_mean)
+    tr_RP = (R.T * u_cov).sum(axis=(-2, -1))
+    mRm = (matvec(R, u_mean) * u_mean).sum(axis=-1)
     det_P = u_cov[..., 0, 0] * u_cov[..., 1, 1] - u_cov[..., 0, 1] * u_cov[..., 1, 0]
-    logdet_RP = np.log(np.linalg.det(R)) + np.log(det_P)  # 2x2 determinant in closed form
+    logdet_RP = logdet_R + np.log(det_P)  # 2x2 determinant in closed form
     kl_u = 0.5 * (tr_RP + mRm - 2.0 - logdet_RP)
     kl_k = _kl_categorical(log_q_k, log_pk)
     # risk: E[−log p_y(y_{τ+1})] under the open-loop chain of q_t
-    log_Zy = LOG_2PI - 0.5 * np.linalg.slogdet(Qg)[1]
     q_k = np.exp(log_q_k)
     tr_Q_sigma = np.einsum("...tk,...tkd,d->...t", q_k, ckm_var, np.diag(Qg))
     m, P = np.asarray(mean, float), np.asarray(cov, float)
@@ -99,7 +122,7 @@ def efe_steps(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
         m = matvec(A, m) + matvec(B, u_mean[..., j, :])
         P = sandwich(A, P) + Q + sandwich(B, u_cov[..., j, :, :])
         diff = m[..., :2] - desired[..., j, :]
-        quad = np.einsum("...d,de,...e->...", diff, Qg, diff)
-        tr_QP = np.einsum("de,...ed->...", Qg, P[..., :2, :2])
+        quad = (matvec(Qg, diff) * diff).sum(axis=-1)
+        tr_QP = (Qg.T * P[..., :2, :2]).sum(axis=(-2, -1))
         risk.append(log_Zy + 0.5 * (quad + tr_QP + tr_Q_sigma[..., j]))
     return kl_u + kl_k + np.stack(risk, axis=-1)

@@ -275,3 +275,20 @@ def test_any_batch_shape_equals_the_single_agent_plans(batch, share_window, seed
         np.testing.assert_allclose(got.u[idx], one.u, rtol=1e-11, atol=1e-14)
         assert got.k[idx] == one.k
         np.testing.assert_allclose(got.efe[idx], one.efe, rtol=1e-11)
+
+
+@pytest.mark.parametrize("n_agents", [64, 300])
+def test_large_batches_match_the_looped_reference(n_agents):
+    """Past the batch size where the structure-of-arrays kernels switch on (>= 32-48 agents),
+    every agent's plan still equals the independent single-agent transcription."""
+    rng = np.random.default_rng(n_agents)
+    mean, cov = random_belief(rng, (n_agents,))
+    desired = random_desired(rng, (n_agents,), start=mean[..., None, :2])
+    ckm = CountingCkm(scale=1.7)
+    got = plan(mean, cov, desired, ckm, CFG)
+    want = ref.plan_looped(mean, cov, desired, ckm, CFG)
+    for i in range(n_agents):
+        assert np.abs(got.u[i] - want["u"][i]).max() <= 1e-9 * np.abs(want["u"][i]).max() + 1e-12
+    assert np.array_equal(got.k, want["k"])
+    np.testing.assert_allclose(got.log_q_k, want["log_q_k"], rtol=0, atol=1e-9)
+    assert len(set(want["k"].tolist())) > 1  # the comparison covers more than one decision
