@@ -96,7 +96,7 @@ class TrainConfig:
         presets = {
             "paper": {},
             "quick": dict(backbone_depth=18, width=16, epochs=60, cosine_lr=True, stage2_epochs=6,
-                          head_passes=4, ckm_epochs=60, ckm_positions=3000, ckm_noise_draws=1,
+                          head_passes=2, ckm_epochs=60, ckm_positions=3000, ckm_noise_draws=1,
                           lr=1e-3),
             "tiny": dict(backbone_depth=18, width=4, epochs=1, stage2_epochs=1,
                          head_passes=1, ckm_epochs=2, ckm_positions=40, batch_size=8),
