@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import atexit
 import functools
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -21,6 +23,7 @@ def tiny_config(**overrides) -> TrainConfig:
 def tiny_dataset() -> Path:
     """A synthetic ``channels.h5`` with 24/12/10 positions."""
     root = Path(tempfile.mkdtemp(prefix="fgraph_learned_data_"))
+    atexit.register(shutil.rmtree, root, ignore_errors=True)
     write_dataset(root, TINY_SIZES, seed=3)
     return root
 
@@ -29,4 +32,5 @@ def tiny_dataset() -> Path:
 def tiny_models() -> Path:
     """A models folder trained on :func:`tiny_dataset` with the tiny preset."""
     out = Path(tempfile.mkdtemp(prefix="fgraph_learned_models_"))
+    atexit.register(shutil.rmtree, out, ignore_errors=True)
     return train(tiny_dataset(), out, tiny_config())
