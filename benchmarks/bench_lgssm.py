@@ -22,6 +22,7 @@ import platform
 import time
 
 import numpy as np
+from machine import cpu_model  # benchmarks/machine.py (run as a script)
 
 from fgraph import FactorGraph, Schedule, compile
 from fgraph.factors import Factor, Rule
@@ -46,16 +47,6 @@ def problem(N: int, seed: int, chains: int | None = None):
     return y, A, C, Q, R, m0, P0
 
 
-def cpu_model() -> str:
-    """The CPU's model name (Linux), else the platform's machine type."""
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def numpy_kf_rts(y, A, C, Q, R, m0, P0):

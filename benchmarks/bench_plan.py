@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import time
 
 import numpy as np
+from machine import cpu_model  # benchmarks/machine.py (run as a script)
 
 from models.isac import IsacConfig, plan
 from models.isac import reference as ref
@@ -43,16 +43,6 @@ def random_desired(rng: np.random.Generator, batch: tuple = (), start=None, hori
     return origin + step * np.arange(1, horizon + 1)[:, None]
 
 
-def cpu_model() -> str:
-    """The CPU's model name (Linux), else the platform's machine type."""
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.machine()
 
 
 def breakdown(mean, cov, desired, cfg: IsacConfig, repeats: int) -> dict:

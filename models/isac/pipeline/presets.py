@@ -64,9 +64,8 @@ _QUICK.update(
     isac={"n_steps": 200, "horizon": 10},
     # the dataset module's quick preset: 6000 positions (4000 / 1500 / 500), 1e5 rays
     dataset={**_PAPER["dataset"], "preset": "quick"},
-    # ResNet-18 at width 16 (the quick TrainConfig) on a short schedule
-    training={"preset": "quick", "epochs": 3, "stage2_epochs": 2, "ckm_epochs": 30,
-              "ckm_positions": 2000},
+    # the training module's quick preset: ResNet-18 at width 16, 60 cosine Stage-1 epochs
+    training={"preset": "quick"},
     table={"seeds": 3, "methods": list(METHODS), "shard_runs": 8},
     horizon={"horizons": [1, 5, 10, 15, 20], "seeds": 2, "methods": list(PAPER_METHODS),
              "n_steps": 100, "shard_runs": 15},
