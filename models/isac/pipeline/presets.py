@@ -67,8 +67,10 @@ _QUICK.update(
     # the training module's quick preset: ResNet-18 at width 16, 60 cosine Stage-1 epochs
     training={"preset": "quick"},
     table={"seeds": 3, "methods": list(METHODS), "shard_runs": 8},
+    # 400 steps: the cost of a short horizon builds up over the run (at 100 steps T = 1 and
+    # T = 10 are hard to tell apart; the analytic sensor shows the same), ~4 min ray-traced
     horizon={"horizons": [1, 5, 10, 15, 20], "seeds": 2, "methods": list(PAPER_METHODS),
-             "n_steps": 100, "shard_runs": 15},
+             "n_steps": 400, "shard_runs": 15},
 )
 
 _TINY: dict[str, Any] = copy.deepcopy(_PAPER)
