@@ -55,7 +55,8 @@ _PAPER: dict[str, Any] = {
     "table": {"seeds": 10, "methods": list(METHODS), "shard_runs": 10},
     "horizon": {"horizons": [1, 5, 10, 15, 20], "seeds": 10, "methods": list(PAPER_METHODS),
                 "n_steps": 1000, "shard_runs": 10},
-    "trajectory": {"seed": 0, "method": "aif", "map_k": 200},
+    # n_steps None: the run length of the ``isac`` section
+    "trajectory": {"seed": 0, "method": "aif", "map_k": 200, "n_steps": None},
 }
 
 _QUICK: dict[str, Any] = copy.deepcopy(_PAPER)
@@ -67,10 +68,12 @@ _QUICK.update(
     # the training module's quick preset: ResNet-18 at width 16, 60 cosine Stage-1 epochs
     training={"preset": "quick"},
     table={"seeds": 3, "methods": list(METHODS), "shard_runs": 8},
-    # 400 steps: the cost of a short horizon builds up over the run (at 100 steps T = 1 and
-    # T = 10 are hard to tell apart; the analytic sensor shows the same), ~4 min ray-traced
+    # 300 steps: the cost of a short horizon builds up over the run (at 100 steps T = 1 and
+    # T = 10 are hard to tell apart; the analytic sensor shows the same), ~3 min ray-traced
     horizon={"horizons": [1, 5, 10, 15, 20], "seeds": 2, "methods": list(PAPER_METHODS),
-             "n_steps": 400, "shard_runs": 15},
+             "n_steps": 300, "shard_runs": 15},
+    # Fig. 2 over the whole reference line (N = 1000, one run: ~2 min ray-traced)
+    trajectory={"seed": 0, "method": "aif", "map_k": 200, "n_steps": 1000},
 )
 
 _TINY: dict[str, Any] = copy.deepcopy(_PAPER)

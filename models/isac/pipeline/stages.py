@@ -228,8 +228,12 @@ def run_trajectory(ctx: StageContext) -> dict[str, Any]:
 
     section, config = ctx.config["trajectory"], isac_config(ctx.config)
     sensor_spec, ckm_spec = observation_models(ctx)
+    isac = dict(ctx.config["isac"])
+    if section.get("n_steps") is not None:  # Fig. 2 may cover a longer run than the table
+        isac["n_steps"] = int(section["n_steps"])
+        config = config.replace(n_steps=isac["n_steps"])
     shard = Shard("trajectory", trajectory_shard,
-                  {"isac": ctx.config["isac"], "seed": int(section["seed"]),
+                  {"isac": isac, "seed": int(section["seed"]),
                    "method": section["method"], "sensor": sensor_spec, "ckm": ckm_spec})
     result = ctx.run_shards([shard])["trajectory"]
     states, k = result["states"], result["k"]
