@@ -56,6 +56,12 @@ def _common(p: argparse.ArgumentParser, seeds: bool = True) -> None:
                    help="CKM name (default: analytic for the analytic sensor, else learned)")
     p.add_argument("--ckm-opt", action="append", metavar="KEY=VALUE",
                    help="keyword option for the CKM (repeatable; VALUE read as JSON)")
+    p.add_argument("--models", default=None, metavar="DIR",
+                   help="trained F_loc / F_ckm (isac train --out DIR): the ray-traced sensor's "
+                        "localizer and the learned CKM")
+    p.add_argument("--data", default=None, metavar="DIR",
+                   help="the dataset F_loc was trained on: the ray-traced sensor traces with its "
+                        "solver settings")
     p.add_argument("--steps", type=int, default=None, help="closed-loop steps N (default 1000)")
     p.add_argument("--horizon", type=int, default=None, help="planning horizon T (default 10)")
     if seeds:
@@ -139,8 +145,17 @@ def build_models(args: argparse.Namespace, config) -> tuple[Any, Any, dict[str, 
     ckm_opts = _key_values(args.ckm_opt, "--ckm-opt")
     if args.sensor == "analytic":
         sensor_opts.setdefault("subcarriers", config.subcarriers)
+    models_dir, data_dir = getattr(args, "models", None), getattr(args, "data", None)
+    if args.sensor == "raytraced" and models_dir is None and "models_dir" not in sensor_opts:
+        raise ValueError("--sensor raytraced needs --models DIR (a trained F_loc: isac train)")
+    if models_dir is not None and args.sensor != "analytic":
+        sensor_opts.setdefault("models_dir", models_dir)
+    if data_dir is not None and args.sensor != "analytic":
+        sensor_opts.setdefault("data_dir", data_dir)
     sensor = make_sensor(args.sensor, **sensor_opts)
     ckm_name = args.ckm or ("analytic" if args.sensor == "analytic" else "learned")
+    if ckm_name == "learned" and models_dir is not None:
+        ckm_opts.setdefault("models_dir", models_dir)
     if ckm_name == "analytic" and args.sensor == "analytic" and not ckm_opts:
         ckm = AnalyticCkm(sensor)  # exactly the sensor's map
     else:

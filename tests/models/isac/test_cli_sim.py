@@ -76,7 +76,8 @@ def test_render_command(tmp_path):
      (["table", "--methods", "aif,nope"], "unknown method"),
      (["table", "--sensor", "nosuch"], "unknown sensor"),
      (["table", "--sensor-opt", "diagonal"], "KEY=VALUE"),
-     (["trajectory", "--map-k", "75"], "--map-k")],
+     (["trajectory", "--map-k", "75"], "--map-k"),
+     (["table", "--sensor", "raytraced"], "--models DIR")],
 )
 def test_bad_arguments_give_a_named_error(tmp_path, capsys, argv, match):
     assert main([*argv, "--steps", "1", "--out", str(tmp_path / "x"), "--no-progress"]) == 2
@@ -91,3 +92,25 @@ def test_same_command_same_numbers(tmp_path):
     a = json.loads((tmp_path / "a" / "table.json").read_text())
     b = json.loads((tmp_path / "b" / "table.json").read_text())
     assert a == b
+
+
+def test_table_with_raytraced_sensing_and_learned_models(tmp_path):
+    """``isac table --sensor raytraced --models DIR --data DIR``: Sionna RT at every step, the
+    trained F_loc as the sensor and the learned CKM in the planner, on two steps."""
+    pytest.importorskip("torch")
+    pytest.importorskip("sionna.rt")
+    from models.isac.dataset import make_tiny_dataset
+    from tests.models.isac.learned_fixtures import tiny_models
+
+    models = tiny_models()
+    data = make_tiny_dataset(tmp_path / "data", sizes={"stage1": 1, "stage2": 1, "test": 1},
+                             samples_per_src=3000)
+    out = tmp_path / "table"
+    assert main(["table", "--sensor", "raytraced", "--models", str(models), "--data",
+                 str(data.parent), "--steps", "2", "--seeds", "1", "--methods", "aif,fixed_k_50",
+                 "--no-progress", "--out", str(out)]) == 0
+    table = json.loads((out / "table.json").read_text())
+    assert set(table["methods"]) == {"aif", "fixed_k_50"}
+    for costs in table["methods"].values():
+        assert all(np.isfinite(costs[key]["mean"]) for key in (*COST_KEYS, "efe"))
+
