@@ -42,16 +42,31 @@ def sym(M: np.ndarray) -> np.ndarray:
     return 0.5 * (M + M.swapaxes(-1, -2))
 
 
-_EYES: dict[int, np.ndarray] = {}
+_CONSTANTS: dict[tuple[str, int], np.ndarray] = {}
+
+
+def _cached(kind: str, d: int, make) -> np.ndarray:
+    out = _CONSTANTS.get((kind, d))
+    if out is None:
+        out = _CONSTANTS[kind, d] = make(d)
+        out.flags.writeable = False
+    return out
 
 
 def eye(d: int) -> np.ndarray:
     """A cached, read-only identity matrix of size ``d``."""
-    out = _EYES.get(d)
-    if out is None:
-        out = _EYES[d] = np.eye(d)
-        out.flags.writeable = False
-    return out
+    return _cached("eye", d, np.eye)
+
+
+def zeros(d: int) -> np.ndarray:
+    """A cached, read-only zero vector of size ``d`` (always the same object for a given ``d``,
+    so rules can recognise it by identity and skip offset terms)."""
+    return _cached("zeros", d, np.zeros)
+
+
+def is_zeros(x: np.ndarray) -> bool:
+    """Whether ``x`` is the shared zero vector of :func:`zeros` (an identity test, no compare)."""
+    return x is _CONSTANTS.get(("zeros", x.shape[-1]))
 
 
 def mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -23,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from fgraph.factors._fast import eye, inv_nonsingular, mm, mv, sym
+from fgraph.factors._fast import eye, inv_nonsingular, is_zeros, mm, mv, sym
+from fgraph.factors._fast import zeros as _zero_offset  # rules skip it by identity (is_zeros)
 from fgraph.factors.base import Factor, Rule
 from fgraph.factors.evidence import PointMass
 from fgraph.gaussian import CanonicalGaussian, MomentGaussian, as_moment, logpdf, to_moment
@@ -64,7 +65,7 @@ def _absorb(p: SimpleNamespace, msgs: Sequence[Any], skip: int) -> tuple[Any, An
         if j == skip:
             continue
         shift, cov = _pushed(p, j, as_moment(msg))
-        offset = shift if offset is _ZERO_OFFSET.get(shift.shape[-1]) else offset + shift
+        offset = shift if is_zeros(offset) else offset + shift
         if cov is not None:
             noise = noise + cov
     return offset, noise
@@ -81,7 +82,7 @@ def to_output(p: SimpleNamespace, *inputs: Any) -> MomentGaussian | CanonicalGau
         except ValueError:  # an improper input (e.g. loopy BP's uniform start)
             return _push_forward_canonical(p, g, p.matrices[0], offset, noise)
     mean, cov = _pushed(p, 0, g)
-    if offset is not _ZERO_OFFSET.get(offset.shape[-1]):
+    if not is_zeros(offset):
         mean = mean + offset
     return MomentGaussian(mean, noise if cov is None else cov + noise)
 
@@ -146,7 +147,7 @@ def _pull_back_point(p: SimpleNamespace, msg_y: PointMass, A: Any) -> CanonicalG
         Gt = G.swapaxes(-1, -2)
         kernel = p.cache["point"] = (Gt @ L_inv, sym(Gt @ G))  # Aᵀ Σ⁻¹ and Aᵀ Σ⁻¹ A
     At_Sinv, prec = kernel
-    resid = msg_y.mean if p.offset is _ZERO_OFFSET.get(p.offset.shape[-1]) else (
+    resid = msg_y.mean if is_zeros(p.offset) else (
         msg_y.mean - p.offset)
     return CanonicalGaussian(mv(At_Sinv, resid), prec)
 
@@ -160,7 +161,7 @@ def _pull_back_canonical(
     lam = msg_y.prec
     M_inv = inv_nonsingular(eye(lam.shape[-1]) + mm(lam, noise))
     eta = msg_y.eta
-    if offset is not _ZERO_OFFSET.get(offset.shape[-1]):
+    if not is_zeros(offset):
         eta = eta - mv(lam, offset)
     # Aᵀ W A is symmetric in exact arithmetic (W = Λ (I + Σ Λ)⁻¹); the asymmetry from rounding
     # does not grow along a chain and beliefs are symmetrised, so it is not re-symmetrised.
@@ -170,18 +171,6 @@ def _pull_back_canonical(
     e = mv(M_inv, eta)
     return CanonicalGaussian(mm(e, A) if A.ndim == 2 else mv(At, e),
                              mm(mm(At, mm(M_inv, lam)), A))
-
-
-_ZERO_OFFSET: dict[int, np.ndarray] = {}
-
-
-def _zero_offset(d: int) -> np.ndarray:
-    """A shared read-only zero offset; rules skip the offset terms when they see it."""
-    z = _ZERO_OFFSET.get(d)
-    if z is None:
-        z = _ZERO_OFFSET[d] = np.zeros(d)
-        z.flags.writeable = False
-    return z
 
 
 def _pull_back_moment(
