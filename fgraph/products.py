@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from fgraph import kernels
 from fgraph.categorical import Categorical
 from fgraph.categorical import product as categorical_product
 from fgraph.factors._fast import eye, inv_nonsingular, mm, mv, sym
@@ -76,6 +77,15 @@ def multiply(msgs: list[Any]) -> Any:
 def _fuse(mom: MomentGaussian, eta: np.ndarray, prec: np.ndarray) -> MomentGaussian:
     """N(m, P) · exp(−½ xᵀΛx + ηᵀx) in moment form, without inverting P."""
     P = mom.cov
+    if kernels.ENABLED and P.shape[-1] in kernels.DIMS and kernels.same_batch(
+            ((P, 2), (prec, 2)), ((mom.mean, 1), (eta, 1))):
+        # one compiled pass (covariance exactly symmetric)
+        flat = kernels.flat
+        m = mom.mean
+        batch = kernels.batch_of((m, 1), (P, 2), (eta, 1), (prec, 2))
+        mean, cov = kernels.fuse(flat(m, 1, batch), flat(P, 2, batch), flat(eta, 1, batch),
+                                 flat(prec, 2, batch))
+        return MomentGaussian(kernels.unflat(mean, batch), kernels.unflat(cov, batch))
     if P.shape[-1] == 2 and P.ndim == 2 and prec.ndim == 2 and eta.ndim == 1 and (
             mom.mean.ndim == 1):
         return _fuse2(mom, eta, prec)

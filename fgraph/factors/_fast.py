@@ -13,7 +13,7 @@ import numpy as np
 
 from fgraph.soa import inverse4
 
-__all__ = ["eye", "inv_nonsingular", "mm", "mv", "solve_nonsingular", "sym"]
+__all__ = ["eye", "inv_nonsingular", "mm", "mv", "solve_nonsingular", "sym", "zero_matrix", "zeros"]
 
 #: batches of 4 × 4 matrices at least this large are inverted by the vectorised adjugate
 ADJUGATE_MIN_BATCH = 32
@@ -62,6 +62,11 @@ def zeros(d: int) -> np.ndarray:
     """A cached, read-only zero vector of size ``d`` (always the same object for a given ``d``,
     so rules can recognise it by identity and skip offset terms)."""
     return _cached("zeros", d, np.zeros)
+
+
+def zero_matrix(d: int) -> np.ndarray:
+    """A cached, read-only zero matrix of size ``d`` × ``d``."""
+    return _cached("zero_matrix", d, lambda n: np.zeros((n, n)))
 
 
 def is_zeros(x: np.ndarray) -> bool:

@@ -23,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from fgraph.factors._fast import eye, inv_nonsingular, is_zeros, mm, mv, sym
+from fgraph import kernels
+from fgraph.factors._fast import eye, inv_nonsingular, is_zeros, mm, mv, sym, zero_matrix
 from fgraph.factors._fast import zeros as _zero_offset  # rules skip it by identity (is_zeros)
 from fgraph.factors.base import Factor, Rule
 from fgraph.factors.evidence import PointMass
@@ -45,17 +46,32 @@ def _pushed(p: SimpleNamespace, j: int, g: MomentGaussian) -> tuple[Any, Any]:
     if memo is not None and memo[0] is g:
         return memo[1], memo[2]
     A = p.matrices[j]
-    mean = mv(A, g.mean)
     if isinstance(g, PointMass):
-        cov = None
+        mean, cov = mv(A, g.mean), None
+    elif kernels.ENABLED and A.shape[-2] in kernels.DIMS and kernels.same_batch(
+            ((A, 2), (g.cov, 2)), ((g.mean, 1),)):
+        mean, cov = _pushed_kernel(A, g)  # one compiled pass: A m and sym(A P Aᵀ)
     elif A.ndim == 2 and g.cov.ndim > 2:  # one GEMM over the batch, exactly symmetric
+        mean = mv(A, g.mean)
         cov = sandwich(A, g.cov)
     elif A.ndim == 2:
+        mean = mv(A, g.mean)
         cov = sym(mm(mm(A, g.cov), p.transposed[j]))
     else:
+        mean = mv(A, g.mean)
         cov = sym(A @ g.cov @ A.swapaxes(-1, -2))
     p.cache[key] = (g, mean, cov)
     return mean, cov
+
+
+def _pushed_kernel(A: np.ndarray, g: MomentGaussian) -> tuple[np.ndarray, np.ndarray]:
+    """(A m, sym(A P Aᵀ)) by :func:`fgraph.kernels.affine` (zero offset and noise)."""
+    batch = kernels.batch_of((A, 2), (g.mean, 1), (g.cov, 2))
+    dy = A.shape[-2]
+    mean, cov = kernels.affine(kernels.flat(A, 2, batch), kernels.flat(g.mean, 1, batch),
+                               kernels.flat(g.cov, 2, batch), _zero_offset(dy)[None],
+                               zero_matrix(dy)[None])
+    return kernels.unflat(mean, batch), kernels.unflat(cov, batch)
 
 
 def _absorb(p: SimpleNamespace, msgs: Sequence[Any], skip: int) -> tuple[Any, Any]:
@@ -159,6 +175,9 @@ def _pull_back_canonical(
     ≥ 1, so exact for zero-precision directions): W = M⁻¹ Λ_y, e = M⁻¹ (η_y − Λ_y b),
     precision Aᵀ W A, information Aᵀ e. The inverse keeps a batch-shared Λ_y shared."""
     lam = msg_y.prec
+    if kernels.ENABLED and lam.shape[-1] in kernels.DIMS and kernels.same_batch(
+            ((lam, 2), (noise, 2), (A, 2)), ((msg_y.eta, 1), (offset, 1))):
+        return _pull_back_kernel(lam, msg_y.eta, A, offset, noise)
     M_inv = inv_nonsingular(eye(lam.shape[-1]) + mm(lam, noise))
     eta = msg_y.eta
     if not is_zeros(offset):
@@ -171,6 +190,17 @@ def _pull_back_canonical(
     e = mv(M_inv, eta)
     return CanonicalGaussian(mm(e, A) if A.ndim == 2 else mv(At, e),
                              mm(mm(At, mm(M_inv, lam)), A))
+
+
+def _pull_back_kernel(lam: np.ndarray, eta: np.ndarray, A: np.ndarray, offset: np.ndarray,
+                      noise: np.ndarray) -> CanonicalGaussian:
+    """:func:`_pull_back_canonical` by :func:`fgraph.kernels.pull_back` (one compiled pass;
+    the precision exactly symmetric)."""
+    flat = kernels.flat
+    batch = kernels.batch_of((lam, 2), (eta, 1), (A, 2), (offset, 1), (noise, 2))
+    e, prec = kernels.pull_back(flat(lam, 2, batch), flat(eta, 1, batch), flat(noise, 2, batch),
+                                flat(offset, 1, batch), flat(A, 2, batch))
+    return CanonicalGaussian(kernels.unflat(e, batch), kernels.unflat(prec, batch))
 
 
 def _pull_back_moment(

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from fgraph import kernels
 from fgraph.categorical import Categorical
 from fgraph.factors._fast import mm, mv, sym
 from fgraph.factors._small import evidence2, spd_inverse2
@@ -142,6 +143,10 @@ def _mix_table(p: SimpleNamespace, msg_k: Categorical) -> np.ndarray:
 def to_x(p: SimpleNamespace, msg_y: Any, msg_k: Categorical, collapse: bool = True) -> Any:
     """Backward message ⑤: the k-mixture collapsed in observation space, lifted by Cᵀ…C."""
     gy = as_moment(msg_y)
+    if collapse and p.dy == 2 and kernels.ENABLED:
+        out = _to_x_kernel(p, gy, msg_k)
+        if out is not None:
+            return out
     if collapse:
         # Every component has the same mean (the message on y), so the moment-matched mixture
         # is N(m_y, P_y + Σₖ wₖ Σₖ): the spread term of the collapse vanishes exactly.
@@ -155,10 +160,51 @@ def to_x(p: SimpleNamespace, msg_y: Any, msg_k: Categorical, collapse: bool = Tr
     return PulledBackMixture(mix, p.C)
 
 
+_NO_INDEX = np.empty(0, dtype=np.intp)
+_NO_WEIGHTS = np.zeros((1, 1))
+
+
+def _to_x_kernel(p: SimpleNamespace, gy: MomentGaussian, msg_k: Categorical
+                 ) -> CanonicalGaussian | None:
+    """The collapsed message ⑤ by :func:`fgraph.kernels.obs_lift2` (one compiled pass: the
+    mixed table, the closed-form 2 × 2 inverse and the lift by C); ``None`` where some Λ is
+    not positive definite (the numpy path then raises the named error) or where the
+    precision's batch is smaller than the message's (the numpy path keeps it shared)."""
+    flat, table = kernels.flat, p.table
+    if msg_k.__class__ is OneHot:
+        index = msg_k.index
+        if not kernels.same_batch(((gy.cov, 2), (table, 3), (index, 0)), ((gy.mean, 1),)):
+            return None
+        batch = kernels.batch_of((gy.mean, 1), (gy.cov, 2), (table, 3), (index, 0))
+        index = index.reshape(-1) if index.shape == batch else np.ascontiguousarray(
+            np.broadcast_to(index, batch).reshape(-1))
+        w = _NO_WEIGHTS
+    else:
+        w = _weights(p, msg_k)
+        if not kernels.same_batch(((gy.cov, 2), (table, 3), (w, 1)), ((gy.mean, 1),)):
+            return None
+        batch = kernels.batch_of((gy.mean, 1), (gy.cov, 2), (table, 3), (w, 1))
+        w, index = flat(w, 1, batch), _NO_INDEX
+    eta, prec, bad = kernels.obs_lift2(flat(gy.mean, 1, batch), flat(gy.cov, 2, batch),
+                                       flat(table, 3, batch), w, index, p.C, p.null_dense)
+    if bad >= 0:
+        return None
+    return CanonicalGaussian(kernels.unflat(eta, batch), kernels.unflat(prec, batch))
+
+
 def to_k(p: SimpleNamespace, msg_y: Any, msg_x: Any) -> Categorical:
     """Forward message ⑧: per-k evidence log N(C m_x; m_y, P_y + Σₖ + C P_x Cᵀ), the 2 × 2
     algebra in closed form (vectorised over K and the batch) for dy = 2."""
     gx, gy = as_moment(msg_x), as_moment(msg_y)
+    if p.dy == 2 and kernels.ENABLED:
+        flat = kernels.flat
+        batch = kernels.batch_of((gx.mean, 1), (gx.cov, 2), (gy.mean, 1), (gy.cov, 2),
+                                 (p.table, 3))
+        log_p, bad = kernels.obs_evidence2(flat(gx.mean, 1, batch), flat(gx.cov, 2, batch),
+                                           flat(gy.mean, 1, batch), flat(gy.cov, 2, batch),
+                                           flat(p.table, 3, batch), p.C)
+        if bad < 0:
+            return Categorical(p.support, kernels.unflat(log_p, batch))
     Ct = p.Ct
     diff = mm(gx.mean, Ct) - gy.mean
     P = gx.cov
@@ -268,11 +314,14 @@ class SwitchingGaussianObservation(Factor):
         dx = C.shape[-1]
         col_rows = tuple((i, int(np.argmax(nonzero[:, i]))) for i in range(dx)
                          if exact and nonzero[:, i].any())
+        C = np.ascontiguousarray(C)
         return SimpleNamespace(name=self.name, where=f"factor '{self.name}'", C=C,
                                Ct=np.ascontiguousarray(C.T), dy=C.shape[0],
                                table=table, support=self.roles["k"].support,
                                null_prec=null_prec, exact_lift=exact and C.ndim == 2,
                                col_rows=col_rows, weights_memo=[None, None],
+                               null_dense=(np.zeros((dx, dx)) if null_prec is None
+                                           else np.ascontiguousarray(null_prec)),
                                null_rows=(np.zeros((dx, dx)) if null_prec is None
                                           else null_prec).tolist())
 
