@@ -27,8 +27,19 @@ import os
 
 import numpy as np
 
-__all__ = ["ENABLED", "affine", "batch_of", "flat", "fuse", "obs_evidence2", "obs_lift2",
-           "pull_back", "same_batch", "unflat"]
+__all__ = [
+    "ENABLED",
+    "affine",
+    "batch_of",
+    "flat",
+    "fuse",
+    "jit",
+    "obs_evidence2",
+    "obs_lift2",
+    "pull_back",
+    "same_batch",
+    "unflat",
+]
 
 try:
     from numba import njit
@@ -43,6 +54,12 @@ _LOG_2PI = math.log(2.0 * math.pi)
 
 def _jit(fn):
     return njit(cache=True, nogil=True)(fn) if njit is not None else fn
+
+
+def jit(fn):
+    """``numba.njit(cache=True)`` for kernels defined elsewhere (the function itself without
+    numba)."""
+    return _jit(fn)
 
 
 def _inline(fn):
@@ -86,12 +103,15 @@ def same_batch(shaping: tuple[tuple[np.ndarray, int], ...],
 
 
 def flat(a: np.ndarray, core: int, batch: tuple[int, ...]) -> np.ndarray:
-    """``a`` (..., *core) as ``(n or 1, *core)``, C-contiguous float64; ``n = prod(batch)``."""
+    """``a`` (..., *core) as ``(n or 1, *core)``, C-contiguous float64; ``n = prod(batch)``.
+    An input without batch dimensions, or broadcast from one element, stays one element."""
     if a.dtype != np.float64:
         a = a.astype(np.float64)
     lead = a.ndim - core
     if lead == 0:
         out = a.reshape((1, *a.shape))
+    elif not any(a.strides[:lead]):  # a broadcast view of one element: shared, not copied
+        out = a[(0,) * lead][None]
     elif a.shape[:lead] == batch:
         out = a.reshape((-1, *a.shape[lead:]))
     elif all(s == 1 for s in a.shape[:lead]):

@@ -21,6 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from fgraph import kernels
 from fgraph.linalg import matvec, sandwich
 
 from .config import IsacConfig
@@ -92,7 +93,6 @@ def efe_steps(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
     ckm_var:
         The observation variances the plan used, Σ̂^ckm(k) diagonals, ``(..., T, |K|, 2)``.
     """
-    A, B, Q, Qg, R, log_pk, logdet_R, log_Zy = _constants(config)
     u_mean, u_cov = np.asarray(u_mean, float), np.asarray(u_cov, float)
     log_q_k, desired = np.asarray(log_q_k, float), np.asarray(desired, float)
     ckm_var = np.asarray(ckm_var, float)
@@ -106,6 +106,22 @@ def efe_steps(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
                              f" for T={T}, |K|={nK}, got {arr.shape}")
     if np.any(np.isnan(log_q_k)) or np.any(log_q_k > 1e-9):
         raise ValueError("efe_steps: log_q_k must be normalised log-probabilities (<= 0, no NaN)")
+    if kernels.ENABLED and mean_cov_ok(mean, cov):
+        return _efe_compiled(np.asarray(mean, float), np.asarray(cov, float), u_mean, u_cov,
+                             log_q_k, desired, ckm_var, config)
+    return _efe_numpy(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var, config)
+
+
+def mean_cov_ok(mean, cov) -> bool:
+    """Whether the belief has the model's 4-D state (the compiled kernel's layout)."""
+    return np.shape(mean)[-1:] == (4,) and np.shape(cov)[-2:] == (4, 4)
+
+
+def _efe_numpy(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
+               config: IsacConfig) -> np.ndarray:
+    """:func:`efe_steps` in numpy, vectorised over the batch (the reference of the kernel)."""
+    A, B, Q, Qg, R, log_pk, logdet_R, log_Zy = _constants(config)
+    T = u_mean.shape[-2]
     # KL[N(m, P) ‖ N(0, R⁻¹)] = ½ (tr(R P) + mᵀ R m − d − log det(R P))
     tr_RP = (R.T * u_cov).sum(axis=(-2, -1))
     mRm = (matvec(R, u_mean) * u_mean).sum(axis=-1)
@@ -126,3 +142,103 @@ def efe_steps(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
         tr_QP = (Qg.T * P[..., :2, :2]).sum(axis=(-2, -1))
         risk.append(log_Zy + 0.5 * (quad + tr_QP + tr_Q_sigma[..., j]))
     return kl_u + kl_k + np.stack(risk, axis=-1)
+
+
+def _efe_compiled(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
+                  config: IsacConfig) -> np.ndarray:
+    """:func:`efe_steps` by one compiled pass over the batch (:func:`_efe_kernel`); inputs
+    that are shared by the batch (a shared desired window and its CKM tables) stay shared."""
+    c = _constants(config)
+    items = ((mean, 1), (cov, 2), (u_mean, 2), (u_cov, 3), (log_q_k, 2), (desired, 2),
+             (ckm_var, 3))
+    batch = kernels.batch_of(*items)
+    flat = [kernels.flat(a, core, batch) for a, core in items]
+    out = _efe_kernel(*flat, c.A, c.B, c.Q, c.Qg, c.R, c.log_pk, c.logdet_R, c.log_Zy)
+    return kernels.unflat(out, batch)
+
+
+def _efe_kernel_py(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var, A, B, Q, Qg, R, log_pk,
+                   logdet_R, log_Zy):  # pragma: no cover - compiled
+    """Per batch element i and step j: KL[q(u) ‖ p_u] + KL[q(k) ‖ p_k] + the risk, with the
+    open-loop chain m ← A m + B m^u, P ← A P Aᵀ + Q + B P^u Bᵀ (the formulas of
+    :func:`_efe_numpy`, term by term)."""
+    n = max(mean.shape[0], cov.shape[0], u_mean.shape[0], u_cov.shape[0], log_q_k.shape[0],
+            desired.shape[0], ckm_var.shape[0])
+    T, nK, d, du = u_mean.shape[1], log_q_k.shape[2], A.shape[0], B.shape[1]
+    s_m, s_p, s_um, s_uc = mean.shape[0] > 1, cov.shape[0] > 1, u_mean.shape[0] > 1, \
+        u_cov.shape[0] > 1
+    s_q, s_d, s_v = log_q_k.shape[0] > 1, desired.shape[0] > 1, ckm_var.shape[0] > 1
+    out = np.empty((n, T))
+    m = np.empty(d)
+    m2 = np.empty(d)
+    P = np.empty((d, d))
+    AP = np.empty((d, d))
+    P2 = np.empty((d, d))
+    BPu = np.empty((d, du))
+    for i in range(n):
+        for a in range(d):
+            m[a] = mean[i * s_m, a]
+            for b in range(d):
+                P[a, b] = cov[i * s_p, a, b]
+        for j in range(T):
+            um, uc = u_mean[i * s_um, j], u_cov[i * s_uc, j]
+            lq, des, var = log_q_k[i * s_q, j], desired[i * s_d, j], ckm_var[i * s_v, j]
+            # control complexity KL[N(m_u, P_u) ‖ N(0, R⁻¹)]
+            tr_rp = 0.0
+            mrm = 0.0
+            for a in range(du):
+                for b in range(du):
+                    tr_rp += R[b, a] * uc[b, a]
+                    mrm += um[a] * R[a, b] * um[b]
+            det_p = uc[0, 0] * uc[1, 1] - uc[0, 1] * uc[1, 0]
+            kl_u = 0.5 * (tr_rp + mrm - 2.0 - (logdet_R + np.log(det_p)))
+            # sensing complexity KL[q(k) ‖ p_k] and E_q(k)[tr(Q_goal Σ̂^ckm(k))]
+            kl_k = 0.0
+            tr_qs = 0.0
+            for k in range(nK):
+                q = np.exp(lq[k])
+                if q > 0.0:
+                    kl_k += q * (lq[k] - log_pk[k])
+                t = 0.0
+                for a in range(2):
+                    t += var[k, a] * Qg[a, a]
+                tr_qs += q * t
+            # the open-loop chain, then the risk E[−log p_y(y)]
+            for a in range(d):
+                t = 0.0
+                for b in range(d):
+                    t += A[a, b] * m[b]
+                for b in range(du):
+                    t += B[a, b] * um[b]
+                m2[a] = t
+                for b in range(d):
+                    t = 0.0
+                    for c in range(d):
+                        t += A[a, c] * P[c, b]
+                    AP[a, b] = t
+                for b in range(du):
+                    t = 0.0
+                    for c in range(du):
+                        t += B[a, c] * uc[c, b]
+                    BPu[a, b] = t
+            for a in range(d):
+                m[a] = m2[a]
+                for b in range(d):
+                    t = Q[a, b]
+                    for c in range(d):
+                        t += AP[a, c] * A[b, c]
+                    for c in range(du):
+                        t += BPu[a, c] * B[b, c]
+                    P2[a, b] = t
+            for a in range(d):
+                for b in range(d):
+                    P[a, b] = 0.5 * (P2[a, b] + P2[b, a])
+            d0, d1 = m[0] - des[0], m[1] - des[1]
+            quad = d0 * (Qg[0, 0] * d0 + Qg[0, 1] * d1) + d1 * (Qg[1, 0] * d0 + Qg[1, 1] * d1)
+            tr_qp = Qg[0, 0] * P[0, 0] + Qg[0, 1] * P[1, 0] + Qg[1, 0] * P[0, 1] \
+                + Qg[1, 1] * P[1, 1]
+            out[i, j] = kl_u + kl_k + log_Zy + 0.5 * (quad + tr_qp + tr_qs)
+    return out
+
+
+_efe_kernel = kernels.jit(_efe_kernel_py)

@@ -230,11 +230,17 @@ def plan(mean, cov, desired, ckm, config: IsacConfig) -> Plan:
 def _updates(mean, cov, desired, var) -> dict:
     """Per-call factor parameters: the belief, the desired positions, the CKM tables."""
     T = desired.shape[-2]
-    tables = var[..., :, None] * np.eye(2)  # (..., T, |K|, 2, 2): Σ̂^ckm(k) = diag(σ_x², σ_y²)
+    # Σ̂^ckm(k) = diag(σ_x², σ_y²) as tables (T, ..., |K|, 2, 2), the horizon axis first so
+    # that each step's table (and desired position) is one contiguous block for the rules
+    var_t = np.moveaxis(var, -3, 0)
+    tables = np.zeros((*var_t.shape, 2))
+    tables[..., 0, 0] = var_t[..., 0]
+    tables[..., 1, 1] = var_t[..., 1]
+    desired_t = np.ascontiguousarray(np.moveaxis(desired, -2, 0)) if desired.ndim > 2 else desired
     updates = {"belief": {"mean": mean, "cov": cov}}
     for j in range(1, T + 1):
-        updates[f"observation{j}"] = {"covariance": tables[..., j - 1, :, :, :]}
-        updates[f"prior_y{j}"] = {"mean": desired[..., j - 1, :]}
+        updates[f"observation{j}"] = {"covariance": tables[j - 1]}
+        updates[f"prior_y{j}"] = {"mean": desired_t[j - 1]}
     return updates
 
 
