@@ -34,10 +34,10 @@ __all__ = [
     "flat",
     "fuse",
     "jit",
+    "kernel_batch",
     "obs_evidence2",
     "obs_lift2",
     "pull_back",
-    "same_batch",
     "unflat",
 ]
 
@@ -77,39 +77,46 @@ DIMS = (2, 4)
 
 def batch_of(*items: tuple[np.ndarray, int]) -> tuple[int, ...]:
     """The broadcast batch shape of ``(array, core_ndim)`` pairs."""
-    batch: tuple[int, ...] = ()
-    mixed = False
-    for a, core in items:
-        b = a.shape[:a.ndim - core]
-        if b == batch or not b:
-            continue
-        if batch:
-            mixed = True
-        elif not mixed:
-            batch = b
-    if mixed:
-        batch = np.broadcast_shapes(*(a.shape[:a.ndim - c] for a, c in items))
+    return _batch(items, ())
+
+
+def _batch(items, batch: tuple[int, ...]) -> tuple[int, ...]:
+    for a, core in items:  # the common cases (equal or absent batches) without broadcasting
+        lead = a.ndim - core
+        if lead > 0:
+            b = a.shape[:lead]
+            if b != batch:
+                if batch:
+                    return np.broadcast_shapes(batch, *(x.shape[:x.ndim - c] for x, c in items))
+                batch = b
     return batch
 
 
-def same_batch(shaping: tuple[tuple[np.ndarray, int], ...],
-               others: tuple[tuple[np.ndarray, int], ...]) -> bool:
-    """Whether the inputs that shape a message's covariance (``shaping``) already span the
-    whole batch: a kernel broadcasts every output to the full batch, so where the covariance
+def kernel_batch(shaping: tuple[tuple[np.ndarray, int], ...],
+                 others: tuple[tuple[np.ndarray, int], ...] = ()) -> tuple[int, ...] | None:
+    """The batch of a kernel call on ``shaping`` and ``others`` (``(array, core_ndim)``
+    pairs), or ``None`` where the inputs that shape a message's covariance (``shaping``) do
+    not span it: a kernel broadcasts every output to the whole batch, so where the covariance
     is shared by a batch of means (a chain's covariance recursion does not see the data) the
     rules keep their numpy path, which keeps it shared."""
-    inner = batch_of(*shaping)
-    return inner == batch_of(*shaping, *others) if others else True
+    inner = _batch(shaping, ())
+    if not others:
+        return inner
+    full = _batch(others, inner)
+    return full if full == inner else None
+
+
+_F64 = np.dtype(np.float64)
 
 
 def flat(a: np.ndarray, core: int, batch: tuple[int, ...]) -> np.ndarray:
     """``a`` (..., *core) as ``(n or 1, *core)``, C-contiguous float64; ``n = prod(batch)``.
     An input without batch dimensions, or broadcast from one element, stays one element."""
-    if a.dtype != np.float64:
+    if a.dtype is not _F64:
         a = a.astype(np.float64)
     lead = a.ndim - core
     if lead == 0:
-        out = a.reshape((1, *a.shape))
+        out = a[None]
     elif not any(a.strides[:lead]):  # a broadcast view of one element: shared, not copied
         out = a[(0,) * lead][None]
     elif a.shape[:lead] == batch:
@@ -123,7 +130,9 @@ def flat(a: np.ndarray, core: int, batch: tuple[int, ...]) -> np.ndarray:
 
 def unflat(a: np.ndarray, batch: tuple[int, ...]) -> np.ndarray:
     """A kernel's output ``(n, *core)`` as ``(*batch, *core)`` (a view)."""
-    return a.reshape((*batch, *a.shape[1:])) if len(batch) != 1 else a
+    if not batch:
+        return a[0]
+    return a if len(batch) == 1 else a.reshape((*batch, *a.shape[1:]))
 
 
 # --------------------------------------------------------------------------- helpers

@@ -77,12 +77,11 @@ def multiply(msgs: list[Any]) -> Any:
 def _fuse(mom: MomentGaussian, eta: np.ndarray, prec: np.ndarray) -> MomentGaussian:
     """N(m, P) · exp(−½ xᵀΛx + ηᵀx) in moment form, without inverting P."""
     P = mom.cov
-    if kernels.ENABLED and P.shape[-1] in kernels.DIMS and kernels.same_batch(
-            ((P, 2), (prec, 2)), ((mom.mean, 1), (eta, 1))):
+    m = mom.mean
+    if kernels.ENABLED and P.shape[-1] in kernels.DIMS and (batch := kernels.kernel_batch(
+            ((P, 2), (prec, 2)), ((m, 1), (eta, 1)))) is not None:
         # one compiled pass (covariance exactly symmetric)
         flat = kernels.flat
-        m = mom.mean
-        batch = kernels.batch_of((m, 1), (P, 2), (eta, 1), (prec, 2))
         mean, cov = kernels.fuse(flat(m, 1, batch), flat(P, 2, batch), flat(eta, 1, batch),
                                  flat(prec, 2, batch))
         return MomentGaussian(kernels.unflat(mean, batch), kernels.unflat(cov, batch))

@@ -48,9 +48,9 @@ def _pushed(p: SimpleNamespace, j: int, g: MomentGaussian) -> tuple[Any, Any]:
     A = p.matrices[j]
     if isinstance(g, PointMass):
         mean, cov = mv(A, g.mean), None
-    elif kernels.ENABLED and A.shape[-2] in kernels.DIMS and kernels.same_batch(
-            ((A, 2), (g.cov, 2)), ((g.mean, 1),)):
-        mean, cov = _pushed_kernel(A, g)  # one compiled pass: A m and sym(A P Aᵀ)
+    elif kernels.ENABLED and A.shape[-2] in kernels.DIMS and (batch := kernels.kernel_batch(
+            ((A, 2), (g.cov, 2)), ((g.mean, 1),))) is not None:
+        mean, cov = _pushed_kernel(A, g, batch)  # one compiled pass: A m and sym(A P Aᵀ)
     elif A.ndim == 2 and g.cov.ndim > 2:  # one GEMM over the batch, exactly symmetric
         mean = mv(A, g.mean)
         cov = sandwich(A, g.cov)
@@ -64,9 +64,9 @@ def _pushed(p: SimpleNamespace, j: int, g: MomentGaussian) -> tuple[Any, Any]:
     return mean, cov
 
 
-def _pushed_kernel(A: np.ndarray, g: MomentGaussian) -> tuple[np.ndarray, np.ndarray]:
+def _pushed_kernel(A: np.ndarray, g: MomentGaussian, batch: tuple[int, ...]
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """(A m, sym(A P Aᵀ)) by :func:`fgraph.kernels.affine` (zero offset and noise)."""
-    batch = kernels.batch_of((A, 2), (g.mean, 1), (g.cov, 2))
     dy = A.shape[-2]
     mean, cov = kernels.affine(kernels.flat(A, 2, batch), kernels.flat(g.mean, 1, batch),
                                kernels.flat(g.cov, 2, batch), _zero_offset(dy)[None],
@@ -175,9 +175,9 @@ def _pull_back_canonical(
     ≥ 1, so exact for zero-precision directions): W = M⁻¹ Λ_y, e = M⁻¹ (η_y − Λ_y b),
     precision Aᵀ W A, information Aᵀ e. The inverse keeps a batch-shared Λ_y shared."""
     lam = msg_y.prec
-    if kernels.ENABLED and lam.shape[-1] in kernels.DIMS and kernels.same_batch(
-            ((lam, 2), (noise, 2), (A, 2)), ((msg_y.eta, 1), (offset, 1))):
-        return _pull_back_kernel(lam, msg_y.eta, A, offset, noise)
+    if kernels.ENABLED and lam.shape[-1] in kernels.DIMS and (batch := kernels.kernel_batch(
+            ((lam, 2), (noise, 2), (A, 2)), ((msg_y.eta, 1), (offset, 1)))) is not None:
+        return _pull_back_kernel(lam, msg_y.eta, A, offset, noise, batch)
     M_inv = inv_nonsingular(eye(lam.shape[-1]) + mm(lam, noise))
     eta = msg_y.eta
     if not is_zeros(offset):
@@ -193,11 +193,10 @@ def _pull_back_canonical(
 
 
 def _pull_back_kernel(lam: np.ndarray, eta: np.ndarray, A: np.ndarray, offset: np.ndarray,
-                      noise: np.ndarray) -> CanonicalGaussian:
+                      noise: np.ndarray, batch: tuple[int, ...]) -> CanonicalGaussian:
     """:func:`_pull_back_canonical` by :func:`fgraph.kernels.pull_back` (one compiled pass;
     the precision exactly symmetric)."""
     flat = kernels.flat
-    batch = kernels.batch_of((lam, 2), (eta, 1), (A, 2), (offset, 1), (noise, 2))
     e, prec = kernels.pull_back(flat(lam, 2, batch), flat(eta, 1, batch), flat(noise, 2, batch),
                                 flat(offset, 1, batch), flat(A, 2, batch))
     return CanonicalGaussian(kernels.unflat(e, batch), kernels.unflat(prec, batch))

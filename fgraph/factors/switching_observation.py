@@ -173,17 +173,17 @@ def _to_x_kernel(p: SimpleNamespace, gy: MomentGaussian, msg_k: Categorical
     flat, table = kernels.flat, p.table
     if msg_k.__class__ is OneHot:
         index = msg_k.index
-        if not kernels.same_batch(((gy.cov, 2), (table, 3), (index, 0)), ((gy.mean, 1),)):
+        batch = kernels.kernel_batch(((gy.cov, 2), (table, 3), (index, 0)), ((gy.mean, 1),))
+        if batch is None:
             return None
-        batch = kernels.batch_of((gy.mean, 1), (gy.cov, 2), (table, 3), (index, 0))
         index = index.reshape(-1) if index.shape == batch else np.ascontiguousarray(
             np.broadcast_to(index, batch).reshape(-1))
         w = _NO_WEIGHTS
     else:
         w = _weights(p, msg_k)
-        if not kernels.same_batch(((gy.cov, 2), (table, 3), (w, 1)), ((gy.mean, 1),)):
+        batch = kernels.kernel_batch(((gy.cov, 2), (table, 3), (w, 1)), ((gy.mean, 1),))
+        if batch is None:
             return None
-        batch = kernels.batch_of((gy.mean, 1), (gy.cov, 2), (table, 3), (w, 1))
         w, index = flat(w, 1, batch), _NO_INDEX
     eta, prec, bad = kernels.obs_lift2(flat(gy.mean, 1, batch), flat(gy.cov, 2, batch),
                                        flat(table, 3, batch), w, index, p.C, p.null_dense)
