@@ -28,6 +28,10 @@ VARIANTS = {
     "angle_delay, 5 ns grid": dict(representation="angle_delay", delay_oversampling=2),
     "angle_delay + per-k batch norm": dict(representation="angle_delay", per_k_norm=True),
     "angle_delay + Hann taper": dict(representation="angle_delay", window="hann"),
+    "angle_delay, 5 ns grid, triangle-smoothed power": dict(representation="angle_delay",
+                                                           delay_smoothing="triangle"),
+    "angle_delay, 5 ns grid, binomial5-smoothed power": dict(representation="angle_delay",
+                                                            delay_smoothing="binomial5"),
     "angle_delay + Hann + k plane": dict(representation="angle_delay", window="hann",
                                          k_channel=True),
 }

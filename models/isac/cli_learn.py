@@ -38,6 +38,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="Stage-1 MSE balanced over k (each k's error over its running mean)")
     t.add_argument("--coord-channels", action="store_true", default=None,
                    help="append angle-bin and delay-bin coordinate planes (CoordConv)")
+    t.add_argument("--delay-smoothing", default=None, choices=("none", "triangle", "binomial5"),
+                   help="smooth the delay power profile (triangle: [1, 2, 1] / 4; see docs)")
     t.add_argument("--cosine-lr", action=argparse.BooleanOptionalAction, default=None,
                    help="cosine decay of the Stage-1 learning rate (on in quick, off in paper)")
     t.add_argument("--lr", type=float, default=None, help="Adam learning rate")
@@ -72,7 +74,7 @@ def run_train(args: argparse.Namespace) -> int:
         representation=args.representation, k_channel=args.k_channel, window=args.window,
         per_k_norm=args.per_k_norm, k_balanced=args.k_balanced,
         delay_oversampling=args.delay_oversampling, coord_channels=args.coord_channels,
-        cosine_lr=args.cosine_lr, lr=args.lr,
+        delay_smoothing=args.delay_smoothing, cosine_lr=args.cosine_lr, lr=args.lr,
         seed=args.seed, device=args.device,
         num_threads=args.threads)
     out = train(args.data, args.out, config)

@@ -46,6 +46,13 @@ Normalisation (documented contract, keeps the information that makes the varianc
   delay-bin coordinate (CoordConv). A convolutional backbone with global average pooling is
   translation-invariant, so without them the *absolute* delay — the range, the very quantity
   the bandwidth refines — is only readable through the zero-padding at the map's border.
+* ``delay_smoothing="triangle"`` smooths the delay *power* profile with the 3-tap filter
+  ``[1/4, 1/2, 1/4]`` (``"binomial5"``: ``[1, 4, 6, 4, 1] / 16``, the training default)
+  before the magnitude and log-magnitude are taken. Point samples of a wide
+  band's profile fall on and between the sidelobe nulls (spaced ``1 / (k · 250 kHz)``, about
+  two 5 ns bins at k ≥ 350), which the log-magnitude turns into a deep bin-to-bin oscillation
+  that narrow bands never show and that the backbone's strided layers alias; the filter removes
+  that alternation exactly and leaves narrow bands' smooth profiles nearly unchanged.
 * Optionally a third channel holds ``k / 400`` as a constant plane (``k_channel=True``), which
   conditions the backbone on ``k`` (issue 4 option; compared in the docs).
 """
@@ -60,6 +67,10 @@ N_ANTENNAS = 16
 N_SUBCARRIERS = 400
 REPRESENTATIONS = ("raw", "angle_delay")
 WINDOWS = ("none", "hann")
+#: smoothing filters of the delay power profile (binomial taps, symmetric, summing to 1)
+SMOOTHING_TAPS = {"triangle": (0.25, 0.5, 0.25),
+                  "binomial5": (1 / 16, 4 / 16, 6 / 16, 4 / 16, 1 / 16)}
+DELAY_SMOOTHINGS = ("none", *SMOOTHING_TAPS)
 
 
 def band_slice(k: int, n_subcarriers: int = N_SUBCARRIERS) -> slice:
@@ -100,6 +111,7 @@ class FeatureConfig:
     window: str = "none"
     delay_oversampling: int = 1
     coord_channels: bool = False
+    delay_smoothing: str = "none"
 
     def __post_init__(self) -> None:
         if self.representation not in REPRESENTATIONS:
@@ -112,6 +124,9 @@ class FeatureConfig:
             raise ValueError(f"delay_oversampling must be >= 1, got {self.delay_oversampling}")
         if self.window not in WINDOWS:
             raise ValueError(f"window must be one of {WINDOWS}, got {self.window!r}")
+        if self.delay_smoothing not in DELAY_SMOOTHINGS:
+            raise ValueError(f"delay_smoothing must be one of {DELAY_SMOOTHINGS}, got "
+                             f"{self.delay_smoothing!r}")
         if not (np.isfinite(self.ref) and self.ref > 0):
             raise ValueError(f"ref (the amplitude unit) must be finite and > 0, got {self.ref}")
 
@@ -192,8 +207,11 @@ def make_features(cfr_noisy: np.ndarray, k: np.ndarray, config: FeatureConfig) -
             weights = mask.astype(np.float32) / k.astype(np.float32)[:, None]
         n_fft = N_SUBCARRIERS * int(config.delay_oversampling)
         delay = np.fft.ifft(beams * weights[:, None, :], n=n_fft, axis=2)
-        delay = delay[:, :, : config.n_delay] * n_fft
-        mag = np.abs(delay)
+        if config.delay_smoothing != "none":
+            mag = _smoothed_magnitude(delay, config.n_delay, n_fft,
+                                      SMOOTHING_TAPS[config.delay_smoothing])
+        else:
+            mag = np.abs(delay[:, :, : config.n_delay] * n_fft)
         log_mag = (np.log10(mag + _LOG_FLOOR) + _LOG_SHIFT) * _LOG_SCALE
         planes = [mag, log_mag]
     out = np.empty((n, config.in_channels, *planes[0].shape[1:]), dtype=np.float32)
@@ -208,3 +226,23 @@ def make_features(cfr_noisy: np.ndarray, k: np.ndarray, config: FeatureConfig) -
         out[:, c] = np.linspace(-1.0, 1.0, rows, dtype=np.float32)[:, None]
         out[:, c + 1] = np.linspace(0.0, 1.0, cols, dtype=np.float32)[None, :]
     return out
+
+
+def _smoothed_magnitude(delay: np.ndarray, n_delay: int, n_fft: int,
+                        taps: tuple[float, ...]) -> np.ndarray:
+    """``sqrt`` of the delay power profile smoothed by the symmetric binomial filter ``taps``
+    (circularly: the IFFT grid is periodic), first ``n_delay`` bins.
+
+    The 3-tap filter ``[1/4, 1/2, 1/4]`` ("triangle") responds to a power pattern of period P
+    bins with ``cos²(π / P)`` (the 5-tap binomial with ``cos⁴(π / P)``): zero for the bin-to-bin
+    alternation (P = 2) that the sidelobe nulls of the widest bands (spaced
+    ``1 / (k · 250 kHz)``: 2 bins of the 5 ns grid at k = 400, 2.3 at k = 350) leave in point
+    samples of the profile, 0.15 at k = 300, 0.5 at k = 200 and ≥ 0.85 for k ≤ 100, whose
+    profiles are smooth already. A path's power and its delay (the filter is symmetric) are kept.
+    """
+    half = len(taps) // 2
+    n_fft_bins = delay.shape[2]
+    idx = np.arange(-half, n_delay + half) % n_fft_bins  # periodic neighbours of the crop
+    power = np.abs(delay[:, :, idx] * n_fft) ** 2
+    smooth = sum(t * power[:, :, j:j + n_delay] for j, t in enumerate(taps))
+    return np.sqrt(smooth)

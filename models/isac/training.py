@@ -42,7 +42,7 @@ DEPTHS = {18: (2, 2, 2, 2), 34: (3, 4, 6, 3)}
 #: Fields that define the trained model: a resumed run or a loader must agree on them.
 IDENTITY_FIELDS = ("k_values", "backbone_depth", "width", "representation", "n_delay",
                    "delay_oversampling", "k_channel", "window", "per_k_norm", "k_balanced",
-                   "coord_channels", "seed")
+                   "coord_channels", "delay_smoothing", "seed")
 
 
 @dataclass(frozen=True)
@@ -60,6 +60,7 @@ class TrainConfig:
     per_k_norm: bool = False
     k_balanced: bool = False
     coord_channels: bool = False
+    delay_smoothing: str = "binomial5"
     cosine_lr: bool = False
     epochs: int = 200
     stage2_epochs: int = 200
@@ -344,7 +345,8 @@ def _prepare(data_dir: Path, out: Path, config: TrainConfig, stage1) -> _Run:
     scale = stage1.positions.std(axis=0) + 1e-6
     features = FeatureConfig(config.representation, config.n_delay,
                              reference_amplitude(stage1.cfr), config.k_channel, config.window,
-                             config.delay_oversampling, config.coord_channels)
+                             config.delay_oversampling, config.coord_channels,
+                             delay_smoothing=config.delay_smoothing)
     meta = {"train": asdict(config), "features": features.to_dict(),
             "centre": centre.tolist(), "scale": scale.tolist(),
             "identity": config.identity(), "data": str(data_dir)}

@@ -132,3 +132,40 @@ def test_coordinate_planes_hold_bin_positions():
     assert np.allclose(x[:, 2], [[[0.125]], [[1.0]]])
     assert np.allclose(x[0, 3, :, 0], np.linspace(-1, 1, 16))
     assert np.allclose(x[1, 4, 5, :], np.linspace(0, 1, 128))
+
+
+@pytest.mark.parametrize("smoothing", ["triangle", "binomial5"])
+def test_delay_smoothing_is_the_circular_binomial_filter_of_the_power_profile(smoothing):
+    """Brute force: the smoothed map equals sqrt of the circularly convolved |profile|² of the
+    unsmoothed transform over the whole periodic grid (n_delay = 400 on the 10 ns grid)."""
+    rng = np.random.default_rng(3)
+    h = (rng.standard_normal((3, 16, 400)) + 1j * rng.standard_normal((3, 16, 400)))
+    k = np.array([50, 250, 400])
+    plain = make_features(h.astype(np.complex64), k, FeatureConfig(n_delay=400))[:, 0]
+    smooth = make_features(h.astype(np.complex64), k,
+                           FeatureConfig(n_delay=400, delay_smoothing=smoothing))[:, 0]
+    taps = {"triangle": [1, 2, 1], "binomial5": [1, 4, 6, 4, 1]}[smoothing]
+    taps = np.array(taps, float) / sum(taps)
+    half = len(taps) // 2
+    power = plain.astype(float) ** 2
+    expected = sum(t * np.roll(power, half - j, axis=-1) for j, t in enumerate(taps))
+    np.testing.assert_allclose(smooth ** 2, expected, rtol=2e-5, atol=1e-12)
+    # the filter sums to one: the total power over the periodic grid is kept
+    np.testing.assert_allclose((smooth.astype(float) ** 2).sum(-1), power.sum(-1), rtol=1e-5)
+
+
+def test_delay_smoothing_removes_the_sidelobe_alternation_of_the_full_band():
+    """One path, k = 400, 5 ns grid: point samples alternate between sidelobe peaks and nulls
+    (every other bin is a null of the sinc, period 2 bins); [1/4, 1/2, 1/4] has a zero at that
+    frequency, so far from the peak the smoothed power profile no longer alternates, while the
+    peak stays at τ / 5 ns."""
+    h = single_path(370e-9)
+    k = np.array([400])
+    plain = make_features(h, k, FeatureConfig(delay_oversampling=2))[0, 0, 8]
+    smooth = make_features(h, k, FeatureConfig(delay_oversampling=2,
+                                               delay_smoothing="triangle"))[0, 0, 8]
+    assert np.argmax(plain) == np.argmax(smooth) == 74
+    far = slice(84, 120)  # 50-230 ns after the peak: sidelobes only
+    alternation = lambda p: np.abs(np.diff(p[far] ** 2, n=2)).mean() / (p[far] ** 2).mean()  # noqa: E731
+    assert alternation(plain) > 1.0  # nulls next to sidelobe peaks
+    assert alternation(smooth) < 0.1 * alternation(plain)
