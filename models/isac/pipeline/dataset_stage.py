@@ -1,8 +1,10 @@
 """The dataset stage of ``isac reproduce``: ray tracing, locally or sharded by position chunks.
 
-With the local executor :func:`models.isac.dataset.generate_dataset` traces its chunks itself
-(one PathSolver call per chunk, all cores). With Dask the chunks become shards traced on the
-workers; each finished chunk is committed into the dataset module's own work folder, so both
+With the local executor and ``threads`` unset, :func:`models.isac.dataset.generate_dataset`
+traces its chunks itself (one PathSolver call per chunk, all cores). With Dask, or with
+``threads = 1`` (the ``quick`` and ``tiny`` presets), the chunks become shards traced on the
+executor's workers (the local pool runs one single-threaded worker per core); each finished
+chunk is committed into the dataset module's own work folder, so both
 paths resume from the same files and assemble the same ``channels.h5`` (bit for bit with
 ``threads = 1``, tested).
 """
@@ -58,7 +60,9 @@ def run_dataset(ctx: StageContext) -> dict[str, Any]:
 
     settings = dataset_settings(ctx.config)
     scene = _scene_config(SceneConfig, settings["scene"])
-    if ctx.executor.name == "dask":
+    if ctx.executor.name == "dask" or settings["threads"] == 1:
+        # chunks as shards: Dask workers, or the local pool's single-threaded workers side by
+        # side (one LLVM thread each: bitwise deterministic tracing at the speed of all cores)
         _trace_chunks_on_executor(ctx, settings, scene)
     with _watch_chunks(ctx, settings):
         path = generate_dataset(ctx.work_dir, settings["sizes"], settings["seed"], config=scene,

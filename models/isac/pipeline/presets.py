@@ -63,8 +63,10 @@ _QUICK: dict[str, Any] = copy.deepcopy(_PAPER)
 _QUICK.update(
     name="quick",
     isac={"n_steps": 200, "horizon": 10},
-    # the dataset module's quick preset: 6000 positions (4000 / 1500 / 500), 1e5 rays
-    dataset={**_PAPER["dataset"], "preset": "quick"},
+    # the dataset module's quick preset: 6000 positions (4000 / 1500 / 500), 1e5 rays; one LLVM
+    # thread per worker process (bitwise reproducible tracing, all cores busy): the dataset's
+    # chunks and the closed loop's ray-traced sensor run on the executor's workers
+    dataset={**_PAPER["dataset"], "preset": "quick", "threads": 1},
     # the training module's quick preset: ResNet-18 at width 16, 60 cosine Stage-1 epochs
     training={"preset": "quick"},
     table={"seeds": 3, "methods": list(METHODS), "shard_runs": 8},
