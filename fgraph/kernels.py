@@ -38,6 +38,7 @@ __all__ = [
     "obs_evidence2",
     "obs_lift2",
     "pull_back",
+    "pull_back_moment",
     "unflat",
 ]
 
@@ -243,6 +244,70 @@ def _pull_back2(lam, eta, noise, offset, A):  # pragma: no cover - compiled
 
 
 @_inline
+def _pull_back_moment(mean_y, cov_y, noise, offset, A, d):  # pragma: no cover - compiled
+    n = max(mean_y.shape[0], cov_y.shape[0], noise.shape[0], offset.shape[0], A.shape[0])
+    dx = A.shape[2]
+    sm, sp, sn = mean_y.shape[0] > 1, cov_y.shape[0] > 1, noise.shape[0] > 1
+    so, sa = offset.shape[0] > 1, A.shape[0] > 1
+    out_eta = np.empty((n, dx))
+    out_prec = np.empty((n, dx, dx))
+    L = np.empty((d, d))
+    Z = np.empty((d, dx + 1))
+    for i in range(n):
+        Py, S, Ai, m, b = cov_y[i * sp], noise[i * sn], A[i * sa], mean_y[i * sm], offset[i * so]
+        for c in range(d):  # Cholesky V = L Lᵀ of V = P_y + Σ (lower triangle read)
+            s = Py[c, c] + S[c, c]
+            for q in range(c):
+                s -= L[c, q] * L[c, q]
+            if not (s > 0.0 and s < np.inf):  # False for NaN
+                return out_eta, out_prec, i
+            L[c, c] = math.sqrt(s)
+            for r in range(c + 1, d):
+                t = Py[r, c] + S[r, c]
+                for q in range(c):
+                    t -= L[r, q] * L[c, q]
+                L[r, c] = t / L[c, c]
+        for r in range(d):  # Z = L⁻¹ [A | m_y − b]
+            for j in range(dx + 1):
+                t = Ai[r, j] if j < dx else m[r] - b[r]
+                for q in range(r):
+                    t -= L[r, q] * Z[q, j]
+                Z[r, j] = t / L[r, r]
+        for p in range(dx):
+            for q in range(p, dx + 1):
+                t = 0.0
+                for r in range(d):
+                    t += Z[r, p] * Z[r, q]
+                if q == dx:
+                    out_eta[i, p] = t
+                else:
+                    out_prec[i, p, q] = out_prec[i, q, p] = t
+    return out_eta, out_prec, -1
+
+
+def pull_back_moment(mean_y, cov_y, noise, offset, A):
+    """Message to an input x of N(y; A x + b, Σ) from a moment message N(m_y, P_y) on y
+    (:func:`fgraph.factors.linear_gaussian._pull_back_moment`): with V = P_y + Σ = L Lᵀ and
+    Z = L⁻¹ [A | m_y − b], precision Aᵀ V⁻¹ A = Zᵀ Z (exactly symmetric) and information
+    Aᵀ V⁻¹ (m_y − b). Flat layout, y of dimension d in :data:`DIMS`; returns
+    ``(eta, prec, bad)``, ``bad`` the first element whose V is not positive definite (−1 if
+    none)."""
+    if cov_y.shape[-1] == 4:
+        return _pull_back_moment4(mean_y, cov_y, noise, offset, A)
+    return _pull_back_moment2(mean_y, cov_y, noise, offset, A)
+
+
+@_jit
+def _pull_back_moment4(mean_y, cov_y, noise, offset, A):  # pragma: no cover - compiled
+    return _pull_back_moment(mean_y, cov_y, noise, offset, A, 4)
+
+
+@_jit
+def _pull_back_moment2(mean_y, cov_y, noise, offset, A):  # pragma: no cover - compiled
+    return _pull_back_moment(mean_y, cov_y, noise, offset, A, 2)
+
+
+@_inline
 def _fuse(m, P, eta, prec, d):  # pragma: no cover - compiled
     n = max(m.shape[0], P.shape[0], eta.shape[0], prec.shape[0])
     sm, sp, se, sl = m.shape[0] > 1, P.shape[0] > 1, eta.shape[0] > 1, prec.shape[0] > 1
@@ -403,7 +468,8 @@ def _obs_evidence2(mean_x, cov_x, mean_y, cov_y, table, C):  # pragma: no cover 
     K, dx = table.shape[1], C.shape[1]
     smx, spx, smy = mean_x.shape[0] > 1, cov_x.shape[0] > 1, mean_y.shape[0] > 1
     spy, st = cov_y.shape[0] > 1, table.shape[0] > 1
-    out = np.empty((n, K))
+    quad = np.empty((n, K))
+    dets = np.empty((n, K))
     PC = np.empty((dx, 2))
     for i in range(n):
         mx, Px, my, Py, Ti = mean_x[i * smx], cov_x[i * spx], mean_y[i * smy], cov_y[i * spy], \
@@ -428,13 +494,22 @@ def _obs_evidence2(mean_x, cov_x, mean_y, cov_y, table, C):  # pragma: no cover 
             a, b, d = s00 + Ti[k, 0, 0], s10 + Ti[k, 1, 0], s11 + Ti[k, 1, 1]
             det = a * d - b * b
             if not (0.0 < a < np.inf and 0.0 < det < np.inf):  # False for NaN
-                return out, i
-            out[i, k] = -0.5 * ((d * xx - b * xy + a * yy) / det + math.log(det)) - _LOG_2PI
-    return out, -1
+                return quad, dets, i
+            quad[i, k] = (d * xx - b * xy + a * yy) / det
+            dets[i, k] = det
+    return quad, dets, -1
 
 
 def obs_evidence2(mean_x, cov_x, mean_y, cov_y, table, C):
     """Forward message ⑧ of the switching observation for dy = 2: log N(C m_x; m_y,
     P_y + Σₖ + C P_x Cᵀ) for every k (2 × 2 determinant and quadratic form in closed form).
-    Flat layout; returns ``(log_p (n, K), bad)`` as :func:`obs_lift2`."""
-    return _obs_evidence2(mean_x, cov_x, mean_y, cov_y, table, C)
+    Flat layout; returns ``(log_p (n, K), bad)`` as :func:`obs_lift2`. The kernel returns the
+    quadratic forms and determinants; the logarithms are taken by numpy (vectorised; numba's
+    scalar ``log`` is ~10× slower on a batch)."""
+    quad, det, bad = _obs_evidence2(mean_x, cov_x, mean_y, cov_y, table, C)
+    if bad >= 0:
+        return quad, bad
+    quad += np.log(det)
+    quad *= -0.5
+    quad -= _LOG_2PI
+    return quad, bad

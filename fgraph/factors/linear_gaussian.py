@@ -208,6 +208,15 @@ def _pull_back_moment(
     """N(A x + b; m_y, P_y + Σ) as a function of x, for a moment message on y (possibly a
     point mass, P_y = 0, as for an observed y): precision Aᵀ V⁻¹ A, information Aᵀ V⁻¹ (m_y − b).
     """
+    if kernels.ENABLED and msg_y.cov.shape[-1] in kernels.DIMS and (
+            batch := kernels.kernel_batch(((msg_y.cov, 2), (noise, 2), (A, 2)),
+                                          ((msg_y.mean, 1), (offset, 1)))) is not None:
+        flat = kernels.flat
+        eta, prec, bad = kernels.pull_back_moment(
+            flat(msg_y.mean, 1, batch), flat(msg_y.cov, 2, batch), flat(noise, 2, batch),
+            flat(offset, 1, batch), flat(A, 2, batch))
+        if bad < 0:  # else: the numpy path below names the factor whose V is not PD
+            return CanonicalGaussian(kernels.unflat(eta, batch), kernels.unflat(prec, batch))
     V = msg_y.cov + noise
     L = cholesky(V, f"factor '{p.name}': covariance of y given the inputs")
     L_inv = inv_nonsingular(L)

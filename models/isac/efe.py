@@ -106,13 +106,13 @@ def efe_steps(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
                              f" for T={T}, |K|={nK}, got {arr.shape}")
     if np.any(np.isnan(log_q_k)) or np.any(log_q_k > 1e-9):
         raise ValueError("efe_steps: log_q_k must be normalised log-probabilities (<= 0, no NaN)")
-    if kernels.ENABLED and mean_cov_ok(mean, cov):
+    if kernels.ENABLED and _state_is_4d(mean, cov):
         return _efe_compiled(np.asarray(mean, float), np.asarray(cov, float), u_mean, u_cov,
                              log_q_k, desired, ckm_var, config)
     return _efe_numpy(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var, config)
 
 
-def mean_cov_ok(mean, cov) -> bool:
+def _state_is_4d(mean, cov) -> bool:
     """Whether the belief has the model's 4-D state (the compiled kernel's layout)."""
     return np.shape(mean)[-1:] == (4,) and np.shape(cov)[-2:] == (4, 4)
 
@@ -153,18 +153,20 @@ def _efe_compiled(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
              (ckm_var, 3))
     batch = kernels.batch_of(*items)
     flat = [kernels.flat(a, core, batch) for a, core in items]
-    out = _efe_kernel(*flat, c.A, c.B, c.Q, c.Qg, c.R, c.log_pk, c.logdet_R, c.log_Zy)
+    q_k = kernels.flat(np.exp(log_q_k), 2, batch)  # numpy's exp is vectorised; numba's is not
+    out = _efe_kernel(*flat, q_k, c.A, c.B, c.Q, c.Qg, c.R, c.log_pk, c.logdet_R, c.log_Zy)
     return kernels.unflat(out, batch)
 
 
-def _efe_kernel_py(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var, A, B, Q, Qg, R, log_pk,
-                   logdet_R, log_Zy):  # pragma: no cover - compiled
+def _efe_kernel_py(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var, q_k, A, B, Q, Qg, R,
+                   log_pk, logdet_R, log_Zy):  # pragma: no cover - compiled
     """Per batch element i and step j: KL[q(u) ‖ p_u] + KL[q(k) ‖ p_k] + the risk, with the
     open-loop chain m ← A m + B m^u, P ← A P Aᵀ + Q + B P^u Bᵀ (the formulas of
-    :func:`_efe_numpy`, term by term)."""
+    :func:`_efe_numpy`, term by term; the model's dimensions d = 4, du = 2 are compile-time
+    constants, so the small loops unroll)."""
     n = max(mean.shape[0], cov.shape[0], u_mean.shape[0], u_cov.shape[0], log_q_k.shape[0],
             desired.shape[0], ckm_var.shape[0])
-    T, nK, d, du = u_mean.shape[1], log_q_k.shape[2], A.shape[0], B.shape[1]
+    T, nK, d, du = u_mean.shape[1], log_q_k.shape[2], 4, 2
     s_m, s_p, s_um, s_uc = mean.shape[0] > 1, cov.shape[0] > 1, u_mean.shape[0] > 1, \
         u_cov.shape[0] > 1
     s_q, s_d, s_v = log_q_k.shape[0] > 1, desired.shape[0] > 1, ckm_var.shape[0] > 1
@@ -183,6 +185,7 @@ def _efe_kernel_py(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var, A, B, Q,
         for j in range(T):
             um, uc = u_mean[i * s_um, j], u_cov[i * s_uc, j]
             lq, des, var = log_q_k[i * s_q, j], desired[i * s_d, j], ckm_var[i * s_v, j]
+            qk = q_k[i * s_q, j]
             # control complexity KL[N(m_u, P_u) ‖ N(0, R⁻¹)]
             tr_rp = 0.0
             mrm = 0.0
@@ -196,7 +199,7 @@ def _efe_kernel_py(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var, A, B, Q,
             kl_k = 0.0
             tr_qs = 0.0
             for k in range(nK):
-                q = np.exp(lq[k])
+                q = qk[k]
                 if q > 0.0:
                     kl_k += q * (lq[k] - log_pk[k])
                 t = 0.0

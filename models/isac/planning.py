@@ -290,13 +290,27 @@ def _extract_actions(result, T: int, batch: tuple) -> dict:
     u_cov[..., 0, 1] = u_cov[..., 1, 0] = -b * r
     log_q = _stacked([msg(f"observation{j}", f"k{j}").log_p for j in range(1, T + 1)], batch,
                      (len(labels),))
-    log_q = log_q + prior_log_p
-    log_q -= log_q.max(axis=-1, keepdims=True)  # finite: p_k and the evidence are finite
-    log_q -= np.log(np.exp(log_q).sum(axis=-1, keepdims=True))
+    log_q = _log_normalized(log_q + prior_log_p)  # finite: p_k and the evidence are finite
     u = _stacked([clamp(f"u{j}").mean for j in range(T)], batch, (2,))
     k_index = _stacked([clamp(f"k{j}").index for j in range(1, T + 1)], batch, ())
     return {"u_horizon": u, "u_cov": u_cov, "k_horizon": labels[k_index],
             "log_q_k_horizon": log_q}
+
+
+def _log_normalized(log_p: np.ndarray) -> np.ndarray:
+    """``log_p − logsumexp(log_p)`` over the last (short) axis, for finite ``log_p``. The max
+    and the sum run over the |K| columns (numpy's reductions over a short last axis are ~10×
+    slower than |K| elementwise passes over the batch)."""
+    top = log_p[..., 0].copy()
+    for k in range(1, log_p.shape[-1]):
+        np.maximum(top, log_p[..., k], out=top)
+    shifted = log_p - top[..., None]
+    e = np.exp(shifted)
+    total = e[..., 0].copy()
+    for k in range(1, e.shape[-1]):
+        total += e[..., k]
+    shifted -= np.log(total)[..., None]
+    return shifted
 
 
 def _static_priors(result, T: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

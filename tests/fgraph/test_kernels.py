@@ -203,3 +203,26 @@ def test_flat_layout():
     assert out.shape == (15, 4) and np.array_equal(out[5:10], partial)
     assert kernels.unflat(np.zeros((15, 4)), (3, 5)).shape == (3, 5, 4)
     assert kernels.unflat(np.zeros((1, 4)), ()).shape == (4,)
+
+
+@pytest.mark.parametrize("batch", BATCHES)
+@pytest.mark.parametrize("dx", [4, 2])
+@pytest.mark.parametrize("d", [4, 2])
+def test_pull_back_moment_matches_numpy(monkeypatch, batch, dx, d):
+    rng = np.random.default_rng(500 + d * 10 + dx + len(batch))
+    msg = MomentGaussian(rng.standard_normal((*batch, d)), _spd(rng, batch, d))
+    A = rng.standard_normal((d, dx))
+    noise = _spd(rng, (), d)
+    p = SimpleNs(name="f")
+    for offset in (np.zeros(d), rng.standard_normal((*batch, d))):
+        fast, slow = _both(monkeypatch, lambda offset=offset: lg._pull_back_moment(
+            p, msg, A, offset, noise), "pull_back_moment")
+        _close_msg(fast, slow)
+        assert np.array_equal(fast.prec, fast.prec.swapaxes(-1, -2))
+
+
+def test_pull_back_moment_not_pd_names_the_factor():
+    p = SimpleNs(name="trans")
+    msg = MomentGaussian(np.zeros((3, 4)), -np.broadcast_to(np.eye(4), (3, 4, 4)))
+    with pytest.raises(ValueError, match="trans"):
+        lg._pull_back_moment(p, msg, np.eye(4), np.zeros(4), 0.5 * np.eye(4))
