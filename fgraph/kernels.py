@@ -28,7 +28,9 @@ import os
 import numpy as np
 
 __all__ = [
+    "DIMS",
     "ENABLED",
+    "FUSE_DIMS",
     "affine",
     "batch_of",
     "flat",
@@ -54,7 +56,7 @@ _LOG_2PI = math.log(2.0 * math.pi)
 
 
 def _jit(fn):
-    return njit(cache=True, nogil=True)(fn) if njit is not None else fn
+    return njit(cache=True, nogil=True, error_model="numpy")(fn) if njit is not None else fn
 
 
 def jit(fn):
@@ -64,13 +66,17 @@ def jit(fn):
 
 
 def _inline(fn):
-    """A kernel body, inlined into entry points that fix its dimension d (2 or 4): with d a
+    """A kernel body, inlined into entry points that fix its dimension d: with d a
     compile-time constant the small loops unroll (about twice as fast as a generic d)."""
-    return njit(inline="always")(fn) if njit is not None else fn
+    return njit(inline="always", error_model="numpy")(fn) if njit is not None else fn
 
 
-#: the matrix dimensions d the kernels are compiled for (other dimensions: the numpy path)
-DIMS = (2, 4)
+#: the dimension d of y the pull-back and push kernels are compiled for (a 4-D state; other
+#: dimensions take the numpy path). Each compiled dimension costs ~1 s of compile time once
+#: per machine (the compiled code is cached on disk).
+DIMS = (4,)
+#: the dimensions the product kernel :func:`fuse` is compiled for (a state and a 2-D control)
+FUSE_DIMS = (2, 4)
 
 
 # --------------------------------------------------------------------------- layout
@@ -113,7 +119,7 @@ _F64 = np.dtype(np.float64)
 def flat(a: np.ndarray, core: int, batch: tuple[int, ...]) -> np.ndarray:
     """``a`` (..., *core) as ``(n or 1, *core)``, C-contiguous float64; ``n = prod(batch)``.
     An input without batch dimensions, or broadcast from one element, stays one element."""
-    if a.dtype is not _F64:
+    if a.dtype != _F64:  # (numba's arrays carry an equal but distinct dtype object)
         a = a.astype(np.float64)
     lead = a.ndim - core
     if lead == 0:
@@ -200,24 +206,25 @@ def _pull_back(lam, eta, noise, offset, A, d):  # pragma: no cover - compiled
                     t += L[r, q] * S[q, c]
                 M[r, c] = t
         _solve(M, R, d, d + 1)
+        for r in range(d):  # W = M⁻¹ Λ is symmetric in exact arithmetic: symmetrise it
+            for c in range(r + 1, d):
+                R[r, c] = R[c, r] = 0.5 * (R[r, c] + R[c, r])
         for r in range(d):
             for q in range(dx):
                 t = 0.0
                 for c in range(d):
                     t += R[r, c] * Ai[c, q]
                 WA[r, q] = t
-        for p in range(dx):
+        for p in range(dx):  # Aᵀ W A: the upper triangle, mirrored (exactly symmetric)
             t = 0.0
             for r in range(d):
                 t += Ai[r, p] * R[r, d]
             out_eta[i, p] = t
             for q in range(p, dx):
                 t = 0.0
-                u = 0.0
                 for r in range(d):
                     t += Ai[r, p] * WA[r, q]
-                    u += Ai[r, q] * WA[r, p]
-                out_prec[i, p, q] = out_prec[i, q, p] = 0.5 * (t + u)
+                out_prec[i, p, q] = out_prec[i, q, p] = t
     return out_eta, out_prec
 
 
@@ -225,22 +232,16 @@ def pull_back(lam, eta, noise, offset, A):
     """Message to an input x of N(y; A x + b, Σ) from a canonical message (η, Λ) on y
     (:func:`fgraph.factors.linear_gaussian._pull_back_canonical`, the backward recursion of
     Sec. IV-B): with W = (I + Λ Σ)⁻¹ Λ and e = (I + Λ Σ)⁻¹ (η − Λ b), precision Aᵀ W A
-    (symmetrised) and information Aᵀ e. Flat layout, y of dimension d in :data:`DIMS`; returns
+    (symmetrised) and information Aᵀ e. Flat layout, y of dimension d = 4 (:data:`DIMS`); returns
     ``(eta (n, dx), prec (n, dx, dx))``.
     """
-    if lam.shape[-1] == 4:
-        return _pull_back4(lam, eta, noise, offset, A)
-    return _pull_back2(lam, eta, noise, offset, A)
+    return _pull_back4(lam, eta, noise, offset, A)
 
 
 @_jit
 def _pull_back4(lam, eta, noise, offset, A):  # pragma: no cover - compiled
     return _pull_back(lam, eta, noise, offset, A, 4)
 
-
-@_jit
-def _pull_back2(lam, eta, noise, offset, A):  # pragma: no cover - compiled
-    return _pull_back(lam, eta, noise, offset, A, 2)
 
 
 @_inline
@@ -289,22 +290,16 @@ def pull_back_moment(mean_y, cov_y, noise, offset, A):
     """Message to an input x of N(y; A x + b, Σ) from a moment message N(m_y, P_y) on y
     (:func:`fgraph.factors.linear_gaussian._pull_back_moment`): with V = P_y + Σ = L Lᵀ and
     Z = L⁻¹ [A | m_y − b], precision Aᵀ V⁻¹ A = Zᵀ Z (exactly symmetric) and information
-    Aᵀ V⁻¹ (m_y − b). Flat layout, y of dimension d in :data:`DIMS`; returns
+    Aᵀ V⁻¹ (m_y − b). Flat layout, y of dimension d = 4 (:data:`DIMS`); returns
     ``(eta, prec, bad)``, ``bad`` the first element whose V is not positive definite (−1 if
     none)."""
-    if cov_y.shape[-1] == 4:
-        return _pull_back_moment4(mean_y, cov_y, noise, offset, A)
-    return _pull_back_moment2(mean_y, cov_y, noise, offset, A)
+    return _pull_back_moment4(mean_y, cov_y, noise, offset, A)
 
 
 @_jit
 def _pull_back_moment4(mean_y, cov_y, noise, offset, A):  # pragma: no cover - compiled
     return _pull_back_moment(mean_y, cov_y, noise, offset, A, 4)
 
-
-@_jit
-def _pull_back_moment2(mean_y, cov_y, noise, offset, A):  # pragma: no cover - compiled
-    return _pull_back_moment(mean_y, cov_y, noise, offset, A, 2)
 
 
 @_inline
@@ -339,7 +334,7 @@ def fuse(m, P, eta, prec):
     """N(m, P) · exp(−½ xᵀΛx + ηᵀx) in moment form (:func:`fgraph.products._fuse`, eqs.
     ``kf_update_cov``/``kf_update_mean`` and ``P_fuse``/``m_fuse`` without forming P⁻¹):
     M = I + P Λ, covariance M⁻¹ P (symmetrised), mean M⁻¹ (m + P η). Flat layout, d in
-    :data:`DIMS`."""
+    :data:`FUSE_DIMS`."""
     if P.shape[-1] == 4:
         return _fuse4(m, P, eta, prec)
     return _fuse2(m, P, eta, prec)
@@ -376,34 +371,26 @@ def _affine(A, m, P, offset, noise, dy):  # pragma: no cover - compiled
                 for q in range(dx):
                     t += Ai[r, q] * Pi[q, c]
                 AP[r, c] = t
-        for r in range(dy):
+        for r in range(dy):  # the upper triangle, mirrored (exactly symmetric)
             for c in range(r, dy):
                 t = 0.0
-                u = 0.0
                 for q in range(dx):
                     t += AP[r, q] * Ai[c, q]
-                    u += AP[c, q] * Ai[r, q]
-                out_P[i, r, c] = out_P[i, c, r] = 0.5 * (t + u) + 0.5 * (Ni[r, c] + Ni[c, r])
+                out_P[i, r, c] = out_P[i, c, r] = t + 0.5 * (Ni[r, c] + Ni[c, r])
     return out_m, out_P
 
 
 def affine(A, m, P, offset, noise):
     """N(m, P) pushed through y = A x + b + N(0, Σ) (eq. ``state_transition``'s prediction,
     :func:`fgraph.gaussian.affine`): mean A m + b, covariance A P Aᵀ + Σ (symmetrised).
-    Flat layout, y of dimension d in :data:`DIMS`."""
-    if A.shape[-2] == 4:
-        return _affine4(A, m, P, offset, noise)
-    return _affine2(A, m, P, offset, noise)
+    Flat layout, y of dimension d = 4 (:data:`DIMS`)."""
+    return _affine4(A, m, P, offset, noise)
 
 
 @_jit
 def _affine4(A, m, P, offset, noise):  # pragma: no cover - compiled
     return _affine(A, m, P, offset, noise, 4)
 
-
-@_jit
-def _affine2(A, m, P, offset, noise):  # pragma: no cover - compiled
-    return _affine(A, m, P, offset, noise, 2)
 
 
 @_inline

@@ -78,7 +78,7 @@ def _fuse(mom: MomentGaussian, eta: np.ndarray, prec: np.ndarray) -> MomentGauss
     """N(m, P) · exp(−½ xᵀΛx + ηᵀx) in moment form, without inverting P."""
     P = mom.cov
     m = mom.mean
-    if kernels.ENABLED and P.shape[-1] in kernels.DIMS and (batch := kernels.kernel_batch(
+    if kernels.ENABLED and P.shape[-1] in kernels.FUSE_DIMS and (batch := kernels.kernel_batch(
             ((P, 2), (prec, 2)), ((m, 1), (eta, 1)))) is not None:
         # one compiled pass (covariance exactly symmetric)
         flat = kernels.flat

@@ -67,7 +67,7 @@ BATCHES = [(), (7,), (3, 5)]
 
 @pytest.mark.parametrize("batch", BATCHES)
 @pytest.mark.parametrize("dx", [4, 2])
-@pytest.mark.parametrize("d", [4, 2])
+@pytest.mark.parametrize("d", kernels.DIMS)
 @pytest.mark.parametrize("rank", [None, 1])
 def test_pull_back_matches_numpy(monkeypatch, batch, dx, d, rank):
     rng = np.random.default_rng(d * 10 + dx + len(batch))
@@ -83,7 +83,7 @@ def test_pull_back_matches_numpy(monkeypatch, batch, dx, d, rank):
 
 
 @pytest.mark.parametrize("batch", BATCHES)
-@pytest.mark.parametrize("d", [4, 2])
+@pytest.mark.parametrize("d", kernels.FUSE_DIMS)
 @pytest.mark.parametrize("rank", [None, 1, 0])
 def test_fuse_matches_numpy(monkeypatch, batch, d, rank):
     rng = np.random.default_rng(100 + d + len(batch))
@@ -111,7 +111,7 @@ def test_fuse_keeps_a_shared_covariance_shared(monkeypatch):
 
 
 @pytest.mark.parametrize("batch", BATCHES)
-@pytest.mark.parametrize("dy", [4, 2])
+@pytest.mark.parametrize("dy", kernels.DIMS)
 def test_affine_matches_numpy(monkeypatch, batch, dy):
     rng = np.random.default_rng(200 + dy + len(batch))
     p = SimpleNs(matrices=(rng.standard_normal((dy, 4)),))
@@ -207,7 +207,7 @@ def test_flat_layout():
 
 @pytest.mark.parametrize("batch", BATCHES)
 @pytest.mark.parametrize("dx", [4, 2])
-@pytest.mark.parametrize("d", [4, 2])
+@pytest.mark.parametrize("d", kernels.DIMS)
 def test_pull_back_moment_matches_numpy(monkeypatch, batch, dx, d):
     rng = np.random.default_rng(500 + d * 10 + dx + len(batch))
     msg = MomentGaussian(rng.standard_normal((*batch, d)), _spd(rng, batch, d))
@@ -226,3 +226,13 @@ def test_pull_back_moment_not_pd_names_the_factor():
     msg = MomentGaussian(np.zeros((3, 4)), -np.broadcast_to(np.eye(4), (3, 4, 4)))
     with pytest.raises(ValueError, match="trans"):
         lg._pull_back_moment(p, msg, np.eye(4), np.zeros(4), 0.5 * np.eye(4))
+
+
+def test_other_dimensions_take_the_numpy_path(monkeypatch):
+    """A 3-D y: no kernel is compiled for it; the rule's numpy path gives the message."""
+    rng = np.random.default_rng(8)
+    msg = CanonicalGaussian(rng.standard_normal((5, 3)), _spd(rng, (5,), 3))
+    called = []
+    monkeypatch.setattr(kernels, "pull_back", lambda *a: called.append(1))
+    out = lg._pull_back_canonical(msg, np.eye(3), np.eye(3), np.zeros(3), _spd(rng, (5,), 3))
+    assert not called and out.prec.shape == (5, 3, 3)
