@@ -37,7 +37,7 @@ from fgraph.gaussian import (
     to_moment,
 )
 from fgraph.graph import FactorGraph
-from fgraph.products import multiply
+from fgraph.products import multiply, multiply2
 from fgraph.result import Result
 from fgraph.schedule import Decide, Schedule
 from fgraph.variables import DiscreteVariable, Variable
@@ -133,7 +133,8 @@ class Program:
                 return hit[0]
             at = len(steps)
             slot = self._slot(("#product", spec, at))
-            steps.append((_product_step, -1, spec, slot, len(spec)))
+            steps.append((_product_pair if len(spec) == 2 else _product_step, -1, spec, slot,
+                          len(spec)))
             products[spec] = (slot, at)
             written[slot] = at
             return slot
@@ -262,6 +263,11 @@ def _product_step(prep: Any, *msgs: Any) -> Any:
     """A variable→factor message: the product of the messages the variable's other factors
     sent (a step of its own, so that a product several rules read is formed once)."""
     return multiply(list(msgs))
+
+
+def _product_pair(prep: Any, a: Any, b: Any) -> Any:
+    """:func:`_product_step` of two messages (the chain case), without packing them."""
+    return multiply2(a, b)
 
 
 def _execute(steps: list, msgs: list, prep: list, track: bool = False) -> float:

@@ -181,19 +181,40 @@ def _solve(M, R, d, k):  # pragma: no cover - compiled
 
 
 @_inline
-def _pull_back(lam, eta, noise, offset, A, d):  # pragma: no cover - compiled
-    n = max(lam.shape[0], eta.shape[0], noise.shape[0], offset.shape[0], A.shape[0])
-    dx = A.shape[2]
+def _pull_back(lam, eta, noise, offset, A, Aj, mj, Pj, d):  # pragma: no cover - compiled
+    n = max(lam.shape[0], eta.shape[0], noise.shape[0], offset.shape[0], A.shape[0],
+            Aj.shape[0], mj.shape[0], Pj.shape[0])
+    dx, dj = A.shape[2], Aj.shape[2]
     sl, se, sn = lam.shape[0] > 1, eta.shape[0] > 1, noise.shape[0] > 1
     so, sa = offset.shape[0] > 1, A.shape[0] > 1
+    saj, smj, spj = Aj.shape[0] > 1, mj.shape[0] > 1, Pj.shape[0] > 1
     out_eta = np.empty((n, dx))
     out_prec = np.empty((n, dx, dx))
     M = np.empty((d, d))
     R = np.empty((d, d + 1))
     WA = np.empty((d, dx))
+    S = np.empty((d, d))
+    b = np.empty(d)
+    AP = np.empty((d, dj))
     for i in range(n):
-        L, S, b, e = lam[i * sl], noise[i * sn], offset[i * so], eta[i * se]
-        Ai = A[i * sa]
+        L, e, Ai = lam[i * sl], eta[i * se], A[i * sa]
+        N0, b0, Bj, m2, P2 = noise[i * sn], offset[i * so], Aj[i * saj], mj[i * smj], Pj[i * spj]
+        for r in range(d):  # the other input absorbed: S = Σ + Aⱼ Pⱼ Aⱼᵀ, b = b₀ + Aⱼ mⱼ
+            t = b0[r]
+            for q in range(dj):
+                t += Bj[r, q] * m2[q]
+                u = 0.0
+                for c in range(dj):
+                    u += Bj[r, c] * P2[c, q]
+                AP[r, q] = u
+            b[r] = t
+        for r in range(d):
+            for c in range(r, d):
+                t = 0.0
+                for q in range(dj):
+                    t += AP[r, q] * Bj[c, q]
+                S[r, c] = N0[r, c] + t
+                S[c, r] = N0[c, r] + t
         for r in range(d):
             s = 0.0
             for c in range(d):
@@ -228,19 +249,24 @@ def _pull_back(lam, eta, noise, offset, A, d):  # pragma: no cover - compiled
     return out_eta, out_prec
 
 
-def pull_back(lam, eta, noise, offset, A):
+_NOTHING = (np.zeros((1, 4, 0)), np.zeros((1, 0)), np.zeros((1, 0, 0)))
+
+
+def pull_back(lam, eta, noise, offset, A, absorb=_NOTHING):
     """Message to an input x of N(y; A x + b, Σ) from a canonical message (η, Λ) on y
     (:func:`fgraph.factors.linear_gaussian._pull_back_canonical`, the backward recursion of
     Sec. IV-B): with W = (I + Λ Σ)⁻¹ Λ and e = (I + Λ Σ)⁻¹ (η − Λ b), precision Aᵀ W A
-    (symmetrised) and information Aᵀ e. Flat layout, y of dimension d = 4 (:data:`DIMS`); returns
-    ``(eta (n, dx), prec (n, dx, dx))``.
+    (symmetrised) and information Aᵀ e. ``absorb = (Aⱼ, mⱼ, Pⱼ)`` first integrates another
+    input's moment message into the noise and offset (Σ + Aⱼ Pⱼ Aⱼᵀ, b + Aⱼ mⱼ: the control
+    message of the forward pass, Fig. 3(b), in one pass). Flat layout, y of dimension d = 4
+    (:data:`DIMS`); returns ``(eta (n, dx), prec (n, dx, dx))``.
     """
-    return _pull_back4(lam, eta, noise, offset, A)
+    return _pull_back4(lam, eta, noise, offset, A, *absorb)
 
 
 @_jit
-def _pull_back4(lam, eta, noise, offset, A):  # pragma: no cover - compiled
-    return _pull_back(lam, eta, noise, offset, A, 4)
+def _pull_back4(lam, eta, noise, offset, A, Aj, mj, Pj):  # pragma: no cover - compiled
+    return _pull_back(lam, eta, noise, offset, A, Aj, mj, Pj, 4)
 
 
 

@@ -20,7 +20,7 @@ from fgraph.factors.evidence import PointMass
 from fgraph.gaussian import CanonicalGaussian, MomentGaussian, to_canonical, to_moment
 from fgraph.variables import Variable
 
-__all__ = ["belief_of", "concat", "multiply", "stack", "take"]
+__all__ = ["belief_of", "concat", "multiply", "multiply2", "stack", "take"]
 
 
 def multiply(msgs: list[Any]) -> Any:
@@ -34,18 +34,29 @@ def multiply(msgs: list[Any]) -> Any:
     """
     if len(msgs) == 1:
         return msgs[0]
-    a = msgs[0]
-    if isinstance(a, Categorical):
+    if len(msgs) == 2:
+        return multiply2(msgs[0], msgs[1])
+    if isinstance(msgs[0], Categorical):
         return categorical_product(*msgs)
-    if len(msgs) == 2:  # the chain case, without the general loop
-        b = msgs[1]
-        if b.__class__ is CanonicalGaussian:
-            if a.__class__ is CanonicalGaussian:
-                return CanonicalGaussian(a.eta + b.eta, a.prec + b.prec)
-            if a.__class__ is MomentGaussian:
-                return _fuse(a, b.eta, b.prec)
-        elif a.__class__ is CanonicalGaussian and b.__class__ is MomentGaussian:
-            return _fuse(b, a.eta, a.prec)
+    return _multiply(msgs)
+
+
+def multiply2(a: Any, b: Any) -> Any:
+    """:func:`multiply` of two messages (the chain case, without the general loop)."""
+    if b.__class__ is CanonicalGaussian:
+        if a.__class__ is CanonicalGaussian:
+            return CanonicalGaussian(a.eta + b.eta, a.prec + b.prec)
+        if a.__class__ is MomentGaussian:
+            return _fuse(a, b.eta, b.prec)
+    elif a.__class__ is CanonicalGaussian and b.__class__ is MomentGaussian:
+        return _fuse(b, a.eta, a.prec)
+    if isinstance(a, Categorical):
+        return categorical_product(a, b)
+    return _multiply([a, b])
+
+
+def _multiply(msgs: list[Any]) -> Any:
+    """The general product of Gaussian messages (see :func:`multiply`)."""
     mom = None
     eta = prec = None
     for m in msgs:

@@ -97,6 +97,15 @@ def to_output(p: SimpleNamespace, *inputs: Any) -> MomentGaussian | CanonicalGau
             g = to_moment(g)
         except ValueError:  # an improper input (e.g. loopy BP's uniform start)
             return _push_forward_canonical(p, g, p.matrices[0], offset, noise)
+    A = p.matrices[0]
+    if (kernels.ENABLED and g.__class__ is MomentGaussian and A.shape[-2] in kernels.DIMS
+            and (batch := kernels.kernel_batch(((A, 2), (g.cov, 2), (noise, 2)),
+                                               ((g.mean, 1), (offset, 1)))) is not None):
+        flat = kernels.flat  # one compiled pass: A m + b', A P Aᵀ + Σ'
+        mean, cov = kernels.affine(flat(A, 2, batch), flat(g.mean, 1, batch),
+                                   flat(g.cov, 2, batch), flat(offset, 1, batch),
+                                   flat(noise, 2, batch))
+        return MomentGaussian(kernels.unflat(mean, batch), kernels.unflat(cov, batch))
     mean, cov = _pushed(p, 0, g)
     if not is_zeros(offset):
         mean = mean + offset
@@ -128,6 +137,11 @@ def to_input(i: int, p: SimpleNamespace, msg_y: Any, *others: Any) -> CanonicalG
     """Message to input ``i``: the others absorbed, then y pulled back (canonical form)."""
     A = p.matrices[i]
     if others:
+        if (kernels.ENABLED and len(others) == 1 and msg_y.__class__ is CanonicalGaussian
+                and others[0].__class__ is MomentGaussian):
+            out = _pull_back_absorbing(p, i, msg_y, others[0])
+            if out is not None:
+                return out
         offset, noise = _absorbed(p, i, others)
     else:
         offset, noise = p.offset, p.noise_cov
@@ -136,6 +150,34 @@ def to_input(i: int, p: SimpleNamespace, msg_y: Any, *others: Any) -> CanonicalG
     if isinstance(msg_y, MomentGaussian):
         return _pull_back_moment(p, msg_y, A, offset, noise)
     return _pull_back_canonical(msg_y, A, p.transposed[i], offset, noise)
+
+
+def _pull_back_absorbing(p: SimpleNamespace, i: int, msg_y: CanonicalGaussian,
+                         other: MomentGaussian) -> CanonicalGaussian | None:
+    """:func:`to_input` for two inputs, the other's moment message integrated inside the
+    pull-back kernel (one compiled pass: Σ' = Σ + Aⱼ Pⱼ Aⱼᵀ, b' = b + Aⱼ mⱼ, then the pull-back
+    of :func:`_pull_back_canonical`); ``None`` where the numpy path applies (another
+    dimension, a covariance shared by a batch of means, or a static other message, which
+    :func:`_absorbed` absorbs once for every run)."""
+    key = ("other", i)
+    if p.cache.get(key) is other:  # passed again: a static message, absorbed once by numpy
+        return None
+    p.cache[key] = other
+    j = 1 - i
+    lam, eta, Aj = msg_y.prec, msg_y.eta, p.matrices[j]
+    noise, offset = p.noise_cov, p.offset
+    if lam.shape[-1] not in kernels.DIMS:
+        return None
+    batch = kernels.kernel_batch(((lam, 2), (noise, 2), (Aj, 2), (other.cov, 2)),
+                                 ((eta, 1), (offset, 1), (other.mean, 1)))
+    if batch is None:
+        return None
+    flat = kernels.flat
+    e, prec = kernels.pull_back(
+        flat(lam, 2, batch), flat(eta, 1, batch), flat(noise, 2, batch),
+        flat(offset, 1, batch), flat(p.matrices[i], 2, batch),
+        (flat(Aj, 2, batch), flat(other.mean, 1, batch), flat(other.cov, 2, batch)))
+    return CanonicalGaussian(kernels.unflat(e, batch), kernels.unflat(prec, batch))
 
 
 def _absorbed(p: SimpleNamespace, i: int, others: tuple[Any, ...]) -> tuple[Any, Any]:

@@ -236,3 +236,45 @@ def test_other_dimensions_take_the_numpy_path(monkeypatch):
     monkeypatch.setattr(kernels, "pull_back", lambda *a: called.append(1))
     out = lg._pull_back_canonical(msg, np.eye(3), np.eye(3), np.zeros(3), _spd(rng, (5,), 3))
     assert not called and out.prec.shape == (5, 3, 3)
+
+
+def _transition(rng, batch):
+    from fgraph import LinearGaussian
+    s, u, s2 = GaussianVariable("s", 4), GaussianVariable("u", 2), GaussianVariable("s2", 4)
+    f = LinearGaussian("trans", s2, [s, u], [rng.standard_normal((4, 4)),
+                                             rng.standard_normal((4, 2))], _spd(rng, (), 4))
+    return f
+
+
+@pytest.mark.parametrize("batch", BATCHES)
+def test_transition_to_input_absorbing_matches_numpy(monkeypatch, batch):
+    """The control message of the forward pass: the state's moment message absorbed inside
+    the pull-back kernel."""
+    rng = np.random.default_rng(600 + len(batch))
+    f = _transition(rng, batch)
+    rule = f.rules()["x2"].fn
+    msg_y = CanonicalGaussian(rng.standard_normal((*batch, 4)), _psd_singular(rng, batch, 4, 3))
+    msg_s = MomentGaussian(rng.standard_normal((*batch, 4)), _spd(rng, batch, 4))
+
+    def run():
+        f.prepared.cache.clear()
+        return rule(f.prepared, msg_y, msg_s)
+
+    fast, slow = _both(monkeypatch, run, "pull_back")
+    _close_msg(fast, slow)
+
+
+@pytest.mark.parametrize("batch", BATCHES)
+def test_transition_to_output_matches_numpy(monkeypatch, batch):
+    rng = np.random.default_rng(700 + len(batch))
+    f = _transition(rng, batch)
+    rule = f.rules()["y"].fn
+    msg_s = MomentGaussian(rng.standard_normal((*batch, 4)), _spd(rng, batch, 4))
+    msg_u = MomentGaussian(rng.standard_normal((*batch, 2)), _spd(rng, batch, 2))
+
+    def run():
+        f.prepared.cache.clear()
+        return rule(f.prepared, msg_s, msg_u)
+
+    fast, slow = _both(monkeypatch, run, "affine")
+    _close_msg(fast, slow)
