@@ -17,6 +17,7 @@ import time
 import numpy as np
 from machine import cpu_model  # benchmarks/machine.py (run as a script)
 
+from fgraph import kernels
 from models.isac import IsacConfig, plan
 from models.isac import reference as ref
 from models.isac.efe import efe_steps
@@ -60,6 +61,18 @@ def breakdown(mean, cov, desired, cfg: IsacConfig, repeats: int) -> dict:
         "plan": lambda: plan(mean, cov, desired, ckm, cfg)}, repeats)
 
 
+def numpy_path(fn):
+    """``fn`` run with fgraph's compiled kernels switched off (the rules' numpy paths)."""
+    def run():
+        enabled = kernels.ENABLED
+        kernels.ENABLED = False
+        try:
+            return fn()
+        finally:
+            kernels.ENABLED = enabled
+    return run
+
+
 def interleaved(fns: dict, repeats: int) -> dict:
     """Median CPU time (s) of each ``fn()``, the functions run in turn ``repeats`` times.
 
@@ -93,11 +106,13 @@ def main(argv=None) -> None:
 
     mean, cov = random_belief(rng)
     desired = random_desired(rng, start=mean[:2])
-    one = interleaved({"plan": lambda: plan(mean, cov, desired, ckm, cfg),
+    one_plan = lambda: plan(mean, cov, desired, ckm, cfg)  # noqa: E731
+    one = interleaved({"plan": one_plan, "numpy": numpy_path(one_plan),
                        "ref": lambda: ref.plan_looped(mean, cov, desired, ckm, cfg)}, args.repeats)
     t_plan, t_ref = one["plan"], one["ref"]
-    print("one agent:")
+    print(f"one agent (compiled kernels: {'on' if kernels.ENABLED else 'off'}):")
     print(f"  fgraph plan (compiled schedule)     {t_plan * 1e3:8.3f} ms   (target <= 0.5 ms)")
+    print(f"  the same, rules on numpy paths      {one['numpy'] * 1e3:8.3f} ms")
     print(f"  numpy transcription (reference)     {t_ref * 1e3:8.3f} ms")
     print(f"  ratio plan / transcription          {t_plan / t_ref:8.2f}")
     parts = breakdown(mean, cov, desired, cfg, args.repeats)
@@ -111,12 +126,14 @@ def main(argv=None) -> None:
     desired = random_desired(rng, (n,))
     window = desired[0]
     reps = max(3, args.repeats // 5)
-    many = interleaved({"own": lambda: plan(mean, cov, desired, ckm, cfg),
+    own = lambda: plan(mean, cov, desired, ckm, cfg)  # noqa: E731
+    many = interleaved({"own": own, "numpy": numpy_path(own),
                         "shared": lambda: plan(mean, cov, window, ckm, cfg),
                         "ref": lambda: ref.plan_batched(mean, cov, desired, ckm, cfg)}, reps)
     t_b, t_bs, t_bref = many["own"], many["shared"], many["ref"]
     print(f"{n} agents in one call (per agent-plan):")
     print(f"  fgraph plan, own desired paths      {t_b / n * 1e6:8.2f} us   (target <= 5 us)")
+    print(f"  the same, rules on numpy paths      {many['numpy'] / n * 1e6:8.2f} us")
     print(f"  fgraph plan, one shared window      {t_bs / n * 1e6:8.2f} us   (the closed loop's "
           "case: backward pass once)")
     print(f"  naively batched numpy transcription {t_bref / n * 1e6:8.2f} us")

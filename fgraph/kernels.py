@@ -89,9 +89,8 @@ def batch_of(*items: tuple[np.ndarray, int]) -> tuple[int, ...]:
 
 def _batch(items, batch: tuple[int, ...]) -> tuple[int, ...]:
     for a, core in items:  # the common cases (equal or absent batches) without broadcasting
-        lead = a.ndim - core
-        if lead > 0:
-            b = a.shape[:lead]
+        if a.ndim != core:
+            b = a.shape[:a.ndim - core]
             if b != batch:
                 if batch:
                     return np.broadcast_shapes(batch, *(x.shape[:x.ndim - c] for x, c in items))
@@ -119,12 +118,14 @@ _F64 = np.dtype(np.float64)
 def flat(a: np.ndarray, core: int, batch: tuple[int, ...]) -> np.ndarray:
     """``a`` (..., *core) as ``(n or 1, *core)``, C-contiguous float64; ``n = prod(batch)``.
     An input without batch dimensions, or broadcast from one element, stays one element."""
+    if a.ndim == core:  # one message (the common case of a single agent)
+        if a.dtype == _F64 and a.flags.c_contiguous:
+            return a[None]
+        return np.ascontiguousarray(a, dtype=np.float64)[None]
     if a.dtype != _F64:  # (numba's arrays carry an equal but distinct dtype object)
         a = a.astype(np.float64)
     lead = a.ndim - core
-    if lead == 0:
-        out = a[None]
-    elif not any(a.strides[:lead]):  # a broadcast view of one element: shared, not copied
+    if not any(a.strides[:lead]):  # a broadcast view of one element: shared, not copied
         out = a[(0,) * lead][None]
     elif a.shape[:lead] == batch:
         out = a.reshape((-1, *a.shape[lead:]))
@@ -476,7 +477,7 @@ def obs_lift2(mean_y, cov_y, table, w, index, C, null_prec):
 
 
 @_jit
-def _obs_evidence2(mean_x, cov_x, mean_y, cov_y, table, C):  # pragma: no cover - compiled
+def _obs_evidence2(mean_x, cov_x, mean_y, cov_y, table, C, logs):  # pragma: no cover
     n = max(mean_x.shape[0], cov_x.shape[0], mean_y.shape[0], cov_y.shape[0], table.shape[0])
     K, dx = table.shape[1], C.shape[1]
     smx, spx, smy = mean_x.shape[0] > 1, cov_x.shape[0] > 1, mean_y.shape[0] > 1
@@ -508,19 +509,26 @@ def _obs_evidence2(mean_x, cov_x, mean_y, cov_y, table, C):  # pragma: no cover 
             det = a * d - b * b
             if not (0.0 < a < np.inf and 0.0 < det < np.inf):  # False for NaN
                 return quad, dets, i
-            quad[i, k] = (d * xx - b * xy + a * yy) / det
-            dets[i, k] = det
+            q = (d * xx - b * xy + a * yy) / det
+            if logs:
+                quad[i, k] = -0.5 * (q + math.log(det)) - _LOG_2PI
+            else:
+                quad[i, k] = q
+                dets[i, k] = det
     return quad, dets, -1
 
 
 def obs_evidence2(mean_x, cov_x, mean_y, cov_y, table, C):
     """Forward message ⑧ of the switching observation for dy = 2: log N(C m_x; m_y,
     P_y + Σₖ + C P_x Cᵀ) for every k (2 × 2 determinant and quadratic form in closed form).
-    Flat layout; returns ``(log_p (n, K), bad)`` as :func:`obs_lift2`. The kernel returns the
-    quadratic forms and determinants; the logarithms are taken by numpy (vectorised; numba's
-    scalar ``log`` is ~10× slower on a batch)."""
-    quad, det, bad = _obs_evidence2(mean_x, cov_x, mean_y, cov_y, table, C)
-    if bad >= 0:
+    Flat layout; returns ``(log_p (n, K), bad)`` as :func:`obs_lift2`. For a large batch the
+    kernel returns the quadratic forms and determinants and numpy takes the logarithms
+    (vectorised; numba's scalar ``log`` is ~10× slower there); for a few agents the kernel
+    takes them (one call instead of four)."""
+    n = max(mean_x.shape[0], cov_x.shape[0], mean_y.shape[0], cov_y.shape[0], table.shape[0])
+    logs = n * table.shape[1] < 256  # a few agents: the logarithms in the loop
+    quad, det, bad = _obs_evidence2(mean_x, cov_x, mean_y, cov_y, table, C, logs)
+    if bad >= 0 or logs:
         return quad, bad
     quad += np.log(det)
     quad *= -0.5

@@ -301,6 +301,10 @@ def _log_normalized(log_p: np.ndarray) -> np.ndarray:
     """``log_p − logsumexp(log_p)`` over the last (short) axis, for finite ``log_p``. The max
     and the sum run over the |K| columns (numpy's reductions over a short last axis are ~10×
     slower than |K| elementwise passes over the batch)."""
+    if log_p.size < 512:  # a few agents: numpy's reductions beat |K| passes
+        shifted = log_p - log_p.max(axis=-1, keepdims=True)
+        shifted -= np.log(np.exp(shifted).sum(axis=-1, keepdims=True))
+        return shifted
     top = log_p[..., 0].copy()
     for k in range(1, log_p.shape[-1]):
         np.maximum(top, log_p[..., k], out=top)

@@ -161,7 +161,7 @@ def test_observation_to_x_matches_numpy(monkeypatch, batch, sigma2, general_C):
         _close_msg(fast, slow)
 
 
-@pytest.mark.parametrize("batch", BATCHES)
+@pytest.mark.parametrize("batch", [*BATCHES, (64,)])  # (64,): the logarithms in numpy
 @pytest.mark.parametrize("general_C", [False, True])
 def test_observation_to_k_matches_numpy(monkeypatch, batch, general_C):
     rng = np.random.default_rng(400 + len(batch))
