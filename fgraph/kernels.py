@@ -35,6 +35,7 @@ __all__ = [
     "batch_of",
     "flat",
     "fuse",
+    "inputs",
     "jit",
     "kernel_batch",
     "obs_evidence2",
@@ -113,6 +114,36 @@ def kernel_batch(shaping: tuple[tuple[np.ndarray, int], ...],
 
 
 _F64 = np.dtype(np.float64)
+
+
+def inputs(shaping: tuple[tuple[np.ndarray, int], ...],
+           others: tuple[tuple[np.ndarray, int], ...] = ()
+           ) -> tuple[tuple[int, ...], list[np.ndarray]] | None:
+    """:func:`kernel_batch` and :func:`flat` in one call: ``(batch, arrays)`` with every
+    input of ``shaping`` then ``others`` in the flat layout, or ``None`` as
+    :func:`kernel_batch`. Messages without batch dimensions (one agent) take a short path."""
+    single = True
+    for a, core in shaping:
+        if a.ndim != core:
+            single = False
+            break
+    if single:
+        for a, core in others:
+            if a.ndim != core:
+                single = False
+                break
+    if single:
+        out = []
+        for a, _ in shaping + others:
+            if a.dtype == _F64 and a.flags.c_contiguous:
+                out.append(a[None])
+            else:
+                out.append(np.ascontiguousarray(a, dtype=np.float64)[None])
+        return (), out
+    batch = kernel_batch(shaping, others)
+    if batch is None:
+        return None
+    return batch, [flat(a, core, batch) for a, core in shaping + others]
 
 
 def flat(a: np.ndarray, core: int, batch: tuple[int, ...]) -> np.ndarray:

@@ -89,12 +89,11 @@ def _fuse(mom: MomentGaussian, eta: np.ndarray, prec: np.ndarray) -> MomentGauss
     """N(m, P) · exp(−½ xᵀΛx + ηᵀx) in moment form, without inverting P."""
     P = mom.cov
     m = mom.mean
-    if kernels.ENABLED and P.shape[-1] in kernels.FUSE_DIMS and (batch := kernels.kernel_batch(
+    if kernels.ENABLED and P.shape[-1] in kernels.FUSE_DIMS and (args := kernels.inputs(
             ((P, 2), (prec, 2)), ((m, 1), (eta, 1)))) is not None:
         # one compiled pass (covariance exactly symmetric)
-        flat = kernels.flat
-        mean, cov = kernels.fuse(flat(m, 1, batch), flat(P, 2, batch), flat(eta, 1, batch),
-                                 flat(prec, 2, batch))
+        batch, (P_, prec_, m_, eta_) = args
+        mean, cov = kernels.fuse(m_, P_, eta_, prec_)
         return MomentGaussian(kernels.unflat(mean, batch), kernels.unflat(cov, batch))
     if P.shape[-1] == 2 and P.ndim == 2 and prec.ndim == 2 and eta.ndim == 1 and (
             mom.mean.ndim == 1):

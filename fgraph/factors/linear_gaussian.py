@@ -99,12 +99,10 @@ def to_output(p: SimpleNamespace, *inputs: Any) -> MomentGaussian | CanonicalGau
             return _push_forward_canonical(p, g, p.matrices[0], offset, noise)
     A = p.matrices[0]
     if (kernels.ENABLED and g.__class__ is MomentGaussian and A.shape[-2] in kernels.DIMS
-            and (batch := kernels.kernel_batch(((A, 2), (g.cov, 2), (noise, 2)),
-                                               ((g.mean, 1), (offset, 1)))) is not None):
-        flat = kernels.flat  # one compiled pass: A m + b', A P Aᵀ + Σ'
-        mean, cov = kernels.affine(flat(A, 2, batch), flat(g.mean, 1, batch),
-                                   flat(g.cov, 2, batch), flat(offset, 1, batch),
-                                   flat(noise, 2, batch))
+            and (args := kernels.inputs(((A, 2), (g.cov, 2), (noise, 2)),
+                                        ((g.mean, 1), (offset, 1)))) is not None):
+        batch, (A_, P_, noise_, m_, b_) = args  # one compiled pass: A m + b', A P Aᵀ + Σ'
+        mean, cov = kernels.affine(A_, m_, P_, b_, noise_)
         return MomentGaussian(kernels.unflat(mean, batch), kernels.unflat(cov, batch))
     mean, cov = _pushed(p, 0, g)
     if not is_zeros(offset):
@@ -168,15 +166,12 @@ def _pull_back_absorbing(p: SimpleNamespace, i: int, msg_y: CanonicalGaussian,
     noise, offset = p.noise_cov, p.offset
     if lam.shape[-1] not in kernels.DIMS:
         return None
-    batch = kernels.kernel_batch(((lam, 2), (noise, 2), (Aj, 2), (other.cov, 2)),
-                                 ((eta, 1), (offset, 1), (other.mean, 1)))
-    if batch is None:
+    args = kernels.inputs(((lam, 2), (noise, 2), (Aj, 2), (other.cov, 2), (p.matrices[i], 2)),
+                          ((eta, 1), (offset, 1), (other.mean, 1)))
+    if args is None:
         return None
-    flat = kernels.flat
-    e, prec = kernels.pull_back(
-        flat(lam, 2, batch), flat(eta, 1, batch), flat(noise, 2, batch),
-        flat(offset, 1, batch), flat(p.matrices[i], 2, batch),
-        (flat(Aj, 2, batch), flat(other.mean, 1, batch), flat(other.cov, 2, batch)))
+    batch, (lam_, noise_, Aj_, Pj_, A_, eta_, b_, mj_) = args
+    e, prec = kernels.pull_back(lam_, eta_, noise_, b_, A_, (Aj_, mj_, Pj_))
     return CanonicalGaussian(kernels.unflat(e, batch), kernels.unflat(prec, batch))
 
 
@@ -217,9 +212,12 @@ def _pull_back_canonical(
     ≥ 1, so exact for zero-precision directions): W = M⁻¹ Λ_y, e = M⁻¹ (η_y − Λ_y b),
     precision Aᵀ W A, information Aᵀ e. The inverse keeps a batch-shared Λ_y shared."""
     lam = msg_y.prec
-    if kernels.ENABLED and lam.shape[-1] in kernels.DIMS and (batch := kernels.kernel_batch(
+    if kernels.ENABLED and lam.shape[-1] in kernels.DIMS and (args := kernels.inputs(
             ((lam, 2), (noise, 2), (A, 2)), ((msg_y.eta, 1), (offset, 1)))) is not None:
-        return _pull_back_kernel(lam, msg_y.eta, A, offset, noise, batch)
+        # one compiled pass (the precision exactly symmetric)
+        batch, (lam_, noise_, A_, eta_, b_) = args
+        e, prec = kernels.pull_back(lam_, eta_, noise_, b_, A_)
+        return CanonicalGaussian(kernels.unflat(e, batch), kernels.unflat(prec, batch))
     M_inv = inv_nonsingular(eye(lam.shape[-1]) + mm(lam, noise))
     eta = msg_y.eta
     if not is_zeros(offset):
@@ -234,16 +232,6 @@ def _pull_back_canonical(
                              mm(mm(At, mm(M_inv, lam)), A))
 
 
-def _pull_back_kernel(lam: np.ndarray, eta: np.ndarray, A: np.ndarray, offset: np.ndarray,
-                      noise: np.ndarray, batch: tuple[int, ...]) -> CanonicalGaussian:
-    """:func:`_pull_back_canonical` by :func:`fgraph.kernels.pull_back` (one compiled pass;
-    the precision exactly symmetric)."""
-    flat = kernels.flat
-    e, prec = kernels.pull_back(flat(lam, 2, batch), flat(eta, 1, batch), flat(noise, 2, batch),
-                                flat(offset, 1, batch), flat(A, 2, batch))
-    return CanonicalGaussian(kernels.unflat(e, batch), kernels.unflat(prec, batch))
-
-
 def _pull_back_moment(
     p: SimpleNamespace, msg_y: MomentGaussian, A: Any, offset: Any, noise: Any
 ) -> CanonicalGaussian:
@@ -251,12 +239,10 @@ def _pull_back_moment(
     point mass, P_y = 0, as for an observed y): precision Aᵀ V⁻¹ A, information Aᵀ V⁻¹ (m_y − b).
     """
     if kernels.ENABLED and msg_y.cov.shape[-1] in kernels.DIMS and (
-            batch := kernels.kernel_batch(((msg_y.cov, 2), (noise, 2), (A, 2)),
-                                          ((msg_y.mean, 1), (offset, 1)))) is not None:
-        flat = kernels.flat
-        eta, prec, bad = kernels.pull_back_moment(
-            flat(msg_y.mean, 1, batch), flat(msg_y.cov, 2, batch), flat(noise, 2, batch),
-            flat(offset, 1, batch), flat(A, 2, batch))
+            args := kernels.inputs(((msg_y.cov, 2), (noise, 2), (A, 2)),
+                                   ((msg_y.mean, 1), (offset, 1)))) is not None:
+        batch, (P_, noise_, A_, m_, b_) = args
+        eta, prec, bad = kernels.pull_back_moment(m_, P_, noise_, b_, A_)
         if bad < 0:  # else: the numpy path below names the factor whose V is not PD
             return CanonicalGaussian(kernels.unflat(eta, batch), kernels.unflat(prec, batch))
     V = msg_y.cov + noise

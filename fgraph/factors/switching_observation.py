@@ -180,11 +180,15 @@ def _to_x_kernel(p: SimpleNamespace, gy: MomentGaussian, msg_k: Categorical
             np.broadcast_to(index, batch).reshape(-1))
         w = _NO_WEIGHTS
     else:
-        w = _weights(p, msg_k)
-        batch = kernels.kernel_batch(((gy.cov, 2), (table, 3), (w, 1)), ((gy.mean, 1),))
-        if batch is None:
+        args = kernels.inputs(((gy.cov, 2), (table, 3), (_weights(p, msg_k), 1)),
+                              ((gy.mean, 1),))
+        if args is None:
             return None
-        w, index = flat(w, 1, batch), _NO_INDEX
+        batch, (cov_y, table, w, mean_y) = args
+        eta, prec, bad = kernels.obs_lift2(mean_y, cov_y, table, w, _NO_INDEX, p.C,
+                                           p.null_dense)
+        return None if bad >= 0 else CanonicalGaussian(kernels.unflat(eta, batch),
+                                                       kernels.unflat(prec, batch))
     eta, prec, bad = kernels.obs_lift2(flat(gy.mean, 1, batch), flat(gy.cov, 2, batch),
                                        flat(table, 3, batch), w, index, p.C, p.null_dense)
     if bad >= 0:
@@ -197,12 +201,9 @@ def to_k(p: SimpleNamespace, msg_y: Any, msg_x: Any) -> Categorical:
     algebra in closed form (vectorised over K and the batch) for dy = 2."""
     gx, gy = as_moment(msg_x), as_moment(msg_y)
     if p.dy == 2 and kernels.ENABLED:
-        flat = kernels.flat
-        batch = kernels.batch_of((gx.mean, 1), (gx.cov, 2), (gy.mean, 1), (gy.cov, 2),
-                                 (p.table, 3))
-        log_p, bad = kernels.obs_evidence2(flat(gx.mean, 1, batch), flat(gx.cov, 2, batch),
-                                           flat(gy.mean, 1, batch), flat(gy.cov, 2, batch),
-                                           flat(p.table, 3, batch), p.C)
+        batch, (mx, Px, my, Py, table) = kernels.inputs(
+            ((gx.mean, 1), (gx.cov, 2), (gy.mean, 1), (gy.cov, 2), (p.table, 3)))
+        log_p, bad = kernels.obs_evidence2(mx, Px, my, Py, table, p.C)
         if bad < 0:
             return Categorical(p.support, kernels.unflat(log_p, batch))
     Ct = p.Ct
