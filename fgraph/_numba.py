@@ -1,0 +1,27 @@
+"""numba, when installed, and the decorators of fgraph's compiled kernels (see
+:mod:`fgraph.kernels`); without numba the decorators return the Python functions."""
+
+from __future__ import annotations
+
+try:
+    from numba import njit
+except ImportError:  # pragma: no cover - numba is a dependency; the numpy paths remain
+    njit = None
+
+__all__ = ["AVAILABLE", "inline", "jit"]
+
+#: whether numba is importable
+AVAILABLE = njit is not None
+
+
+def jit(fn):
+    """``numba.njit`` with the on-disk cache (compiled once per machine, ~1 s per kernel) and
+    numpy's error model (a division by zero gives inf/NaN, as in numpy, instead of a check
+    per division)."""
+    return njit(cache=True, nogil=True, error_model="numpy")(fn) if AVAILABLE else fn
+
+
+def inline(fn):
+    """A kernel body, inlined into entry points that fix its dimension d: with d a
+    compile-time constant the small loops unroll (about twice as fast as a generic d)."""
+    return njit(inline="always", error_model="numpy")(fn) if AVAILABLE else fn

@@ -1,0 +1,290 @@
+"""Compiled kernels of the linear-Gaussian rules and of the Gaussian product (numba; see
+:mod:`fgraph.kernels` for the flat layout and how the rules use them).
+
+:func:`pull_back` and :func:`pull_back_moment` are the messages of
+:class:`~fgraph.LinearGaussian` toward an input, :func:`affine` its message toward the output,
+:func:`fuse` the product of a moment and a canonical message (:func:`fgraph.products.multiply`).
+The dense solve is Gaussian elimination with partial pivoting, used only on matrices that are
+non-singular by construction (``I + Λ Σ``, ``I + P Λ`` with Λ, Σ, P ⪰ 0: every eigenvalue
+≥ 1, so exact for zero-precision directions).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from fgraph._numba import inline, jit
+
+__all__ = ["affine", "fuse", "pull_back", "pull_back_moment"]
+
+
+@inline
+def _solve(M, R, d, k):  # pragma: no cover - compiled
+    """R[:, :k] ← M⁻¹ R[:, :k] in place (Gaussian elimination, partial pivoting; M destroyed)."""
+    for c in range(d):
+        p = c
+        best = abs(M[c, c])
+        for r in range(c + 1, d):
+            v = abs(M[r, c])
+            if v > best:
+                best, p = v, r
+        if p != c:
+            for j in range(d):
+                M[c, j], M[p, j] = M[p, j], M[c, j]
+            for j in range(k):
+                R[c, j], R[p, j] = R[p, j], R[c, j]
+        inv = 1.0 / M[c, c]
+        for r in range(c + 1, d):
+            f = M[r, c] * inv
+            if f != 0.0:
+                for j in range(c + 1, d):
+                    M[r, j] -= f * M[c, j]
+                for j in range(k):
+                    R[r, j] -= f * R[c, j]
+    for c in range(d - 1, -1, -1):
+        inv = 1.0 / M[c, c]
+        for j in range(k):
+            s = R[c, j]
+            for q in range(c + 1, d):
+                s -= M[c, q] * R[q, j]
+            R[c, j] = s * inv
+
+
+@inline
+def _pull_back(lam, eta, noise, offset, A, Aj, mj, Pj, d):  # pragma: no cover - compiled
+    n = max(lam.shape[0], eta.shape[0], noise.shape[0], offset.shape[0], A.shape[0],
+            Aj.shape[0], mj.shape[0], Pj.shape[0])
+    dx, dj = A.shape[2], Aj.shape[2]
+    sl, se, sn = lam.shape[0] > 1, eta.shape[0] > 1, noise.shape[0] > 1
+    so, sa = offset.shape[0] > 1, A.shape[0] > 1
+    saj, smj, spj = Aj.shape[0] > 1, mj.shape[0] > 1, Pj.shape[0] > 1
+    out_eta = np.empty((n, dx))
+    out_prec = np.empty((n, dx, dx))
+    M = np.empty((d, d))
+    R = np.empty((d, d + 1))
+    WA = np.empty((d, dx))
+    S = np.empty((d, d))
+    b = np.empty(d)
+    AP = np.empty((d, dj))
+    for i in range(n):
+        L, e, Ai = lam[i * sl], eta[i * se], A[i * sa]
+        N0, b0, Bj, m2, P2 = noise[i * sn], offset[i * so], Aj[i * saj], mj[i * smj], Pj[i * spj]
+        for r in range(d):  # the other input absorbed: S = Σ + Aⱼ Pⱼ Aⱼᵀ, b = b₀ + Aⱼ mⱼ
+            t = b0[r]
+            for q in range(dj):
+                t += Bj[r, q] * m2[q]
+                u = 0.0
+                for c in range(dj):
+                    u += Bj[r, c] * P2[c, q]
+                AP[r, q] = u
+            b[r] = t
+        for r in range(d):
+            for c in range(r, d):
+                t = 0.0
+                for q in range(dj):
+                    t += AP[r, q] * Bj[c, q]
+                S[r, c] = N0[r, c] + t
+                S[c, r] = N0[c, r] + t
+        for r in range(d):
+            s = 0.0
+            for c in range(d):
+                s += L[r, c] * b[c]
+            R[r, d] = e[r] - s
+            for c in range(d):
+                R[r, c] = L[r, c]
+                t = 1.0 if r == c else 0.0
+                for q in range(d):
+                    t += L[r, q] * S[q, c]
+                M[r, c] = t
+        _solve(M, R, d, d + 1)
+        for r in range(d):  # W = M⁻¹ Λ is symmetric in exact arithmetic: symmetrise it
+            for c in range(r + 1, d):
+                R[r, c] = R[c, r] = 0.5 * (R[r, c] + R[c, r])
+        for r in range(d):
+            for q in range(dx):
+                t = 0.0
+                for c in range(d):
+                    t += R[r, c] * Ai[c, q]
+                WA[r, q] = t
+        for p in range(dx):  # Aᵀ W A: the upper triangle, mirrored (exactly symmetric)
+            t = 0.0
+            for r in range(d):
+                t += Ai[r, p] * R[r, d]
+            out_eta[i, p] = t
+            for q in range(p, dx):
+                t = 0.0
+                for r in range(d):
+                    t += Ai[r, p] * WA[r, q]
+                out_prec[i, p, q] = out_prec[i, q, p] = t
+    return out_eta, out_prec
+
+
+_NOTHING = (np.zeros((1, 4, 0)), np.zeros((1, 0)), np.zeros((1, 0, 0)))
+
+
+def pull_back(lam, eta, noise, offset, A, absorb=_NOTHING):
+    """Message to an input x of N(y; A x + b, Σ) from a canonical message (η, Λ) on y
+    (:func:`fgraph.factors.linear_gaussian._pull_back_canonical`, the backward recursion of
+    Sec. IV-B): with W = (I + Λ Σ)⁻¹ Λ and e = (I + Λ Σ)⁻¹ (η − Λ b), precision Aᵀ W A
+    (symmetrised) and information Aᵀ e. ``absorb = (Aⱼ, mⱼ, Pⱼ)`` first integrates another
+    input's moment message into the noise and offset (Σ + Aⱼ Pⱼ Aⱼᵀ, b + Aⱼ mⱼ: the control
+    message of the forward pass, Fig. 3(b), in one pass). Flat layout, y of dimension d = 4
+    (:data:`DIMS`); returns ``(eta (n, dx), prec (n, dx, dx))``.
+    """
+    return _pull_back4(lam, eta, noise, offset, A, *absorb)
+
+
+@jit
+def _pull_back4(lam, eta, noise, offset, A, Aj, mj, Pj):  # pragma: no cover - compiled
+    return _pull_back(lam, eta, noise, offset, A, Aj, mj, Pj, 4)
+
+
+
+@inline
+def _pull_back_moment(mean_y, cov_y, noise, offset, A, d):  # pragma: no cover - compiled
+    n = max(mean_y.shape[0], cov_y.shape[0], noise.shape[0], offset.shape[0], A.shape[0])
+    dx = A.shape[2]
+    sm, sp, sn = mean_y.shape[0] > 1, cov_y.shape[0] > 1, noise.shape[0] > 1
+    so, sa = offset.shape[0] > 1, A.shape[0] > 1
+    out_eta = np.empty((n, dx))
+    out_prec = np.empty((n, dx, dx))
+    L = np.empty((d, d))
+    Z = np.empty((d, dx + 1))
+    for i in range(n):
+        Py, S, Ai, m, b = cov_y[i * sp], noise[i * sn], A[i * sa], mean_y[i * sm], offset[i * so]
+        for c in range(d):  # Cholesky V = L Lᵀ of V = P_y + Σ (lower triangle read)
+            s = Py[c, c] + S[c, c]
+            for q in range(c):
+                s -= L[c, q] * L[c, q]
+            if not (s > 0.0 and s < np.inf):  # False for NaN
+                return out_eta, out_prec, i
+            L[c, c] = math.sqrt(s)
+            for r in range(c + 1, d):
+                t = Py[r, c] + S[r, c]
+                for q in range(c):
+                    t -= L[r, q] * L[c, q]
+                L[r, c] = t / L[c, c]
+        for r in range(d):  # Z = L⁻¹ [A | m_y − b]
+            for j in range(dx + 1):
+                t = Ai[r, j] if j < dx else m[r] - b[r]
+                for q in range(r):
+                    t -= L[r, q] * Z[q, j]
+                Z[r, j] = t / L[r, r]
+        for p in range(dx):
+            for q in range(p, dx + 1):
+                t = 0.0
+                for r in range(d):
+                    t += Z[r, p] * Z[r, q]
+                if q == dx:
+                    out_eta[i, p] = t
+                else:
+                    out_prec[i, p, q] = out_prec[i, q, p] = t
+    return out_eta, out_prec, -1
+
+
+def pull_back_moment(mean_y, cov_y, noise, offset, A):
+    """Message to an input x of N(y; A x + b, Σ) from a moment message N(m_y, P_y) on y
+    (:func:`fgraph.factors.linear_gaussian._pull_back_moment`): with V = P_y + Σ = L Lᵀ and
+    Z = L⁻¹ [A | m_y − b], precision Aᵀ V⁻¹ A = Zᵀ Z (exactly symmetric) and information
+    Aᵀ V⁻¹ (m_y − b). Flat layout, y of dimension d = 4 (:data:`DIMS`); returns
+    ``(eta, prec, bad)``, ``bad`` the first element whose V is not positive definite (−1 if
+    none)."""
+    return _pull_back_moment4(mean_y, cov_y, noise, offset, A)
+
+
+@jit
+def _pull_back_moment4(mean_y, cov_y, noise, offset, A):  # pragma: no cover - compiled
+    return _pull_back_moment(mean_y, cov_y, noise, offset, A, 4)
+
+
+
+@inline
+def _fuse(m, P, eta, prec, d):  # pragma: no cover - compiled
+    n = max(m.shape[0], P.shape[0], eta.shape[0], prec.shape[0])
+    sm, sp, se, sl = m.shape[0] > 1, P.shape[0] > 1, eta.shape[0] > 1, prec.shape[0] > 1
+    out_m = np.empty((n, d))
+    out_P = np.empty((n, d, d))
+    M = np.empty((d, d))
+    R = np.empty((d, d + 1))
+    for i in range(n):
+        Pi, Li, mi, ei = P[i * sp], prec[i * sl], m[i * sm], eta[i * se]
+        for r in range(d):
+            s = mi[r]
+            for c in range(d):
+                s += Pi[r, c] * ei[c]
+                R[r, c] = Pi[r, c]
+                t = 1.0 if r == c else 0.0
+                for q in range(d):
+                    t += Pi[r, q] * Li[q, c]
+                M[r, c] = t
+            R[r, d] = s
+        _solve(M, R, d, d + 1)
+        for r in range(d):
+            out_m[i, r] = R[r, d]
+            for c in range(r, d):
+                out_P[i, r, c] = out_P[i, c, r] = 0.5 * (R[r, c] + R[c, r])
+    return out_m, out_P
+
+
+def fuse(m, P, eta, prec):
+    """N(m, P) · exp(−½ xᵀΛx + ηᵀx) in moment form (:func:`fgraph.products._fuse`, eqs.
+    ``kf_update_cov``/``kf_update_mean`` and ``P_fuse``/``m_fuse`` without forming P⁻¹):
+    M = I + P Λ, covariance M⁻¹ P (symmetrised), mean M⁻¹ (m + P η). Flat layout, d in
+    :data:`FUSE_DIMS`."""
+    if P.shape[-1] == 4:
+        return _fuse4(m, P, eta, prec)
+    return _fuse2(m, P, eta, prec)
+
+
+@jit
+def _fuse4(m, P, eta, prec):  # pragma: no cover - compiled
+    return _fuse(m, P, eta, prec, 4)
+
+
+@jit
+def _fuse2(m, P, eta, prec):  # pragma: no cover - compiled
+    return _fuse(m, P, eta, prec, 2)
+
+
+@inline
+def _affine(A, m, P, offset, noise, dy):  # pragma: no cover - compiled
+    n = max(A.shape[0], m.shape[0], P.shape[0], offset.shape[0], noise.shape[0])
+    dx = A.shape[2]
+    sa, sm, sp = A.shape[0] > 1, m.shape[0] > 1, P.shape[0] > 1
+    so, sn = offset.shape[0] > 1, noise.shape[0] > 1
+    out_m = np.empty((n, dy))
+    out_P = np.empty((n, dy, dy))
+    AP = np.empty((dy, dx))
+    for i in range(n):
+        Ai, mi, Pi, bi, Ni = A[i * sa], m[i * sm], P[i * sp], offset[i * so], noise[i * sn]
+        for r in range(dy):
+            s = bi[r]
+            for c in range(dx):
+                s += Ai[r, c] * mi[c]
+            out_m[i, r] = s
+            for c in range(dx):
+                t = 0.0
+                for q in range(dx):
+                    t += Ai[r, q] * Pi[q, c]
+                AP[r, c] = t
+        for r in range(dy):  # the upper triangle, mirrored (exactly symmetric)
+            for c in range(r, dy):
+                t = 0.0
+                for q in range(dx):
+                    t += AP[r, q] * Ai[c, q]
+                out_P[i, r, c] = out_P[i, c, r] = t + 0.5 * (Ni[r, c] + Ni[c, r])
+    return out_m, out_P
+
+
+def affine(A, m, P, offset, noise):
+    """N(m, P) pushed through y = A x + b + N(0, Σ) (eq. ``state_transition``'s prediction,
+    :func:`fgraph.gaussian.affine`): mean A m + b, covariance A P Aᵀ + Σ (symmetrised).
+    Flat layout, y of dimension d = 4 (:data:`DIMS`)."""
+    return _affine4(A, m, P, offset, noise)
+
+
+@jit
+def _affine4(A, m, P, offset, noise):  # pragma: no cover - compiled
+    return _affine(A, m, P, offset, noise, 4)
