@@ -21,6 +21,70 @@ __all__ = ["affine", "fuse", "pull_back", "pull_back_moment"]
 
 
 @inline
+def _inverse4(M, X):  # pragma: no cover - compiled
+    """X ← M⁻¹ for a 4 × 4 M by the adjugate (Laplace expansion in the 2 × 2 minors of rows
+    (0, 1) and (2, 3), as :func:`fgraph.soa.inverse4`): branch-free, about twice as fast as
+    elimination, and as accurate for these matrices (det M ≥ 1, eigenvalues ≥ 1)."""
+    a00, a01, a02, a03 = M[0, 0], M[0, 1], M[0, 2], M[0, 3]
+    a10, a11, a12, a13 = M[1, 0], M[1, 1], M[1, 2], M[1, 3]
+    a20, a21, a22, a23 = M[2, 0], M[2, 1], M[2, 2], M[2, 3]
+    a30, a31, a32, a33 = M[3, 0], M[3, 1], M[3, 2], M[3, 3]
+    s0 = a00 * a11 - a10 * a01
+    s1 = a00 * a12 - a10 * a02
+    s2 = a00 * a13 - a10 * a03
+    s3 = a01 * a12 - a11 * a02
+    s4 = a01 * a13 - a11 * a03
+    s5 = a02 * a13 - a12 * a03
+    c5 = a22 * a33 - a32 * a23
+    c4 = a21 * a33 - a31 * a23
+    c3 = a21 * a32 - a31 * a22
+    c2 = a20 * a33 - a30 * a23
+    c1 = a20 * a32 - a30 * a22
+    c0 = a20 * a31 - a30 * a21
+    r = 1.0 / (s0 * c5 - s1 * c4 + s2 * c3 + s3 * c2 - s4 * c1 + s5 * c0)
+    X[0, 0] = (a11 * c5 - a12 * c4 + a13 * c3) * r
+    X[0, 1] = (a02 * c4 - a01 * c5 - a03 * c3) * r
+    X[0, 2] = (a31 * s5 - a32 * s4 + a33 * s3) * r
+    X[0, 3] = (a22 * s4 - a21 * s5 - a23 * s3) * r
+    X[1, 0] = (a12 * c2 - a10 * c5 - a13 * c1) * r
+    X[1, 1] = (a00 * c5 - a02 * c2 + a03 * c1) * r
+    X[1, 2] = (a32 * s2 - a30 * s5 - a33 * s1) * r
+    X[1, 3] = (a20 * s5 - a22 * s2 + a23 * s1) * r
+    X[2, 0] = (a10 * c4 - a11 * c2 + a13 * c0) * r
+    X[2, 1] = (a01 * c2 - a00 * c4 - a03 * c0) * r
+    X[2, 2] = (a30 * s4 - a31 * s2 + a33 * s0) * r
+    X[2, 3] = (a21 * s2 - a20 * s4 - a23 * s0) * r
+    X[3, 0] = (a11 * c1 - a10 * c3 - a12 * c0) * r
+    X[3, 1] = (a00 * c3 - a01 * c1 + a02 * c0) * r
+    X[3, 2] = (a31 * s1 - a30 * s3 - a32 * s0) * r
+    X[3, 3] = (a20 * s3 - a21 * s1 + a22 * s0) * r
+
+
+@inline
+def _apply_inverse(M, R, X, col, d, k):  # pragma: no cover - compiled
+    """R[:, :k] ← M⁻¹ R[:, :k] for M non-singular by construction: the closed-form inverse
+    for d = 4 and d = 2 (d is a compile-time constant: the other branches vanish),
+    elimination with partial pivoting otherwise."""
+    if d == 4 or d == 2:
+        if d == 4:
+            _inverse4(M, X)
+        else:
+            r = 1.0 / (M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0])
+            X[0, 0], X[0, 1] = M[1, 1] * r, -M[0, 1] * r
+            X[1, 0], X[1, 1] = -M[1, 0] * r, M[0, 0] * r
+        for j in range(k):
+            for r in range(d):
+                t = 0.0
+                for c in range(d):
+                    t += X[r, c] * R[c, j]
+                col[r] = t
+            for r in range(d):
+                R[r, j] = col[r]
+    else:
+        _solve(M, R, d, k)
+
+
+@inline
 def _solve(M, R, d, k):  # pragma: no cover - compiled
     """R[:, :k] ← M⁻¹ R[:, :k] in place (Gaussian elimination, partial pivoting; M destroyed)."""
     for c in range(d):
@@ -64,6 +128,8 @@ def _pull_back(lam, eta, noise, offset, A, Aj, mj, Pj, d):  # pragma: no cover -
     out_prec = np.empty((n, dx, dx))
     M = np.empty((d, d))
     R = np.empty((d, d + 1))
+    X = np.empty((d, d))
+    col = np.empty(d)
     WA = np.empty((d, dx))
     S = np.empty((d, d))
     b = np.empty(d)
@@ -98,7 +164,7 @@ def _pull_back(lam, eta, noise, offset, A, Aj, mj, Pj, d):  # pragma: no cover -
                 for q in range(d):
                     t += L[r, q] * S[q, c]
                 M[r, c] = t
-        _solve(M, R, d, d + 1)
+        _apply_inverse(M, R, X, col, d, d + 1)
         for r in range(d):  # W = M⁻¹ Λ is symmetric in exact arithmetic: symmetrise it
             for c in range(r + 1, d):
                 R[r, c] = R[c, r] = 0.5 * (R[r, c] + R[c, r])
@@ -208,6 +274,8 @@ def _fuse(m, P, eta, prec, d):  # pragma: no cover - compiled
     out_P = np.empty((n, d, d))
     M = np.empty((d, d))
     R = np.empty((d, d + 1))
+    X = np.empty((d, d))
+    col = np.empty(d)
     for i in range(n):
         Pi, Li, mi, ei = P[i * sp], prec[i * sl], m[i * sm], eta[i * se]
         for r in range(d):
@@ -220,7 +288,7 @@ def _fuse(m, P, eta, prec, d):  # pragma: no cover - compiled
                     t += Pi[r, q] * Li[q, c]
                 M[r, c] = t
             R[r, d] = s
-        _solve(M, R, d, d + 1)
+        _apply_inverse(M, R, X, col, d, d + 1)
         for r in range(d):
             out_m[i, r] = R[r, d]
             for c in range(r, d):
