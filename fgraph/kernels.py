@@ -18,10 +18,10 @@ input's leading ``n`` is the batch or 1 (shared by the whole batch, e.g. the mod
 ``FGRAPH_NUMBA=0`` is set, and to raise their named errors (a kernel reports the first
 element that is not positive definite; the rule then re-runs the numpy path, which names it).
 
-The algebra (each kernel's docstring names the rule and the paper's equation): a small dense
-solve by Gaussian elimination with partial pivoting, used only on matrices non-singular by
-construction (``I + Λ Σ``, ``I + P Λ`` with Λ, Σ, P ⪰ 0: every eigenvalue ≥ 1, so exact for
-zero-precision directions), and closed-form 2 × 2 inverses and determinants. numba compiles
+The algebra (each kernel's docstring names the rule and the paper's equation): closed-form
+inverses of matrices non-singular by construction (``I + Λ Σ``, ``I + P Λ`` with Λ, Σ, P ⪰ 0:
+every eigenvalue ≥ 1, so exact for zero-precision directions), a Cholesky factorisation where
+the matrix is a covariance, and closed-form 2 × 2 inverses and determinants. numba compiles
 each kernel once per machine (~1 s each) and caches it on disk (``__pycache__``).
 """
 
@@ -48,6 +48,7 @@ __all__ = [
     "kernel_batch",
     "obs_evidence2",
     "obs_lift2",
+    "plain",
     "pull_back",
     "pull_back_moment",
     "unflat",
@@ -117,13 +118,7 @@ def inputs(shaping: tuple[tuple[np.ndarray, int], ...],
                 single = False
                 break
     if single:
-        out = []
-        for a, _ in shaping + others:
-            if a.dtype == _F64 and a.flags.c_contiguous:
-                out.append(a[None])
-            else:
-                out.append(np.ascontiguousarray(a, dtype=np.float64)[None])
-        return (), out
+        return (), [plain(a)[None] for a, _ in shaping + others]
     batch = kernel_batch(shaping, others)
     if batch is None:
         return None
@@ -131,24 +126,44 @@ def inputs(shaping: tuple[tuple[np.ndarray, int], ...],
 
 
 def flat(a: np.ndarray, core: int, batch: tuple[int, ...]) -> np.ndarray:
-    """``a`` (..., *core) as ``(n or 1, *core)``, C-contiguous float64; ``n = prod(batch)``.
-    An input without batch dimensions, or broadcast from one element, stays one element."""
+    """``a`` (..., *core) as ``(n or 1, *core)``, C-contiguous, writeable float64;
+    ``n = prod(batch)``. An input without batch dimensions, or broadcast from one element,
+    stays one element."""
     if a.ndim == core:  # one message (the common case of a single agent)
-        if a.dtype == _F64 and a.flags.c_contiguous:
-            return a[None]
-        return np.ascontiguousarray(a, dtype=np.float64)[None]
-    if a.dtype != _F64:  # (numba's arrays carry an equal but distinct dtype object)
-        a = a.astype(np.float64)
+        return plain(a)[None]
     lead = a.ndim - core
     if not any(a.strides[:lead]):  # a broadcast view of one element: shared, not copied
-        out = a[(0,) * lead][None]
-    elif a.shape[:lead] == batch:
+        return plain(a[(0,) * lead])[None]
+    if a.shape[:lead] == batch:
         out = a.reshape((-1, *a.shape[lead:]))
     elif all(s == 1 for s in a.shape[:lead]):
         out = a.reshape((1, *a.shape[lead:]))
     else:
         out = np.broadcast_to(a, (*batch, *a.shape[lead:])).reshape((-1, *a.shape[lead:]))
-    return out if out.flags.c_contiguous else np.ascontiguousarray(out)
+    return plain(out)
+
+
+_CONSTANTS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def plain(a: np.ndarray) -> np.ndarray:
+    """``a`` as a C-contiguous, writeable float64 array: the one array type the kernels are
+    compiled for (numba compiles a kernel again, ~1 s, for every other array type it meets,
+    e.g. a read-only one). Small read-only constants (the rules' cached zeros, the model's
+    matrices) are copied once and the copy reused."""
+    f = a.flags
+    if f.c_contiguous and f.writeable and a.dtype == _F64:
+        return a
+    if not f.writeable and a.base is None and a.size <= 64:
+        hit = _CONSTANTS.get(id(a))
+        if hit is not None and hit[0] is a:  # the entry keeps ``a`` alive: ids stay unique
+            return hit[1]
+        if len(_CONSTANTS) >= 1024:
+            _CONSTANTS.clear()
+        copy = np.array(a, dtype=np.float64, order="C")
+        _CONSTANTS[id(a)] = (a, copy)
+        return copy
+    return np.array(a, dtype=np.float64, order="C")
 
 
 def unflat(a: np.ndarray, batch: tuple[int, ...]) -> np.ndarray:

@@ -4,9 +4,9 @@
 :func:`pull_back` and :func:`pull_back_moment` are the messages of
 :class:`~fgraph.LinearGaussian` toward an input, :func:`affine` its message toward the output,
 :func:`fuse` the product of a moment and a canonical message (:func:`fgraph.products.multiply`).
-The dense solve is Gaussian elimination with partial pivoting, used only on matrices that are
-non-singular by construction (``I + Λ Σ``, ``I + P Λ`` with Λ, Σ, P ⪰ 0: every eigenvalue
-≥ 1, so exact for zero-precision directions).
+The matrices inverted are non-singular by construction (``I + Λ Σ``, ``I + P Λ`` with
+Λ, Σ, P ⪰ 0: every eigenvalue ≥ 1, so exact for zero-precision directions); they are
+inverted in closed form (the 4 × 4 and 2 × 2 adjugates).
 """
 
 from __future__ import annotations
@@ -62,58 +62,22 @@ def _inverse4(M, X):  # pragma: no cover - compiled
 
 @inline
 def _apply_inverse(M, R, X, col, d, k):  # pragma: no cover - compiled
-    """R[:, :k] ← M⁻¹ R[:, :k] for M non-singular by construction: the closed-form inverse
-    for d = 4 and d = 2 (d is a compile-time constant: the other branches vanish),
-    elimination with partial pivoting otherwise."""
-    if d == 4 or d == 2:
-        if d == 4:
-            _inverse4(M, X)
-        else:
-            r = 1.0 / (M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0])
-            X[0, 0], X[0, 1] = M[1, 1] * r, -M[0, 1] * r
-            X[1, 0], X[1, 1] = -M[1, 0] * r, M[0, 0] * r
-        for j in range(k):
-            for r in range(d):
-                t = 0.0
-                for c in range(d):
-                    t += X[r, c] * R[c, j]
-                col[r] = t
-            for r in range(d):
-                R[r, j] = col[r]
+    """R[:, :k] ← M⁻¹ R[:, :k] for M non-singular by construction, M⁻¹ in closed form
+    (d = 4: :func:`_inverse4`; d = 2: the 2 × 2 adjugate)."""
+    if d == 4:
+        _inverse4(M, X)
     else:
-        _solve(M, R, d, k)
-
-
-@inline
-def _solve(M, R, d, k):  # pragma: no cover - compiled
-    """R[:, :k] ← M⁻¹ R[:, :k] in place (Gaussian elimination, partial pivoting; M destroyed)."""
-    for c in range(d):
-        p = c
-        best = abs(M[c, c])
-        for r in range(c + 1, d):
-            v = abs(M[r, c])
-            if v > best:
-                best, p = v, r
-        if p != c:
-            for j in range(d):
-                M[c, j], M[p, j] = M[p, j], M[c, j]
-            for j in range(k):
-                R[c, j], R[p, j] = R[p, j], R[c, j]
-        inv = 1.0 / M[c, c]
-        for r in range(c + 1, d):
-            f = M[r, c] * inv
-            if f != 0.0:
-                for j in range(c + 1, d):
-                    M[r, j] -= f * M[c, j]
-                for j in range(k):
-                    R[r, j] -= f * R[c, j]
-    for c in range(d - 1, -1, -1):
-        inv = 1.0 / M[c, c]
-        for j in range(k):
-            s = R[c, j]
-            for q in range(c + 1, d):
-                s -= M[c, q] * R[q, j]
-            R[c, j] = s * inv
+        r = 1.0 / (M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0])
+        X[0, 0], X[0, 1] = M[1, 1] * r, -M[0, 1] * r
+        X[1, 0], X[1, 1] = -M[1, 0] * r, M[0, 0] * r
+    for j in range(k):
+        for r in range(d):
+            t = 0.0
+            for c in range(d):
+                t += X[r, c] * R[c, j]
+            col[r] = t
+        for r in range(d):
+            R[r, j] = col[r]
 
 
 @inline

@@ -69,8 +69,9 @@ def _pushed_kernel(A: np.ndarray, g: MomentGaussian, batch: tuple[int, ...]
     """(A m, sym(A P Aᵀ)) by :func:`fgraph.kernels.affine` (zero offset and noise)."""
     dy = A.shape[-2]
     mean, cov = kernels.affine(kernels.flat(A, 2, batch), kernels.flat(g.mean, 1, batch),
-                               kernels.flat(g.cov, 2, batch), _zero_offset(dy)[None],
-                               zero_matrix(dy)[None])
+                               kernels.flat(g.cov, 2, batch),
+                               kernels.flat(_zero_offset(dy), 1, batch),
+                               kernels.flat(zero_matrix(dy), 2, batch))
     return kernels.unflat(mean, batch), kernels.unflat(cov, batch)
 
 

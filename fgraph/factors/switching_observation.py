@@ -315,14 +315,14 @@ class SwitchingGaussianObservation(Factor):
         dx = C.shape[-1]
         col_rows = tuple((i, int(np.argmax(nonzero[:, i]))) for i in range(dx)
                          if exact and nonzero[:, i].any())
-        C = np.ascontiguousarray(C)
+        C = kernels.plain(C)  # the kernels' array type (contiguous, writeable float64)
         return SimpleNamespace(name=self.name, where=f"factor '{self.name}'", C=C,
                                Ct=np.ascontiguousarray(C.T), dy=C.shape[0],
                                table=table, support=self.roles["k"].support,
                                null_prec=null_prec, exact_lift=exact and C.ndim == 2,
                                col_rows=col_rows, weights_memo=[None, None],
                                null_dense=(np.zeros((dx, dx)) if null_prec is None
-                                           else np.ascontiguousarray(null_prec)),
+                                           else kernels.plain(null_prec)),
                                null_rows=(np.zeros((dx, dx)) if null_prec is None
                                           else null_prec).tolist())
 
