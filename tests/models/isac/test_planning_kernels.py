@@ -74,3 +74,25 @@ def test_efe_kernel_equals_numpy_formula(batch):
                            np.broadcast_to(desired, (*full, 2)),
                            np.broadcast_to(var, (*full, nK, 2)).copy(), CFG)
     _close(fast_b, slow)
+
+
+def test_each_kernel_is_compiled_once():
+    """Whatever the inputs (batched or not, read-only, broadcast), the rules hand the kernels
+    one array type, so numba compiles each kernel once (~1 s each), not once per variant."""
+    from fgraph import kernels_linear, kernels_switching
+    from models.isac import efe
+
+    rng = np.random.default_rng(3)
+    ckm = CountingCkm()
+    for batch in [(), (4,)]:
+        mean, cov = random_belief(rng, batch)
+        desired = random_desired(rng, batch)
+        mean.flags.writeable = False
+        plan(mean, cov, np.broadcast_to(desired, desired.shape), ckm, CFG)
+        plan(mean, cov, desired, ckm, CFG.replace(sigma2=None, sigma0_2=None))
+    dispatchers = [getattr(kernels_linear, n) for n in
+                   ("_pull_back4", "_pull_back_moment4", "_fuse4", "_fuse2", "_affine4")]
+    dispatchers += [kernels_switching._obs_lift2, kernels_switching._obs_evidence2,
+                    efe._efe_kernel]
+    for d in dispatchers:
+        assert len(d.signatures) <= 1, (d, d.signatures)
