@@ -118,7 +118,12 @@ def inputs(shaping: tuple[tuple[np.ndarray, int], ...],
                 single = False
                 break
     if single:
-        return (), [plain(a)[None] for a, _ in shaping + others]
+        out = []
+        for a, _ in shaping + others:
+            f = a.flags  # plain(a), inlined for the common case of a kernel-ready array
+            out.append(a[None] if f.c_contiguous and f.writeable and a.dtype == _F64
+                       else plain(a)[None])
+        return (), out
     batch = kernel_batch(shaping, others)
     if batch is None:
         return None
