@@ -61,23 +61,15 @@ def _inverse4(M, X):  # pragma: no cover - compiled
 
 
 @inline
-def _apply_inverse(M, R, X, col, d, k):  # pragma: no cover - compiled
-    """R[:, :k] ← M⁻¹ R[:, :k] for M non-singular by construction, M⁻¹ in closed form
-    (d = 4: :func:`_inverse4`; d = 2: the 2 × 2 adjugate)."""
+def _inverse(M, X, d):  # pragma: no cover - compiled
+    """X ← M⁻¹ for M non-singular by construction, in closed form (d = 4: :func:`_inverse4`;
+    d = 2: the 2 × 2 adjugate; d is a compile-time constant)."""
     if d == 4:
         _inverse4(M, X)
     else:
         r = 1.0 / (M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0])
         X[0, 0], X[0, 1] = M[1, 1] * r, -M[0, 1] * r
         X[1, 0], X[1, 1] = -M[1, 0] * r, M[0, 0] * r
-    for j in range(k):
-        for r in range(d):
-            t = 0.0
-            for c in range(d):
-                t += X[r, c] * R[c, j]
-            col[r] = t
-        for r in range(d):
-            R[r, j] = col[r]
 
 
 @inline
@@ -91,8 +83,9 @@ def _pull_back(lam, eta, noise, offset, A, Aj, mj, Pj, d):  # pragma: no cover -
     out_eta = np.empty((n, dx))
     out_prec = np.empty((n, dx, dx))
     M = np.empty((d, d))
-    R = np.empty((d, d + 1))
+    v = np.empty(d)
     X = np.empty((d, d))
+    W = np.empty((d, d))
     col = np.empty(d)
     WA = np.empty((d, dx))
     S = np.empty((d, d))
@@ -121,27 +114,33 @@ def _pull_back(lam, eta, noise, offset, A, Aj, mj, Pj, d):  # pragma: no cover -
             s = 0.0
             for c in range(d):
                 s += L[r, c] * b[c]
-            R[r, d] = e[r] - s
+            v[r] = e[r] - s
             for c in range(d):
-                R[r, c] = L[r, c]
                 t = 1.0 if r == c else 0.0
                 for q in range(d):
                     t += L[r, q] * S[q, c]
                 M[r, c] = t
-        _apply_inverse(M, R, X, col, d, d + 1)
-        for r in range(d):  # W = M⁻¹ Λ is symmetric in exact arithmetic: symmetrise it
-            for c in range(r + 1, d):
-                R[r, c] = R[c, r] = 0.5 * (R[r, c] + R[c, r])
+        _inverse(M, X, d)
+        for r in range(d):  # W = M⁻¹ Λ (symmetric: its upper triangle, mirrored), M⁻¹ (η − Λ b)
+            t = 0.0
+            for q in range(d):
+                t += X[r, q] * v[q]
+            col[r] = t
+            for c in range(r, d):
+                t = 0.0
+                for q in range(d):
+                    t += X[r, q] * L[q, c]
+                W[r, c] = W[c, r] = t
         for r in range(d):
             for q in range(dx):
                 t = 0.0
                 for c in range(d):
-                    t += R[r, c] * Ai[c, q]
+                    t += W[r, c] * Ai[c, q]
                 WA[r, q] = t
         for p in range(dx):  # Aᵀ W A: the upper triangle, mirrored (exactly symmetric)
             t = 0.0
             for r in range(d):
-                t += Ai[r, p] * R[r, d]
+                t += Ai[r, p] * col[r]
             out_eta[i, p] = t
             for q in range(p, dx):
                 t = 0.0
@@ -237,26 +236,30 @@ def _fuse(m, P, eta, prec, d):  # pragma: no cover - compiled
     out_m = np.empty((n, d))
     out_P = np.empty((n, d, d))
     M = np.empty((d, d))
-    R = np.empty((d, d + 1))
+    v = np.empty(d)
     X = np.empty((d, d))
-    col = np.empty(d)
     for i in range(n):
         Pi, Li, mi, ei = P[i * sp], prec[i * sl], m[i * sm], eta[i * se]
         for r in range(d):
             s = mi[r]
             for c in range(d):
                 s += Pi[r, c] * ei[c]
-                R[r, c] = Pi[r, c]
                 t = 1.0 if r == c else 0.0
                 for q in range(d):
                     t += Pi[r, q] * Li[q, c]
                 M[r, c] = t
-            R[r, d] = s
-        _apply_inverse(M, R, X, col, d, d + 1)
-        for r in range(d):
-            out_m[i, r] = R[r, d]
+            v[r] = s
+        _inverse(M, X, d)
+        for r in range(d):  # M⁻¹ (m + P η) and M⁻¹ P (symmetric: the upper triangle, mirrored)
+            t = 0.0
+            for q in range(d):
+                t += X[r, q] * v[q]
+            out_m[i, r] = t
             for c in range(r, d):
-                out_P[i, r, c] = out_P[i, c, r] = 0.5 * (R[r, c] + R[c, r])
+                t = 0.0
+                for q in range(d):
+                    t += X[r, q] * Pi[q, c]
+                out_P[i, r, c] = out_P[i, c, r] = t
     return out_m, out_P
 
 
