@@ -124,10 +124,40 @@ def inputs(shaping: tuple[tuple[np.ndarray, int], ...],
             out.append(a[None] if f.c_contiguous and f.writeable and a.dtype == _F64
                        else plain(a)[None])
         return (), out
+    fast = _one_batch_axis(shaping, others)
+    if fast is not None:
+        return fast
     batch = kernel_batch(shaping, others)
     if batch is None:
         return None
     return batch, [flat(a, core, batch) for a, core in shaping + others]
+
+
+def _one_batch_axis(shaping, others):
+    """:func:`inputs` for the common case of a batch of ``n`` messages: every input is one
+    element or ``(n, *core)``, and the inputs that shape the covariance span the batch; else
+    ``None`` (the general path decides)."""
+    n = 0
+    for a, core in shaping:
+        if a.ndim != core:
+            if a.ndim != core + 1 or (n and a.shape[0] != n) or a.shape[0] < 2:
+                return None
+            n = a.shape[0]
+    if not n:
+        return None
+    for a, core in others:
+        if a.ndim != core and (a.ndim != core + 1 or a.shape[0] != n):
+            return None
+    out = []
+    for a, core in shaping + others:
+        f = a.flags
+        if not (f.c_contiguous and f.writeable and a.dtype == _F64):
+            out.append(flat(a, core, (n,)))
+        elif a.ndim == core:
+            out.append(a[None])
+        else:
+            out.append(a)
+    return (n,), out
 
 
 def flat(a: np.ndarray, core: int, batch: tuple[int, ...]) -> np.ndarray:

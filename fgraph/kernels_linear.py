@@ -15,6 +15,7 @@ import math
 
 import numpy as np
 
+from fgraph import kernels_lanes as lanes
 from fgraph._numba import inline, jit
 
 __all__ = ["affine", "fuse", "pull_back", "pull_back_moment"]
@@ -162,6 +163,10 @@ def pull_back(lam, eta, noise, offset, A, absorb=_NOTHING):
     message of the forward pass, Fig. 3(b), in one pass). Flat layout, y of dimension d = 4
     (:data:`DIMS`); returns ``(eta (n, dx), prec (n, dx, dx))``.
     """
+    if max(lam.shape[0], eta.shape[0], absorb[1].shape[0], absorb[2].shape[0]) >= lanes.MIN_BATCH:
+        out = lanes.pull_back(lam, eta, noise, offset, A, *absorb)  # a large batch, SIMD
+        if out is not None:
+            return out
     return _pull_back4(lam, eta, noise, offset, A, *absorb)
 
 
@@ -269,6 +274,8 @@ def fuse(m, P, eta, prec):
     M = I + P Λ, covariance M⁻¹ P (symmetrised), mean M⁻¹ (m + P η). Flat layout, d in
     :data:`FUSE_DIMS`."""
     if P.shape[-1] == 4:
+        if max(m.shape[0], P.shape[0], eta.shape[0], prec.shape[0]) >= lanes.MIN_BATCH:
+            return lanes.fuse(m, P, eta, prec)  # a large batch, SIMD
         return _fuse4(m, P, eta, prec)
     return _fuse2(m, P, eta, prec)
 
@@ -284,9 +291,8 @@ def _fuse2(m, P, eta, prec):  # pragma: no cover - compiled
 
 
 @inline
-def _affine(A, m, P, offset, noise, dy):  # pragma: no cover - compiled
+def _affine(A, m, P, offset, noise, dy, dx):  # pragma: no cover - compiled
     n = max(A.shape[0], m.shape[0], P.shape[0], offset.shape[0], noise.shape[0])
-    dx = A.shape[2]
     sa, sm, sp = A.shape[0] > 1, m.shape[0] > 1, P.shape[0] > 1
     so, sn = offset.shape[0] > 1, noise.shape[0] > 1
     out_m = np.empty((n, dy))
@@ -317,9 +323,19 @@ def affine(A, m, P, offset, noise):
     """N(m, P) pushed through y = A x + b + N(0, Σ) (eq. ``state_transition``'s prediction,
     :func:`fgraph.gaussian.affine`): mean A m + b, covariance A P Aᵀ + Σ (symmetrised).
     Flat layout, y of dimension d = 4 (:data:`DIMS`)."""
+    if A.shape[2] == 4:  # the state's transition: both dimensions fixed at compile time
+        if max(A.shape[0], m.shape[0], P.shape[0], offset.shape[0],
+               noise.shape[0]) >= lanes.MIN_BATCH:
+            return lanes.affine(A, m, P, offset, noise)  # a large batch, SIMD
+        return _affine4x4(A, m, P, offset, noise)
     return _affine4(A, m, P, offset, noise)
 
 
 @jit
 def _affine4(A, m, P, offset, noise):  # pragma: no cover - compiled
-    return _affine(A, m, P, offset, noise, 4)
+    return _affine(A, m, P, offset, noise, 4, A.shape[2])
+
+
+@jit
+def _affine4x4(A, m, P, offset, noise):  # pragma: no cover - compiled
+    return _affine(A, m, P, offset, noise, 4, 4)

@@ -35,11 +35,10 @@ def _lam2(cov_y, table, w, index, i, sy, st, sw, si, use_index):  # pragma: no c
     return a, b, d
 
 
-@jit
-def _obs_lift2(mean_y, cov_y, table, w, index, C, null_prec):  # pragma: no cover - compiled
+@inline
+def _lift2(mean_y, cov_y, table, w, index, C, null_prec, dx):  # pragma: no cover - compiled
     use_index = index.shape[0] > 0
     n = max(mean_y.shape[0], cov_y.shape[0], table.shape[0], w.shape[0], index.shape[0])
-    dx = C.shape[1]
     sy, st, sw = cov_y.shape[0] > 1, table.shape[0] > 1, w.shape[0] > 1
     si, sm = index.shape[0] > 1, mean_y.shape[0] > 1
     out_eta = np.empty((n, dx))
@@ -71,13 +70,26 @@ def obs_lift2(mean_y, cov_y, table, w, index, C, null_prec):
     Flat layout: ``table (n, K, 2, 2)``, ``w (n, K)`` normalised weights, ``index (n,)`` int
     (or empty). Returns ``(eta, prec, bad)``, ``bad`` the first element whose Λ is not
     positive definite (−1 if none)."""
+    if C.shape[1] == 4:
+        return _obs_lift2_4(mean_y, cov_y, table, w, index, C, null_prec)
     return _obs_lift2(mean_y, cov_y, table, w, index, C, null_prec)
 
 
 @jit
-def _obs_evidence2(mean_x, cov_x, mean_y, cov_y, table, C, logs):  # pragma: no cover
+def _obs_lift2(mean_y, cov_y, table, w, index, C, null_prec):  # pragma: no cover - compiled
+    return _lift2(mean_y, cov_y, table, w, index, C, null_prec, C.shape[1])
+
+
+@jit
+def _obs_lift2_4(mean_y, cov_y, table, w, index, C, null_prec):  # pragma: no cover - compiled
+    """:func:`_obs_lift2` for a 4-D x (the loops over x unrolled at compile time)."""
+    return _lift2(mean_y, cov_y, table, w, index, C, null_prec, 4)
+
+
+@inline
+def _evidence2(mean_x, cov_x, mean_y, cov_y, table, C, logs, dx):  # pragma: no cover
     n = max(mean_x.shape[0], cov_x.shape[0], mean_y.shape[0], cov_y.shape[0], table.shape[0])
-    K, dx = table.shape[1], C.shape[1]
+    K = table.shape[1]
     smx, spx, smy = mean_x.shape[0] > 1, cov_x.shape[0] > 1, mean_y.shape[0] > 1
     spy, st = cov_y.shape[0] > 1, table.shape[0] > 1
     quad = np.empty((n, K))
@@ -116,6 +128,17 @@ def _obs_evidence2(mean_x, cov_x, mean_y, cov_y, table, C, logs):  # pragma: no 
     return quad, dets, -1
 
 
+@jit
+def _obs_evidence2(mean_x, cov_x, mean_y, cov_y, table, C, logs):  # pragma: no cover
+    return _evidence2(mean_x, cov_x, mean_y, cov_y, table, C, logs, C.shape[1])
+
+
+@jit
+def _obs_evidence2_4(mean_x, cov_x, mean_y, cov_y, table, C, logs):  # pragma: no cover
+    """:func:`_obs_evidence2` for a 4-D x (the loops over x unrolled at compile time)."""
+    return _evidence2(mean_x, cov_x, mean_y, cov_y, table, C, logs, 4)
+
+
 def obs_evidence2(mean_x, cov_x, mean_y, cov_y, table, C):
     """Forward message ⑧ of the switching observation for dy = 2: log N(C m_x; m_y,
     P_y + Σₖ + C P_x Cᵀ) for every k (2 × 2 determinant and quadratic form in closed form).
@@ -125,7 +148,8 @@ def obs_evidence2(mean_x, cov_x, mean_y, cov_y, table, C):
     takes them (one call instead of four)."""
     n = max(mean_x.shape[0], cov_x.shape[0], mean_y.shape[0], cov_y.shape[0], table.shape[0])
     logs = n * table.shape[1] < 256  # a few agents: the logarithms in the loop
-    quad, det, bad = _obs_evidence2(mean_x, cov_x, mean_y, cov_y, table, C, logs)
+    kernel = _obs_evidence2_4 if C.shape[1] == 4 else _obs_evidence2
+    quad, det, bad = kernel(mean_x, cov_x, mean_y, cov_y, table, C, logs)
     if bad >= 0 or logs:
         return quad, bad
     quad += np.log(det)

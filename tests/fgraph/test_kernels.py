@@ -62,7 +62,9 @@ def _close_msg(a, b, tol=1e-12):
         _close(getattr(a, f), getattr(b, f), tol)
 
 
-BATCHES = [(), (7,), (3, 5)]
+#: one agent, small batches (the scalar kernels) and large ones (the lane-blocked kernels of
+#: fgraph.kernels_lanes, from MIN_BATCH = 64 elements; 135 is not a multiple of LANES)
+BATCHES = [(), (7,), (3, 5), (70,), (9, 15)]
 
 
 @pytest.mark.parametrize("batch", BATCHES)
@@ -278,3 +280,35 @@ def test_transition_to_output_matches_numpy(monkeypatch, batch):
 
     fast, slow = _both(monkeypatch, run, "affine")
     _close_msg(fast, slow)
+
+
+@pytest.mark.parametrize("n", [64, 135, 1000])
+@pytest.mark.parametrize("shared", [True, False])
+def test_lane_kernels_equal_the_scalar_kernels(n, shared):
+    """The lane-blocked kernels run the scalar kernels' arithmetic operation for operation:
+    the same numbers, with the model's matrices shared by the batch or batched too."""
+    from fgraph import kernels_lanes, kernels_linear
+    rng = np.random.default_rng(n + shared)
+    m = 1 if shared else n
+
+    def spd(k, d):
+        return _spd(rng, (k,), d)
+
+    lam = np.concatenate([_psd_singular(rng, (n // 2,), 4, 2), spd(n - n // 2, 4)])
+    eta, offset = rng.standard_normal((n, 4)), rng.standard_normal((m, 4))
+    noise, A = spd(m, 4), rng.standard_normal((m, 4, 4))
+    B, mj, Pj = rng.standard_normal((m, 4, 2)), rng.standard_normal((n, 4)), spd(n, 4)
+    cases = [
+        (kernels_lanes.pull_back(lam, eta, noise, offset, A, *kernels_linear._NOTHING),
+         kernels_linear._pull_back4(lam, eta, noise, offset, A, *kernels_linear._NOTHING)),
+        (kernels_lanes.pull_back(lam, eta, noise, offset, B, A, mj, Pj),
+         kernels_linear._pull_back4(lam, eta, noise, offset, B, A, mj, Pj)),
+        (kernels_lanes.fuse(mj, Pj, eta, lam), kernels_linear._fuse4(mj, Pj, eta, lam)),
+        (kernels_lanes.affine(A, mj, Pj, offset, noise),
+         kernels_linear._affine4(A, mj, Pj, offset, noise)),
+    ]
+    for lane, scalar in cases:
+        for a, b in zip(lane, scalar):
+            assert a.shape == b.shape
+            _close(a, b, 1e-14)
+    assert kernels_lanes.pull_back(lam, eta, noise, offset, B, *kernels_linear._NOTHING) is None
