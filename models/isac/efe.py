@@ -106,9 +106,17 @@ def efe_steps(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
                              f" for T={T}, |K|={nK}, got {arr.shape}")
     if np.any(np.isnan(log_q_k)) or np.any(log_q_k > 1e-9):
         raise ValueError("efe_steps: log_q_k must be normalised log-probabilities (<= 0, no NaN)")
+    return efe_unchecked(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var, config)
+
+
+def efe_unchecked(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var, config: IsacConfig,
+                  q_k: np.ndarray | None = None) -> np.ndarray:
+    """:func:`efe_steps` without validating its inputs (float arrays of the documented shapes;
+    for the planner, whose inputs are its own results). ``q_k = exp(log_q_k)`` may be passed
+    where the caller has it."""
     if kernels.ENABLED and _state_is_4d(mean, cov):
         return _efe_compiled(np.asarray(mean, float), np.asarray(cov, float), u_mean, u_cov,
-                             log_q_k, desired, ckm_var, config)
+                             log_q_k, desired, ckm_var, config, q_k)
     return _efe_numpy(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var, config)
 
 
@@ -145,7 +153,7 @@ def _efe_numpy(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
 
 
 def _efe_compiled(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
-                  config: IsacConfig) -> np.ndarray:
+                  config: IsacConfig, q_k: np.ndarray | None = None) -> np.ndarray:
     """:func:`efe_steps` by one compiled pass over the batch (:func:`_efe_kernel`); inputs
     that are shared by the batch (a shared desired window and its CKM tables) stay shared."""
     c = _constants(config)
@@ -153,7 +161,9 @@ def _efe_compiled(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
              (ckm_var, 3))
     batch = kernels.batch_of(*items)
     flat = [kernels.flat(a, core, batch) for a, core in items]
-    q_k = kernels.flat(np.exp(log_q_k), 2, batch)  # numpy's exp is vectorised; numba's is not
+    if q_k is None:
+        q_k = np.exp(log_q_k)  # numpy's exp is vectorised; numba's is not
+    q_k = kernels.flat(q_k, 2, batch)
     out = _efe_kernel(*flat, q_k, c.A, c.B, c.Q, c.Qg, c.R, c.log_pk, c.logdet_R, c.log_Zy)
     return kernels.unflat(out, batch)
 

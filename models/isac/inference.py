@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from fgraph import kernels
 from fgraph.gaussian import as_moment
 
 from .config import IsacConfig
@@ -20,9 +21,14 @@ def check_spd(cov: np.ndarray, name: str, *, strict: bool = False, tol: float = 
     """Raise ``ValueError`` naming ``name`` unless every ``cov[...]`` is symmetric PSD (PD).
 
     Symmetry is checked to ``tol`` relative to the largest entry; definiteness by a Cholesky
-    factorisation (of ``cov + tol·scale·I`` for PSD). The fast path is a handful of numpy
-    calls; the slow path (only on failure) words the error.
+    factorisation (of ``cov + tol·scale·I`` for PSD). The fast path is one compiled pass
+    (:func:`_spd_passes`; a handful of numpy calls without fgraph's kernels); the slow path
+    (only on failure) words the error.
     """
+    if (kernels.ENABLED and cov.ndim >= 2 and cov.size and cov.dtype == np.float64
+            and cov.shape[-1] == cov.shape[-2]
+            and _spd_passes(kernels.plain(cov.reshape(-1, *cov.shape[-2:])), tol, strict)):
+        return  # else the numpy path below decides, and words the error
     scale = np.abs(cov).max()
     asym = np.abs(cov - cov.swapaxes(-1, -2)).max()
     if asym <= tol * scale and scale < np.inf:  # False for NaN
@@ -40,6 +46,44 @@ def check_spd(cov: np.ndarray, name: str, *, strict: bool = False, tol: float = 
         return
     kind = "positive definite" if strict else "positive semi-definite"
     raise ValueError(f"{name} is not {kind} (smallest eigenvalue {worst:.3g})")
+
+
+@kernels.jit
+def _spd_passes(cov, tol, strict):  # pragma: no cover - compiled
+    """The fast test of :func:`check_spd` in one compiled pass over ``cov (n, d, d)``: every
+    entry finite, symmetric to ``tol`` relative to the largest entry, and the Cholesky
+    factorisation of ``cov + tol·scale·I`` (of ``cov`` if ``strict``) succeeds (every pivot
+    > 0; the lower triangle read, as LAPACK's). ``False`` sends the caller to the slow path,
+    which words the error (or accepts a singular PSD matrix)."""
+    n, d = cov.shape[0], cov.shape[1]
+    scale = 0.0
+    asym = 0.0
+    for i in range(n):
+        for r in range(d):
+            for c in range(d):
+                v = abs(cov[i, r, c])
+                if not v < np.inf:  # NaN or inf
+                    return False
+                scale = max(scale, v)
+                asym = max(asym, abs(cov[i, r, c] - cov[i, c, r]))
+    if not asym <= tol * scale:
+        return False
+    shift = 0.0 if strict else tol * scale
+    L = np.empty((d, d))
+    for i in range(n):
+        for c in range(d):
+            s = cov[i, c, c] + shift
+            for q in range(c):
+                s -= L[c, q] * L[c, q]
+            if not s > 0.0:
+                return False
+            L[c, c] = np.sqrt(s)
+            for r in range(c + 1, d):
+                t = cov[i, r, c]
+                for q in range(c):
+                    t -= L[r, q] * L[c, q]
+                L[r, c] = t / L[c, c]
+    return True
 
 
 try:  # the gufunc behind numpy.linalg.cholesky, without its Python wrapper (NaN on failure)

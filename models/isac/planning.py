@@ -14,11 +14,11 @@ from functools import cached_property, partial
 
 import numpy as np
 
-from fgraph import multiply
+from fgraph import kernels, multiply
 from fgraph.gaussian import as_canonical, as_moment
 
 from .config import IsacConfig
-from .efe import efe_steps
+from .efe import efe_unchecked
 from .graph import planning_program
 from .inference import check_belief
 
@@ -216,9 +216,9 @@ def plan(mean, cov, desired, ckm, config: IsacConfig) -> Plan:
     out = _extract_actions(result, T, batch)
     var_b = np.broadcast_to(var, (*batch, *var.shape[-3:]))
     desired_b = np.broadcast_to(desired, batch + desired.shape[-2:])
-    steps = efe_steps(np.broadcast_to(mean, (*batch, 4)), np.broadcast_to(cov, (*batch, 4, 4)),
-                      out["u_horizon"], out["u_cov"], out["log_q_k_horizon"], desired_b,
-                      var_b, config)
+    steps = efe_unchecked(np.broadcast_to(mean, (*batch, 4)),
+                          np.broadcast_to(cov, (*batch, 4, 4)), out["u_horizon"], out["u_cov"],
+                          out["log_q_k_horizon"], desired_b, var_b, config, out.pop("q_k"))
     return Plan(
         u=out["u_horizon"][..., 0, :], k=out["k_horizon"][..., 0],
         log_q_k=out["log_q_k_horizon"][..., 0, :], efe=steps.sum(axis=-1), efe_steps=steps,
@@ -230,18 +230,42 @@ def plan(mean, cov, desired, ckm, config: IsacConfig) -> Plan:
 def _updates(mean, cov, desired, var) -> dict:
     """Per-call factor parameters: the belief, the desired positions, the CKM tables."""
     T = desired.shape[-2]
-    # Σ̂^ckm(k) = diag(σ_x², σ_y²) as tables (T, ..., |K|, 2, 2), the horizon axis first so
-    # that each step's table (and desired position) is one contiguous block for the rules
-    var_t = np.moveaxis(var, -3, 0)
-    tables = np.zeros((*var_t.shape, 2))
-    tables[..., 0, 0] = var_t[..., 0]
-    tables[..., 1, 1] = var_t[..., 1]
+    tables = _ckm_tables(var)
     desired_t = np.ascontiguousarray(np.moveaxis(desired, -2, 0)) if desired.ndim > 2 else desired
     updates = {"belief": {"mean": mean, "cov": cov}}
     for j in range(1, T + 1):
         updates[f"observation{j}"] = {"covariance": tables[j - 1]}
         updates[f"prior_y{j}"] = {"mean": desired_t[j - 1]}
     return updates
+
+
+def _ckm_tables(var: np.ndarray) -> np.ndarray:
+    """Σ̂^ckm(k) = diag(σ_x², σ_y²) of ``var (..., T, |K|, 2)`` as tables (T, ..., |K|, 2, 2),
+    the horizon axis first so that each step's table is one contiguous block for the rules
+    (in one compiled pass, without zero-filling the tables first)."""
+    if kernels.ENABLED:
+        lead, core = var.shape[:-3], var.shape[-3:]
+        tables = _ckm_tables_kernel(kernels.plain(var.reshape(-1, *core)))
+        return tables.reshape(core[0], *lead, core[1], 2, 2)
+    var_t = np.moveaxis(var, -3, 0)
+    tables = np.zeros((*var_t.shape, 2))
+    tables[..., 0, 0] = var_t[..., 0]
+    tables[..., 1, 1] = var_t[..., 1]
+    return tables
+
+
+@kernels.jit
+def _ckm_tables_kernel(var):  # pragma: no cover - compiled
+    m, T, K = var.shape[0], var.shape[1], var.shape[2]
+    out = np.empty((T, m, K, 2, 2))
+    for j in range(T):
+        for i in range(m):
+            for k in range(K):
+                out[j, i, k, 0, 0] = var[i, j, k, 0]
+                out[j, i, k, 0, 1] = 0.0
+                out[j, i, k, 1, 0] = 0.0
+                out[j, i, k, 1, 1] = var[i, j, k, 1]
+    return out
 
 
 def _batch(mean: np.ndarray, var: np.ndarray) -> tuple[int, ...]:
@@ -290,21 +314,31 @@ def _extract_actions(result, T: int, batch: tuple) -> dict:
     u_cov[..., 0, 1] = u_cov[..., 1, 0] = -b * r
     log_q = _stacked([msg(f"observation{j}", f"k{j}").log_p for j in range(1, T + 1)], batch,
                      (len(labels),))
-    log_q = _log_normalized(log_q + prior_log_p)  # finite: p_k and the evidence are finite
+    log_q, q = _log_normalized(log_q + prior_log_p)  # finite, as p_k and the evidence
     u = _stacked([clamp(f"u{j}").mean for j in range(T)], batch, (2,))
     k_index = _stacked([clamp(f"k{j}").index for j in range(1, T + 1)], batch, ())
     return {"u_horizon": u, "u_cov": u_cov, "k_horizon": labels[k_index],
-            "log_q_k_horizon": log_q}
+            "log_q_k_horizon": log_q, "q_k": q}
 
 
-def _log_normalized(log_p: np.ndarray) -> np.ndarray:
-    """``log_p − logsumexp(log_p)`` over the last (short) axis, for finite ``log_p``. The max
-    and the sum run over the |K| columns (numpy's reductions over a short last axis are ~10×
-    slower than |K| elementwise passes over the batch)."""
+def _log_normalized(log_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``log_p − logsumexp(log_p)`` over the last (short) axis, for finite ``log_p``, and the
+    probabilities. The max and the sum run over the |K| columns (numpy's reductions over a
+    short last axis are ~10× slower than |K| elementwise passes over the batch)."""
     if log_p.size < 512:  # a few agents: numpy's reductions beat |K| passes
         shifted = log_p - log_p.max(axis=-1, keepdims=True)
-        shifted -= np.log(np.exp(shifted).sum(axis=-1, keepdims=True))
-        return shifted
+        e = np.exp(shifted)
+        total = e.sum(axis=-1, keepdims=True)
+        shifted -= np.log(total)
+        e /= total
+        return shifted, e
+    if kernels.ENABLED:  # the row reductions compiled, the exp and log vectorised by numpy
+        rows = kernels.plain(log_p.reshape(-1, log_p.shape[-1]))
+        shifted = rows - _row_max(rows)[:, None]
+        e = np.exp(shifted)
+        total = _row_sum(e)
+        _normalise_rows(shifted, e, np.log(total), total)
+        return shifted.reshape(log_p.shape), e.reshape(log_p.shape)
     top = log_p[..., 0].copy()
     for k in range(1, log_p.shape[-1]):
         np.maximum(top, log_p[..., k], out=top)
@@ -314,7 +348,39 @@ def _log_normalized(log_p: np.ndarray) -> np.ndarray:
     for k in range(1, e.shape[-1]):
         total += e[..., k]
     shifted -= np.log(total)[..., None]
-    return shifted
+    e /= total[..., None]
+    return shifted, e
+
+
+@kernels.jit
+def _row_max(a):  # pragma: no cover - compiled
+    out = np.empty(a.shape[0])
+    for i in range(a.shape[0]):
+        t = a[i, 0]
+        for k in range(1, a.shape[1]):
+            t = max(t, a[i, k])
+        out[i] = t
+    return out
+
+
+@kernels.jit
+def _row_sum(a):  # pragma: no cover - compiled
+    out = np.empty(a.shape[0])
+    for i in range(a.shape[0]):
+        t = a[i, 0]
+        for k in range(1, a.shape[1]):
+            t += a[i, k]
+        out[i] = t
+    return out
+
+
+@kernels.jit
+def _normalise_rows(shifted, e, log_total, total):  # pragma: no cover - compiled
+    """shifted −= log Σ, e /= Σ, row by row, in place."""
+    for i in range(shifted.shape[0]):
+        for k in range(shifted.shape[1]):
+            shifted[i, k] -= log_total[i]
+            e[i, k] /= total[i]
 
 
 def _static_priors(result, T: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -55,3 +55,49 @@ def test_infer_bad_input_is_named():
         infer(mean, cov, u, np.array([np.nan, 0.0]), S, CFG)
     with pytest.raises(ValueError, match=r"^u"):
         infer(mean, cov, np.zeros(3), y, S, CFG)
+
+
+def _spd_matrices(rng, n, d=4):
+    X = rng.standard_normal((n, d, d))
+    return X @ X.swapaxes(-1, -2) + 0.1 * np.eye(d)
+
+
+def _verdict(fn):
+    try:
+        fn()
+    except ValueError as exc:
+        return str(exc)
+    return None
+
+
+def test_check_spd_kernel_agrees_with_the_numpy_checks(monkeypatch):
+    """check_spd's compiled fast test accepts and rejects what its numpy path does, and the
+    errors are the numpy path's words."""
+    from fgraph import kernels
+    from models.isac.inference import check_spd
+
+    rng = np.random.default_rng(11)
+    good = _spd_matrices(rng, 50)
+    singular = np.zeros((3, 4, 4))  # PSD, singular (point masses): accepted, not strict
+    low_rank = rng.standard_normal((5, 4, 1))
+    cases = [good, good[0], singular, low_rank @ low_rank.swapaxes(-1, -2)]
+    asym = good.copy()
+    asym[7, 0, 1] += 1.0
+    nan = good.copy()
+    nan[3, 2, 2] = np.nan
+    inf = good.copy()
+    inf[1, 0, 0] = np.inf
+    neg = good.copy()
+    neg[9] = -neg[9]
+    cases += [asym, nan, inf, neg, np.broadcast_to(good[0], (6, 4, 4))]
+    for cov in cases:
+        for strict in (False, True):
+            with np.errstate(invalid="ignore"):  # inf − inf in the numpy path's symmetry test
+                fast = _verdict(lambda cov=cov, strict=strict: check_spd(cov, "c",
+                                                                         strict=strict))
+                with monkeypatch.context() as m:
+                    m.setattr(kernels, "ENABLED", False)
+                    slow = _verdict(lambda cov=cov, strict=strict: check_spd(cov, "c",
+                                                                             strict=strict))
+            assert fast == slow, (fast, slow)
+    assert _verdict(lambda: check_spd(neg, "c")).startswith("c is not positive semi-definite")

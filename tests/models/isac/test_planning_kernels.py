@@ -30,7 +30,7 @@ def _close(a, b, tol=1e-12):
     assert np.abs(a[finite] - b[finite]).max() <= tol * scale
 
 
-@pytest.mark.parametrize("batch", [(), (6,), (2, 3)])
+@pytest.mark.parametrize("batch", [(), (6,), (2, 3), (70,)])  # (70,): the lane kernels
 @pytest.mark.parametrize("changes", [{}, {"sigma2": None, "sigma0_2": None},
                                      {"sigma2": None}, {"ckm_at": "predicted"}])
 def test_plan_with_kernels_equals_numpy_paths(monkeypatch, batch, changes):
@@ -79,20 +79,51 @@ def test_efe_kernel_equals_numpy_formula(batch):
 def test_each_kernel_is_compiled_once():
     """Whatever the inputs (batched or not, read-only, broadcast), the rules hand the kernels
     one array type, so numba compiles each kernel once (~1 s each), not once per variant."""
-    from fgraph import kernels_linear, kernels_switching
-    from models.isac import efe
+    from fgraph import kernels_lanes, kernels_linear, kernels_switching
+    from models.isac import efe, inference, planning
 
     rng = np.random.default_rng(3)
     ckm = CountingCkm()
-    for batch in [(), (4,)]:
+    for batch in [(), (4,), (kernels_lanes.MIN_BATCH,)]:
         mean, cov = random_belief(rng, batch)
         desired = random_desired(rng, batch)
         mean.flags.writeable = False
         plan(mean, cov, np.broadcast_to(desired, desired.shape), ckm, CFG)
         plan(mean, cov, desired, ckm, CFG.replace(sigma2=None, sigma0_2=None))
     dispatchers = [getattr(kernels_linear, n) for n in
-                   ("_pull_back4", "_pull_back_moment4", "_fuse4", "_fuse2", "_affine4")]
-    dispatchers += [kernels_switching._obs_lift2, kernels_switching._obs_evidence2,
-                    efe._efe_kernel]
+                   ("_pull_back4", "_pull_back_moment4", "_fuse4", "_fuse2", "_affine4",
+                    "_affine4x4")]
+    dispatchers += [getattr(kernels_lanes, n) for n in
+                    ("_pull_back_4x4", "_pull_back_4x2", "_fuse4", "_affine4")]
+    dispatchers += [getattr(kernels_switching, n) for n in
+                    ("_obs_lift2", "_obs_lift2_4", "_obs_evidence2", "_obs_evidence2_4")]
+    dispatchers += [efe._efe_kernel, planning._ckm_tables_kernel, inference._spd_passes,
+                    planning._row_max, planning._row_sum, planning._normalise_rows]
     for d in dispatchers:
         assert len(d.signatures) <= 1, (d, d.signatures)
+
+
+@pytest.mark.parametrize("lead", [(), (5,), (2, 3)])
+def test_ckm_tables_kernel_equals_numpy(monkeypatch, lead):
+    from models.isac.planning import _ckm_tables
+
+    var = np.random.default_rng(len(lead)).uniform(0.1, 2.0, (*lead, 4, 3, 2))
+    fast = _ckm_tables(var)
+    with monkeypatch.context() as m:
+        m.setattr(kernels, "ENABLED", False)
+        slow = _ckm_tables(var)
+    assert fast.shape == slow.shape == (4, *lead, 3, 2, 2)
+    assert np.array_equal(fast, slow)
+
+
+def test_log_normalized_kernels_equal_numpy(monkeypatch):
+    from models.isac.planning import _log_normalized
+
+    log_p = np.random.default_rng(2).normal(0.0, 30.0, (70, 10, 8))
+    fast = _log_normalized(log_p)
+    with monkeypatch.context() as m:
+        m.setattr(kernels, "ENABLED", False)
+        slow = _log_normalized(log_p)
+    for a, b in zip(fast, slow):
+        _close(a, b, 1e-14)
+    _close(np.exp(fast[0]).sum(-1), np.ones((70, 10)), 1e-14)
