@@ -306,25 +306,67 @@ def _extract_actions(result, T: int, batch: tuple) -> dict:
     msg, clamp = result.message, result.clamp
     prior_prec, prior_log_p, labels = _static_priors(result, T)
     prec = _stacked([msg(f"transition{j}", f"u{j}").prec for j in range(T)], batch, (2, 2))
-    prec = prec + prior_prec
-    a, b, d = prec[..., 0, 0], 0.5 * (prec[..., 0, 1] + prec[..., 1, 0]), prec[..., 1, 1]
-    r = 1.0 / (a * d - b * b)  # q(u) is proper: R_goal ≻ 0
-    u_cov = np.empty(prec.shape)
-    u_cov[..., 0, 0], u_cov[..., 1, 1] = d * r, a * r
-    u_cov[..., 0, 1] = u_cov[..., 1, 0] = -b * r
+    u_cov = _control_covariance(prec, prior_prec)
     log_q = _stacked([msg(f"observation{j}", f"k{j}").log_p for j in range(1, T + 1)], batch,
                      (len(labels),))
-    log_q, q = _log_normalized(log_q + prior_log_p)  # finite, as p_k and the evidence
+    log_q, q = _log_normalized(log_q, prior_log_p)  # finite, as p_k and the evidence
     u = _stacked([clamp(f"u{j}").mean for j in range(T)], batch, (2,))
     k_index = _stacked([clamp(f"k{j}").index for j in range(1, T + 1)], batch, ())
     return {"u_horizon": u, "u_cov": u_cov, "k_horizon": labels[k_index],
             "log_q_k_horizon": log_q, "q_k": q}
 
 
-def _log_normalized(log_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``log_p − logsumexp(log_p)`` over the last (short) axis, for finite ``log_p``, and the
-    probabilities. The max and the sum run over the |K| columns (numpy's reductions over a
-    short last axis are ~10× slower than |K| elementwise passes over the batch)."""
+def _control_covariance(prec: np.ndarray, prior_prec: np.ndarray) -> np.ndarray:
+    """P^u_τ = (Λ_τ + R_goal)⁻¹ for the transitions' precisions ``prec (..., T, 2, 2)`` and the
+    control priors' ``prior_prec (T, 2, 2)``, the 2 × 2 inverse in closed form (q(u) is
+    proper: R_goal ≻ 0); one compiled pass with the kernels."""
+    if kernels.ENABLED:
+        flat = kernels.plain(prec.reshape(-1, *prec.shape[-3:]))
+        return _control_covariance_kernel(flat, kernels.plain(prior_prec)).reshape(prec.shape)
+    prec = prec + prior_prec
+    a, b, d = prec[..., 0, 0], 0.5 * (prec[..., 0, 1] + prec[..., 1, 0]), prec[..., 1, 1]
+    r = 1.0 / (a * d - b * b)
+    u_cov = np.empty(prec.shape)
+    u_cov[..., 0, 0], u_cov[..., 1, 1] = d * r, a * r
+    u_cov[..., 0, 1] = u_cov[..., 1, 0] = -b * r
+    return u_cov
+
+
+@kernels.jit
+def _control_covariance_kernel(prec, prior):  # pragma: no cover - compiled
+    out = np.empty(prec.shape)
+    for i in range(prec.shape[0]):
+        for j in range(prec.shape[1]):
+            P, R = prec[i, j], prior[j]
+            a = P[0, 0] + R[0, 0]
+            b = 0.5 * ((P[0, 1] + R[0, 1]) + (P[1, 0] + R[1, 0]))
+            d = P[1, 1] + R[1, 1]
+            r = 1.0 / (a * d - b * b)
+            out[i, j, 0, 0] = d * r
+            out[i, j, 1, 1] = a * r
+            out[i, j, 0, 1] = out[i, j, 1, 0] = -b * r
+    return out
+
+
+def _log_normalized(log_p: np.ndarray, prior: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """``log_p' − logsumexp(log_p')`` over the last (short) axis, ``log_p' = log_p + prior``
+    (``log_p (..., T, K)``, ``prior (T, K)``), for finite values, and the probabilities. The
+    max and the sum run over the |K| columns (numpy's reductions over a short last axis are
+    ~10× slower than |K| elementwise passes over the batch)."""
+    if log_p.size >= 512 and kernels.ENABLED:
+        # the prior added and the row maxima subtracted in one compiled pass, the exp and log
+        # vectorised by numpy, then the row sums and the normalisation compiled
+        shape = log_p.shape
+        rows = kernels.plain(log_p.reshape(-1, *shape[-2:]))
+        prior = np.zeros(shape[-2:]) if prior is None else kernels.plain(prior)
+        shifted = _shifted_rows(rows, prior).reshape(-1, shape[-1])
+        e = np.exp(shifted)
+        total = _row_sum(e)
+        _normalise_rows(shifted, e, np.log(total), total)
+        return shifted.reshape(shape), e.reshape(shape)
+    if prior is not None:
+        log_p = log_p + prior
     if log_p.size < 512:  # a few agents: numpy's reductions beat |K| passes
         shifted = log_p - log_p.max(axis=-1, keepdims=True)
         e = np.exp(shifted)
@@ -332,13 +374,6 @@ def _log_normalized(log_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         shifted -= np.log(total)
         e /= total
         return shifted, e
-    if kernels.ENABLED:  # the row reductions compiled, the exp and log vectorised by numpy
-        rows = kernels.plain(log_p.reshape(-1, log_p.shape[-1]))
-        shifted = rows - _row_max(rows)[:, None]
-        e = np.exp(shifted)
-        total = _row_sum(e)
-        _normalise_rows(shifted, e, np.log(total), total)
-        return shifted.reshape(log_p.shape), e.reshape(log_p.shape)
     top = log_p[..., 0].copy()
     for k in range(1, log_p.shape[-1]):
         np.maximum(top, log_p[..., k], out=top)
@@ -353,13 +388,17 @@ def _log_normalized(log_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 @kernels.jit
-def _row_max(a):  # pragma: no cover - compiled
-    out = np.empty(a.shape[0])
-    for i in range(a.shape[0]):
-        t = a[i, 0]
-        for k in range(1, a.shape[1]):
-            t = max(t, a[i, k])
-        out[i] = t
+def _shifted_rows(log_p, prior):  # pragma: no cover - compiled
+    """(log_p + prior) minus its maximum over the last axis; ``log_p (m, T, K)``."""
+    m, T, K = log_p.shape
+    out = np.empty(log_p.shape)
+    for i in range(m):
+        for j in range(T):
+            top = log_p[i, j, 0] + prior[j, 0]
+            for k in range(1, K):
+                top = max(top, log_p[i, j, k] + prior[j, k])
+            for k in range(K):
+                out[i, j, k] = (log_p[i, j, k] + prior[j, k]) - top
     return out
 
 

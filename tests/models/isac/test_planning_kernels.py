@@ -98,7 +98,7 @@ def test_each_kernel_is_compiled_once():
     dispatchers += [getattr(kernels_switching, n) for n in
                     ("_obs_lift2", "_obs_lift2_4", "_obs_evidence2", "_obs_evidence2_4")]
     dispatchers += [efe._efe_kernel, planning._ckm_tables_kernel, inference._spd_passes,
-                    planning._row_max, planning._row_sum, planning._normalise_rows]
+                    planning._shifted_rows, planning._row_sum, planning._normalise_rows]
     for d in dispatchers:
         assert len(d.signatures) <= 1, (d, d.signatures)
 
@@ -119,11 +119,29 @@ def test_ckm_tables_kernel_equals_numpy(monkeypatch, lead):
 def test_log_normalized_kernels_equal_numpy(monkeypatch):
     from models.isac.planning import _log_normalized
 
-    log_p = np.random.default_rng(2).normal(0.0, 30.0, (70, 10, 8))
-    fast = _log_normalized(log_p)
+    rng = np.random.default_rng(2)
+    log_p, prior = rng.normal(0.0, 30.0, (70, 10, 8)), rng.normal(0.0, 3.0, (10, 8))
+    for args in ((log_p,), (log_p, prior)):
+        fast = _log_normalized(*args)
+        with monkeypatch.context() as m:
+            m.setattr(kernels, "ENABLED", False)
+            slow = _log_normalized(*args)
+        for a, b in zip(fast, slow):
+            _close(a, b, 1e-13)
+        _close(np.exp(fast[0]).sum(-1), np.ones((70, 10)), 1e-14)
+        _close(fast[1], np.exp(fast[0]), 1e-14)
+
+
+@pytest.mark.parametrize("lead", [(), (70,), (2, 3)])
+def test_control_covariance_kernel_equals_numpy(monkeypatch, lead):
+    from models.isac.planning import _control_covariance
+
+    rng = np.random.default_rng(9)
+    X = rng.standard_normal((*lead, 10, 2, 2))
+    prec, prior = X @ X.swapaxes(-1, -2), np.broadcast_to(np.eye(2), (10, 2, 2))
+    fast = _control_covariance(prec, prior)
     with monkeypatch.context() as m:
         m.setattr(kernels, "ENABLED", False)
-        slow = _log_normalized(log_p)
-    for a, b in zip(fast, slow):
-        _close(a, b, 1e-14)
-    _close(np.exp(fast[0]).sum(-1), np.ones((70, 10)), 1e-14)
+        slow = _control_covariance(prec, prior)
+    assert np.array_equal(fast, slow)
+    _close(fast, np.linalg.inv(prec + prior), 1e-12)
