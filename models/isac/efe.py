@@ -185,7 +185,6 @@ def _efe_kernel_py(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var, q_k, A, 
     m2 = np.empty(d)
     P = np.empty((d, d))
     AP = np.empty((d, d))
-    P2 = np.empty((d, d))
     BPu = np.empty((d, du))
     for i in range(n):
         for a in range(d):
@@ -234,18 +233,16 @@ def _efe_kernel_py(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var, q_k, A, 
                     for c in range(du):
                         t += B[a, c] * uc[c, b]
                     BPu[a, b] = t
-            for a in range(d):
+            for a in range(d):  # A P Aᵀ + Q + B P_u Bᵀ: the upper triangle, mirrored
                 m[a] = m2[a]
-                for b in range(d):
-                    t = Q[a, b]
+                for b in range(a, d):
+                    t = 0.5 * (Q[a, b] + Q[b, a])
                     for c in range(d):
                         t += AP[a, c] * A[b, c]
                     for c in range(du):
                         t += BPu[a, c] * B[b, c]
-                    P2[a, b] = t
-            for a in range(d):
-                for b in range(d):
-                    P[a, b] = 0.5 * (P2[a, b] + P2[b, a])
+                    P[a, b] = t
+                    P[b, a] = t
             d0, d1 = m[0] - des[0], m[1] - des[1]
             quad = d0 * (Qg[0, 0] * d0 + Qg[0, 1] * d1) + d1 * (Qg[1, 0] * d0 + Qg[1, 1] * d1)
             tr_qp = Qg[0, 0] * P[0, 0] + Qg[0, 1] * P[1, 0] + Qg[1, 0] * P[0, 1] \
