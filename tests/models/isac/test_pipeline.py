@@ -278,8 +278,10 @@ def _real_stages_available() -> bool:
 
 
 def _real_cli(out: Path) -> list[str]:
+    # one closed-loop run per table shard: 10 shards on 2 workers, so that a kill sent when the
+    # first shard is stored lands inside the stage however fast the shards are
     return [sys.executable, "-m", "models.isac.cli", "reproduce", "--preset", "tiny",
-            "--out", str(out), "--workers", "2", "--no-progress"]
+            "--out", str(out), "--workers", "2", "--no-progress", "--set", "table.shard_runs=1"]
 
 
 def _children(pid: int) -> list[int]:
