@@ -378,21 +378,15 @@ def test_tiny_reproduce_end_to_end(tmp_path: Path) -> None:
         assert (clean / name).read_bytes() == before[name], name
 
 
-@pytest.mark.slow
-@pytest.mark.skipif(not _real_stages_available(), reason="needs sionna-rt, torch and h5py")
-def test_single_threaded_dataset_is_traced_on_the_local_pool_and_equals_the_serial_one(
-        tmp_path: Path) -> None:
-    """With ``threads = 1`` the local executor's workers trace the chunks side by side (all
-    cores, bitwise deterministic): the file equals the serial, in-process dataset."""
+def _sharded_dataset_equals_the_serial_one(tmp_path: Path, executor) -> None:
+    """The dataset stage on ``executor`` (chunks as shards) against the serial, in-process
+    tiny dataset: same positions, byte-identical CFRs."""
     from models.isac.dataset import load_split, make_tiny_dataset
-    from models.isac.executors import LocalExecutor
     from models.isac.pipeline.stages import DATASET_STAGE
 
     config = presets.preset("tiny")
-    assert config["dataset"]["threads"] == 1
-    with LocalExecutor(workers=2) as executor:
-        result = run_pipeline(config, tmp_path / "local", [DATASET_STAGE], executor=executor,
-                              progress=False)
+    result = run_pipeline(config, tmp_path / executor.name, [DATASET_STAGE], executor=executor,
+                          progress=False)
     work = Path(result.records["dataset"].work_dir)
     assert len(list((work / "chunk_shards").glob("*.npz"))) == 4  # 32 positions / chunks of 8
     serial = make_tiny_dataset(tmp_path / "serial", seed=config["seed"])
@@ -400,6 +394,19 @@ def test_single_threaded_dataset_is_traced_on_the_local_pool_and_equals_the_seri
         a, b = load_split(work, split), load_split(serial, split)
         np.testing.assert_array_equal(a.positions, b.positions)
         np.testing.assert_array_equal(a.cfr, b.cfr)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _real_stages_available(), reason="needs sionna-rt, torch and h5py")
+def test_single_threaded_dataset_is_traced_on_the_local_pool_and_equals_the_serial_one(
+        tmp_path: Path) -> None:
+    """With ``threads = 1`` the local executor's workers trace the chunks side by side (all
+    cores, bitwise deterministic): the file equals the serial, in-process dataset."""
+    from models.isac.executors import LocalExecutor
+
+    assert presets.preset("tiny")["dataset"]["threads"] == 1
+    with LocalExecutor(workers=2) as executor:
+        _sharded_dataset_equals_the_serial_one(tmp_path, executor)
 
 
 @pytest.mark.slow
@@ -407,18 +414,7 @@ def test_single_threaded_dataset_is_traced_on_the_local_pool_and_equals_the_seri
 def test_dataset_chunks_on_dask_equal_the_serial_dataset(tmp_path: Path) -> None:
     """Ray tracing sharded by position chunks on a 2-worker cluster gives the same file."""
     pytest.importorskip("distributed")
-    from models.isac.dataset import load_split, make_tiny_dataset
     from models.isac.executors import DaskExecutor
-    from models.isac.pipeline.stages import DATASET_STAGE
 
-    config = presets.preset("tiny")
     with DaskExecutor(workers=2) as executor:
-        result = run_pipeline(config, tmp_path / "dask", [DATASET_STAGE], executor=executor,
-                              progress=False)
-    work = Path(result.records["dataset"].work_dir)
-    assert len(list((work / "chunk_shards").glob("*.npz"))) == 4  # 32 positions / chunks of 8
-    serial = make_tiny_dataset(tmp_path / "serial", seed=config["seed"])
-    for split in ("stage1", "stage2", "test"):
-        a, b = load_split(work, split), load_split(serial, split)
-        np.testing.assert_array_equal(a.positions, b.positions)
-        np.testing.assert_array_equal(a.cfr, b.cfr)
+        _sharded_dataset_equals_the_serial_one(tmp_path, executor)
