@@ -28,6 +28,8 @@ q(k_{t+1}) is the plan's posterior for ``aif`` and ``aif_k_greedy_u``, the prior
 
 from __future__ import annotations
 
+import importlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -47,6 +49,7 @@ __all__ = [
     "PriorKPolicy",
     "greedy_control",
     "make_policy",
+    "register_policy",
 ]
 
 METHODS = ("aif", "prior_k_aif_u", "aif_k_greedy_u", "fixed_k_50", "fixed_k_400")
@@ -149,8 +152,29 @@ class FixedKPolicy:
         return Decision(plan.u, k, _one_hot_log(k, config), follows_plan=False)
 
 
+_REGISTERED: dict[str, Callable[[], Policy]] = {}
+
+
+def register_policy(key: str, factory: Callable[[], Policy]) -> None:
+    """Make ``make_policy(key)`` return ``factory()`` (in this process).
+
+    For runs on worker processes (sharded tables, sweeps, Dask) name the factory by its import
+    path instead, ``"package.module:factory"``: every process can import it.
+    """
+    if not isinstance(key, str) or not key or ":" in key:
+        raise ValueError(f"register_policy: key must be a non-empty string without ':', got "
+                         f"{key!r}")
+    if key in METHODS or key.startswith("fixed_k_"):
+        raise ValueError(f"register_policy: {key!r} is a built-in method key")
+    if not callable(factory):
+        raise ValueError(f"register_policy: factory for {key!r} is not callable")
+    _REGISTERED[key] = factory
+
+
 def make_policy(key: str) -> Policy:
-    """The policy for a method key: one of :data:`METHODS`, or ``fixed_k_<k>`` for any k in K."""
+    """The policy for a method key: one of :data:`METHODS`, ``fixed_k_<k>`` for any k in K, a
+    key given to :func:`register_policy`, or ``"package.module:factory"`` (the factory is
+    imported and called with no arguments; it must return an object with ``decide``)."""
     if key == "aif":
         return AifPolicy()
     if key == "prior_k_aif_u":
@@ -159,4 +183,22 @@ def make_policy(key: str) -> Policy:
         return GreedyUPolicy()
     if key.startswith("fixed_k_") and key[len("fixed_k_"):].isdigit():
         return FixedKPolicy(int(key[len("fixed_k_"):]))
-    raise ValueError(f"unknown method {key!r}; known: {', '.join(METHODS)} (or fixed_k_<k>)")
+    if key in _REGISTERED:
+        return _checked(key, _REGISTERED[key]())
+    if ":" in key:
+        module, _, name = key.partition(":")
+        try:
+            factory = getattr(importlib.import_module(module), name)
+        except (ImportError, AttributeError) as err:
+            raise ValueError(f"method {key!r}: cannot import {name!r} from {module!r} ({err})"
+                             ) from None
+        return _checked(key, factory())
+    raise ValueError(f"unknown method {key!r}; known: {', '.join(METHODS)}, fixed_k_<k>, "
+                     f"registered {sorted(_REGISTERED)} or 'package.module:factory'")
+
+
+def _checked(key: str, policy: Any) -> Policy:
+    if not callable(getattr(policy, "decide", None)):
+        raise ValueError(f"method {key!r}: its factory returned {policy!r}, which has no "
+                         "decide(plan, mean, desired_next, rng, config) method")
+    return policy

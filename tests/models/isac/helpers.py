@@ -70,3 +70,14 @@ class CountingCkm:
 def small_config(**changes) -> IsacConfig:
     """The paper's config, with changes."""
     return IsacConfig().replace(**changes) if changes else IsacConfig()
+
+
+def fixed_k_200_factory():
+    """A policy factory importable by path (``tests.models.isac.helpers:fixed_k_200_factory``)."""
+    from models.isac.policies import FixedKPolicy
+
+    return FixedKPolicy(200)
+
+
+def not_a_policy_factory():
+    return object()

@@ -172,3 +172,43 @@ def test_baseline_efe_is_evaluated_at_the_executed_actions(analytic):
     greedy = efe_steps(mean[None], cov[None], u, p.u_cov, p.log_q_k_horizon, window[None],
                        p.ckm_var, cfg).sum()
     np.testing.assert_allclose(res.costs["efe"][2], greedy, rtol=1e-10)
+
+
+def test_policies_by_import_path_and_registry_run_like_the_built_in_key(analytic):
+    """A policy named ``package.module:factory`` (what worker processes can import) and one
+    given to register_policy run exactly like the built-in key they reproduce."""
+    from models.isac import policies
+
+    cfg, sensor, ckm = analytic
+    policies.register_policy("my_fixed_200", lambda: policies.FixedKPolicy(200))
+    try:
+        runs = [RunSpec(0, "fixed_k_200", 3), RunSpec(0, "my_fixed_200", 3),
+                RunSpec(0, "tests.models.isac.helpers:fixed_k_200_factory", 3)]
+        res = simulate(runs, cfg, sensor, ckm, n_steps=6)
+        for key, vals in res.costs.items():
+            assert vals[0] == vals[1] == vals[2], key
+    finally:
+        policies._REGISTERED.pop("my_fixed_200")
+
+
+@pytest.mark.parametrize("key, message", [
+    ("tests.models.isac.helpers:no_such_factory", "cannot import 'no_such_factory'"),
+    ("no_such_module_xyz:factory", "cannot import 'factory' from 'no_such_module_xyz'"),
+    ("tests.models.isac.helpers:not_a_policy_factory", "has no decide"),
+    ("no_such_method", "unknown method 'no_such_method'"),
+])
+def test_bad_policy_keys_are_refused_by_name(key, message):
+    from models.isac.policies import make_policy
+
+    with pytest.raises(ValueError, match=message):
+        make_policy(key)
+
+
+def test_register_policy_refuses_built_in_and_bad_keys():
+    from models.isac.policies import register_policy
+
+    for key in ("aif", "fixed_k_50", "", "a:b"):
+        with pytest.raises(ValueError, match="register_policy"):
+            register_policy(key, lambda: None)
+    with pytest.raises(ValueError, match="not callable"):
+        register_policy("mine", 3)
