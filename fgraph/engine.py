@@ -177,13 +177,16 @@ class Program:
             fn = partial(rule.fn, **options) if options else rule.fn
             steps.append((fn, findex[st.factor], tuple(specs), out, len(specs)))
             written[out] = len(steps) - 1
-        self.steps = steps
+        self.steps = _with_frees(steps, self._product_slots(), schedule.iterative)
         self.final_clamp = clamp
         self.incoming_slots = {
             v: tuple(self.slot_of[(f, v)] for f in graph.neighbors(v) if (f, v) in self.slot_of)
             for v in graph.variables
         }
         self.n_slots = len(self.slot_of)
+
+    def _product_slots(self) -> set[int]:
+        return {s for key, s in self.slot_of.items() if key[0] == "#product"}
 
     def _slot(self, key: tuple[Any, ...]) -> int:
         if key not in self.slot_of:
@@ -255,6 +258,25 @@ class Program:
         return Result(self, msgs, iterations=it, converged=converged)
 
 
+def _with_frees(steps: list, products: set[int], iterative: bool) -> list:
+    """The steps with, for each, the product slots it reads for the last time (released after
+    it). A variable→factor product is internal to the run (a :class:`Result` reads only the
+    factors' messages and the clamps), so it is dropped as soon as its readers ran: with a
+    large batch its arrays (e.g. 1000 × 4 × 4) are freed while still in cache and the next
+    rule's outputs reuse that memory, instead of each product staying alive until the run
+    ends. An iterated schedule keeps them (its steps run again)."""
+    last: dict[int, int] = {}
+    if not iterative:
+        for i, (_, _, specs, _, _) in enumerate(steps):
+            for s in specs:
+                if s in products:
+                    last[s] = i
+    frees: list[list[int]] = [[] for _ in steps]
+    for s, i in last.items():
+        frees[i].append(s)
+    return [(*step, tuple(free)) for step, free in zip(steps, frees)]
+
+
 def _decide_step(var: Variable, prep: Any, belief: Any) -> Any:
     return _decide(var, belief)
 
@@ -280,7 +302,7 @@ def _execute(steps: list, msgs: list, prep: list, track: bool = False) -> float:
     takes 10–25 % off a 1000-step smoother.
     """
     change = 0.0
-    for fn, fi, specs, out, arity in steps:
+    for fn, fi, specs, out, arity, free in steps:
         # every input is one slot (products are steps of their own): dispatch by arity
         # without building an argument list
         if arity == 1:
@@ -294,6 +316,9 @@ def _execute(steps: list, msgs: list, prep: list, track: bool = False) -> float:
         if track and msgs[out] is not None:
             change = max(change, _delta(msgs[out], new))
         msgs[out] = new
+        if free:
+            for s in free:
+                msgs[s] = None
     return change
 
 

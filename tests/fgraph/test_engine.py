@@ -231,3 +231,26 @@ def test_gaussian_loopy_flooding_converges_to_the_exact_means():
     post, sl = dense_joint(g, {})
     for n in "abc":
         np.testing.assert_allclose(res.belief(n).mean, post[sl(n)], rtol=0, atol=1e-9)
+
+
+def test_products_are_released_after_their_last_reader():
+    """A variable→factor product is dropped once the last step that reads it ran; every
+    message, belief and decision is the same as with the products kept."""
+    from fgraph import compile as compile_schedule
+
+    g = discrete_tree(np.random.default_rng(5))
+    sched = tree_schedule(g)
+    program = compile_schedule(g, sched)
+    products = [s for key, s in program.slot_of.items() if key[0] == "#product"]
+    assert products and all(any(s in st[5] for st in program.steps) for s in products)
+    freed = program.run()
+    assert all(freed._msgs[s] is None for s in products)
+    program.steps = [(*st[:5], ()) for st in program.steps]
+    kept = program.run()
+    assert any(kept._msgs[s] is not None for s in products)
+    for key, msg in kept.messages.items():
+        np.testing.assert_array_equal(freed.messages[key].log_p, msg.log_p)
+    for n in "abcd":
+        np.testing.assert_array_equal(freed.belief(n).probs(), kept.belief(n).probs())
+    flooding = compile_schedule(g, flooding_schedule(g))  # iterated: products are kept
+    assert not any(st[5] for st in flooding.steps)
