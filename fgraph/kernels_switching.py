@@ -11,11 +11,39 @@ import math
 
 import numpy as np
 
-from fgraph._numba import inline, jit
+from fgraph._numba import AVAILABLE, inline, jit
 
 __all__ = ["obs_evidence2", "obs_lift2"]
 
 _LOG_2PI = math.log(2.0 * math.pi)
+
+
+def _tab(table, k, e):
+    """Entry e of Σₖ in a table of one batch element: e = 0, 1 the diagonal (0, 0), (1, 1),
+    e = 2 the lower off-diagonal (1, 0); ``table`` is dense ``(K, 2, 2)`` or holds the
+    diagonals ``(K, 2)`` (off-diagonal exactly 0). Compiled per layout (:func:`_tab_impl`)."""
+    if table.ndim == 3:
+        return table[k, 1, 0] if e == 2 else table[k, e, e]
+    return 0.0 if e == 2 else table[k, e]
+
+
+if AVAILABLE:
+    from numba.extending import overload
+
+    @overload(_tab)
+    def _tab_impl(table, k, e):  # pragma: no cover - compiled
+        if table.ndim == 3:
+            def dense(table, k, e):
+                if e == 2:
+                    return table[k, 1, 0]
+                return table[k, e, e]
+            return dense
+
+        def diagonal(table, k, e):
+            if e == 2:
+                return 0.0
+            return table[k, e]
+        return diagonal
 
 
 @inline
@@ -26,12 +54,12 @@ def _lam2(cov_y, table, w, index, i, sy, st, sw, si, use_index):  # pragma: no c
     Ti = table[i * st]
     if use_index:
         k = index[i * si]
-        return a + Ti[k, 0, 0], b + Ti[k, 1, 0], d + Ti[k, 1, 1]
+        return a + _tab(Ti, k, 0), b + _tab(Ti, k, 2), d + _tab(Ti, k, 1)
     wi = w[i * sw]
     for k in range(Ti.shape[0]):
-        a += wi[k] * Ti[k, 0, 0]
-        b += wi[k] * Ti[k, 1, 0]
-        d += wi[k] * Ti[k, 1, 1]
+        a += wi[k] * _tab(Ti, k, 0)
+        b += wi[k] * _tab(Ti, k, 2)
+        d += wi[k] * _tab(Ti, k, 1)
     return a, b, d
 
 
@@ -67,12 +95,15 @@ def obs_lift2(mean_y, cov_y, table, w, index, C, null_prec):
     """Backward message ⑤ of the switching observation for dy = 2 (eq. ``obs_msg_sum``
     moment-matched in z = C x): Λ = P_y + Σₖ wₖ Σₖ (``index`` non-empty: Σ_{k*} of a decided
     k), precision Cᵀ Λ⁻¹ C + σ⁻²(I − C⁺C) and information Cᵀ Λ⁻¹ m_y, Λ⁻¹ in closed form.
-    Flat layout: ``table (n, K, 2, 2)``, ``w (n, K)`` normalised weights, ``index (n,)`` int
+    Flat layout: ``table (n, K, 2, 2)`` (or the diagonals ``(n, K, 2)`` of diagonal Σₖ),
+    ``w (n, K)`` normalised weights, ``index (n,)`` int
     (or empty). Returns ``(eta, prec, bad)``, ``bad`` the first element whose Λ is not
     positive definite (−1 if none)."""
     if C.shape[1] == 4:
-        return _obs_lift2_4(mean_y, cov_y, table, w, index, C, null_prec)
-    return _obs_lift2(mean_y, cov_y, table, w, index, C, null_prec)
+        kernel = _obs_lift2_4 if table.ndim == 4 else _obs_lift2_4d
+        return kernel(mean_y, cov_y, table, w, index, C, null_prec)
+    kernel = _obs_lift2 if table.ndim == 4 else _obs_lift2d
+    return kernel(mean_y, cov_y, table, w, index, C, null_prec)
 
 
 @jit
@@ -81,8 +112,19 @@ def _obs_lift2(mean_y, cov_y, table, w, index, C, null_prec):  # pragma: no cove
 
 
 @jit
+def _obs_lift2d(mean_y, cov_y, table, w, index, C, null_prec):  # pragma: no cover - compiled
+    return _lift2(mean_y, cov_y, table, w, index, C, null_prec, C.shape[1])
+
+
+@jit
 def _obs_lift2_4(mean_y, cov_y, table, w, index, C, null_prec):  # pragma: no cover - compiled
     """:func:`_obs_lift2` for a 4-D x (the loops over x unrolled at compile time)."""
+    return _lift2(mean_y, cov_y, table, w, index, C, null_prec, 4)
+
+
+@jit
+def _obs_lift2_4d(mean_y, cov_y, table, w, index, C, null_prec):  # pragma: no cover
+    """:func:`_obs_lift2_4` for a table of diagonals ``(n, K, 2)``."""
     return _lift2(mean_y, cov_y, table, w, index, C, null_prec, 4)
 
 
@@ -115,7 +157,7 @@ def _evidence2(mean_x, cov_x, mean_y, cov_y, table, C, logs, dx):  # pragma: no 
             s11 += C[1, q] * PC[q, 1]
         xx, xy, yy = z0 * z0, 2.0 * z0 * z1, z1 * z1
         for k in range(K):
-            a, b, d = s00 + Ti[k, 0, 0], s10 + Ti[k, 1, 0], s11 + Ti[k, 1, 1]
+            a, b, d = s00 + _tab(Ti, k, 0), s10 + _tab(Ti, k, 2), s11 + _tab(Ti, k, 1)
             det = a * d - b * b
             if not (0.0 < a < np.inf and 0.0 < det < np.inf):  # False for NaN
                 return quad, dets, i
@@ -139,6 +181,17 @@ def _obs_evidence2_4(mean_x, cov_x, mean_y, cov_y, table, C, logs):  # pragma: n
     return _evidence2(mean_x, cov_x, mean_y, cov_y, table, C, logs, 4)
 
 
+@jit
+def _obs_evidence2d(mean_x, cov_x, mean_y, cov_y, table, C, logs):  # pragma: no cover
+    return _evidence2(mean_x, cov_x, mean_y, cov_y, table, C, logs, C.shape[1])
+
+
+@jit
+def _obs_evidence2_4d(mean_x, cov_x, mean_y, cov_y, table, C, logs):  # pragma: no cover
+    """:func:`_obs_evidence2_4` for a table of diagonals ``(n, K, 2)``."""
+    return _evidence2(mean_x, cov_x, mean_y, cov_y, table, C, logs, 4)
+
+
 def obs_evidence2(mean_x, cov_x, mean_y, cov_y, table, C):
     """Forward message ⑧ of the switching observation for dy = 2: log N(C m_x; m_y,
     P_y + Σₖ + C P_x Cᵀ) for every k (2 × 2 determinant and quadratic form in closed form).
@@ -148,7 +201,10 @@ def obs_evidence2(mean_x, cov_x, mean_y, cov_y, table, C):
     takes them (one call instead of four)."""
     n = max(mean_x.shape[0], cov_x.shape[0], mean_y.shape[0], cov_y.shape[0], table.shape[0])
     logs = n * table.shape[1] < 256  # a few agents: the logarithms in the loop
-    kernel = _obs_evidence2_4 if C.shape[1] == 4 else _obs_evidence2
+    if table.ndim == 4:
+        kernel = _obs_evidence2_4 if C.shape[1] == 4 else _obs_evidence2
+    else:
+        kernel = _obs_evidence2_4d if C.shape[1] == 4 else _obs_evidence2d
     quad, det, bad = kernel(mean_x, cov_x, mean_y, cov_y, table, C, logs)
     if bad >= 0 or logs:
         return quad, bad

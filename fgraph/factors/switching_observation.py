@@ -170,17 +170,18 @@ def _to_x_kernel(p: SimpleNamespace, gy: MomentGaussian, msg_k: Categorical
     mixed table, the closed-form 2 × 2 inverse and the lift by C); ``None`` where some Λ is
     not positive definite (the numpy path then raises the named error) or where the
     precision's batch is smaller than the message's (the numpy path keeps it shared)."""
-    flat, table = kernels.flat, p.table
+    flat, (table, core) = kernels.flat, p.kernel_table
     if msg_k.__class__ is OneHot:
         index = msg_k.index
-        batch = kernels.kernel_batch(((gy.cov, 2), (table, 3), (index, 0)), ((gy.mean, 1),))
+        batch = kernels.kernel_batch(((gy.cov, 2), (table, core), (index, 0)),
+                                     ((gy.mean, 1),))
         if batch is None:
             return None
         index = index.reshape(-1) if index.shape == batch else np.ascontiguousarray(
             np.broadcast_to(index, batch).reshape(-1))
         w = _NO_WEIGHTS
     else:
-        args = kernels.inputs(((gy.cov, 2), (table, 3), (_weights(p, msg_k), 1)),
+        args = kernels.inputs(((gy.cov, 2), (table, core), (_weights(p, msg_k), 1)),
                               ((gy.mean, 1),))
         if args is None:
             return None
@@ -190,7 +191,7 @@ def _to_x_kernel(p: SimpleNamespace, gy: MomentGaussian, msg_k: Categorical
         return None if bad >= 0 else CanonicalGaussian(kernels.unflat(eta, batch),
                                                        kernels.unflat(prec, batch))
     eta, prec, bad = kernels.obs_lift2(flat(gy.mean, 1, batch), flat(gy.cov, 2, batch),
-                                       flat(table, 3, batch), w, index, p.C, p.null_dense)
+                                       flat(table, core, batch), w, index, p.C, p.null_dense)
     if bad >= 0:
         return None
     return CanonicalGaussian(kernels.unflat(eta, batch), kernels.unflat(prec, batch))
@@ -202,7 +203,7 @@ def to_k(p: SimpleNamespace, msg_y: Any, msg_x: Any) -> Categorical:
     gx, gy = as_moment(msg_x), as_moment(msg_y)
     if p.dy == 2 and kernels.ENABLED:
         batch, (mx, Px, my, Py, table) = kernels.inputs(
-            ((gx.mean, 1), (gx.cov, 2), (gy.mean, 1), (gy.cov, 2), (p.table, 3)))
+            ((gx.mean, 1), (gx.cov, 2), (gy.mean, 1), (gy.cov, 2), p.kernel_table))
         log_p, bad = kernels.obs_evidence2(mx, Px, my, Py, table, p.C)
         if bad < 0:
             return Categorical(p.support, kernels.unflat(log_p, batch))
@@ -238,12 +239,38 @@ def to_y(p: SimpleNamespace, msg_x: Any, msg_k: Categorical, collapse: bool = Tr
     return GaussianMixture(np.broadcast_to(log_w, cov.shape[:-2]), means, cov)
 
 
+class _Params(SimpleNamespace):
+    """Prepared parameters. ``table`` is the dense table ``(..., K, dy, dy)``; with diagonal
+    Σₖ it is formed from ``diag (..., K, dy)`` on first use (the numpy paths), while the
+    kernels read ``kernel_table`` (the diagonals, or the dense table) as it is."""
+
+    def __getattr__(self, name: str) -> Any:
+        diag = self.__dict__.get("diag")
+        if name != "table" or diag is None:
+            raise AttributeError(name)
+        dy = diag.shape[-1]
+        dense = np.zeros((*diag.shape, dy))
+        dense[..., np.arange(dy), np.arange(dy)] = diag
+        self.table = dense
+        return dense
+
+
+def _tables(table: np.ndarray, diagonal: bool) -> dict[str, Any]:
+    """The table fields of the prepared parameters (see :class:`_Params`)."""
+    if diagonal:
+        return {"diag": table, "kernel_table": (table, 2)}
+    return {"table": table, "diag": None, "kernel_table": (table, 3)}
+
+
 class SwitchingGaussianObservation(Factor):
     """p(y | x, k) = N(y; C x, Σ(k)) with edges ``y``, ``x``, ``k``.
 
     ``covariance`` is a callable ``labels (K,) -> (..., K, dy, dy)`` or a table of that shape.
     ``nullspace_variance`` (σ² > 0) puts the paper's diffuse prior on the nullspace of C in
-    the message to x; ``None`` keeps it exactly improper (zero precision).
+    the message to x; ``None`` keeps it exactly improper (zero precision). ``diagonal=True``
+    declares diagonal Σₖ: ``covariance`` then holds (or returns) their diagonals
+    ``(..., K, dy)`` (e.g. a CKM's (σ_x², σ_y²)), which the compiled rules read as they are
+    (half the memory of the dense table, which the numpy paths form on first use).
     """
 
     family = "SwitchingGaussianObservation"
@@ -258,6 +285,7 @@ class SwitchingGaussianObservation(Factor):
         covariance: Callable[[np.ndarray], Any] | Any,
         nullspace_variance: float | None = None,
         *,
+        diagonal: bool = False,
         check: bool = True,
     ) -> None:
         if not isinstance(y, GaussianVariable) or not isinstance(x, GaussianVariable):
@@ -267,6 +295,7 @@ class SwitchingGaussianObservation(Factor):
         super().__init__(
             name, {"y": y, "x": x, "k": k}, check=check,
             C=C, covariance=covariance, nullspace_variance=nullspace_variance,
+            diagonal=bool(diagonal),
         )
 
     def rules(self) -> dict[str, Rule]:
@@ -280,10 +309,14 @@ class SwitchingGaussianObservation(Factor):
         base = getattr(self, "prepared", None)
         if (not check and base is not None and not callable(params["covariance"])
                 and params["C"] is self.params["C"]
-                and params["nullspace_variance"] == self.params["nullspace_variance"]):
+                and params["nullspace_variance"] == self.params["nullspace_variance"]
+                and params["diagonal"] == self.params["diagonal"]):
             # a new table only, validated by the caller: reuse C and the nullspace precision
-            return SimpleNamespace(**{**vars(base), "weights_memo": base.weights_memo,
-                                      "table": np.asarray(params["covariance"], np.float64)})
+            fields = {**vars(base), "weights_memo": base.weights_memo}
+            fields.pop("table", None)  # a dense table formed from the previous diagonals
+            fields.update(_tables(np.asarray(params["covariance"], np.float64),
+                                  params["diagonal"]))
+            return _Params(**fields)
         where = f"factor '{self.name}'"
         y, x, k = self.roles["y"], self.roles["x"], self.roles["k"]
         if not check:  # the caller validated C, the table and the variance
@@ -297,9 +330,17 @@ class SwitchingGaussianObservation(Factor):
         labels = np.asarray(k.support.labels)
         table = cov(labels) if callable(cov) else cov
         what = f"{where}: covariance callback output" if callable(cov) else f"{where}: covariance"
-        table = check_covariance(table, what)
-        check_shape(table, (..., len(labels), y.dim, y.dim),
-                    f"{what} (K={len(labels)} labels of '{k.name}', dy={y.dim})")
+        if params["diagonal"]:
+            table = check_finite(table, f"{what} (diagonals)")
+            check_shape(table, (..., len(labels), y.dim),
+                        f"{what} (diagonals; K={len(labels)} labels of '{k.name}', dy={y.dim})")
+            if np.any(table < 0):
+                raise ValueError(f"{what}: negative variances on the diagonal "
+                                 f"(min {table.min():.3g})")
+        else:
+            table = check_covariance(table, what)
+            check_shape(table, (..., len(labels), y.dim, y.dim),
+                        f"{what} (K={len(labels)} labels of '{k.name}', dy={y.dim})")
         s2 = params["nullspace_variance"]
         if s2 is not None and not (np.isfinite(float(s2)) and float(s2) > 0):
             raise ValueError(f"{where}: nullspace_variance must be finite and > 0, got {s2}")
@@ -316,15 +357,16 @@ class SwitchingGaussianObservation(Factor):
         col_rows = tuple((i, int(np.argmax(nonzero[:, i]))) for i in range(dx)
                          if exact and nonzero[:, i].any())
         C = kernels.plain(C)  # the kernels' array type (contiguous, writeable float64)
-        return SimpleNamespace(name=self.name, where=f"factor '{self.name}'", C=C,
-                               Ct=np.ascontiguousarray(C.T), dy=C.shape[0],
-                               table=table, support=self.roles["k"].support,
-                               null_prec=null_prec, exact_lift=exact and C.ndim == 2,
-                               col_rows=col_rows, weights_memo=[None, None],
-                               null_dense=(np.zeros((dx, dx)) if null_prec is None
-                                           else kernels.plain(null_prec)),
-                               null_rows=(np.zeros((dx, dx)) if null_prec is None
-                                          else null_prec).tolist())
+        return _Params(name=self.name, where=f"factor '{self.name}'", C=C,
+                       Ct=np.ascontiguousarray(C.T), dy=C.shape[0],
+                       support=self.roles["k"].support,
+                       null_prec=null_prec, exact_lift=exact and C.ndim == 2,
+                       col_rows=col_rows, weights_memo=[None, None],
+                       null_dense=(np.zeros((dx, dx)) if null_prec is None
+                                   else kernels.plain(null_prec)),
+                       null_rows=(np.zeros((dx, dx)) if null_prec is None
+                                  else null_prec).tolist(),
+                       **_tables(table, params["diagonal"]))
 
     def _null_prec(self, C: np.ndarray, params: dict[str, Any]) -> np.ndarray | None:
         """σ⁻² (I − C⁺C): the diffuse prior's precision on the nullspace of C (or None)."""

@@ -59,8 +59,9 @@ __all__ = [
 
 
 def _placeholder_table(config: IsacConfig) -> np.ndarray:
-    """A valid CKM table ``(|K|, 2, 2)`` for declaring the graph; each run supplies the real one."""
-    return np.broadcast_to(np.eye(2), (len(config.subcarriers), 2, 2)).copy()
+    """Valid CKM variances ``(|K|, 2)`` (the diagonals of Σ̂^ckm(k)) for declaring the graph;
+    each run supplies the real ones."""
+    return np.ones((len(config.subcarriers), 2))
 
 
 def planning_graph(config: IsacConfig, horizon: int | None = None) -> FactorGraph:
@@ -88,7 +89,7 @@ def planning_graph(config: IsacConfig, horizon: int | None = None) -> FactorGrap
             CategoricalPrior.gaussian(f"prior_k{j + 1}", k, 0.0, config.alpha),
             SwitchingGaussianObservation(f"observation{j + 1}", y, s_next, k, C,
                                          _placeholder_table(config),
-                                         nullspace_variance=config.sigma2),
+                                         nullspace_variance=config.sigma2, diagonal=True),
             GaussianPrior(f"prior_y{j + 1}", y, np.zeros(2), Qg_inv),
         )
         return s_next

@@ -230,42 +230,15 @@ def plan(mean, cov, desired, ckm, config: IsacConfig) -> Plan:
 def _updates(mean, cov, desired, var) -> dict:
     """Per-call factor parameters: the belief, the desired positions, the CKM tables."""
     T = desired.shape[-2]
-    tables = _ckm_tables(var)
+    # Σ̂^ckm(k) = diag(σ_x², σ_y²): the observation factors take the diagonals, laid out
+    # (T, ..., |K|, 2), the horizon axis first, so that each step's is one contiguous block
+    tables = np.ascontiguousarray(np.moveaxis(var, -3, 0)) if var.ndim > 3 else var
     desired_t = np.ascontiguousarray(np.moveaxis(desired, -2, 0)) if desired.ndim > 2 else desired
     updates = {"belief": {"mean": mean, "cov": cov}}
     for j in range(1, T + 1):
         updates[f"observation{j}"] = {"covariance": tables[j - 1]}
         updates[f"prior_y{j}"] = {"mean": desired_t[j - 1]}
     return updates
-
-
-def _ckm_tables(var: np.ndarray) -> np.ndarray:
-    """Σ̂^ckm(k) = diag(σ_x², σ_y²) of ``var (..., T, |K|, 2)`` as tables (T, ..., |K|, 2, 2),
-    the horizon axis first so that each step's table is one contiguous block for the rules
-    (in one compiled pass, without zero-filling the tables first)."""
-    if kernels.ENABLED:
-        lead, core = var.shape[:-3], var.shape[-3:]
-        tables = _ckm_tables_kernel(kernels.plain(var.reshape(-1, *core)))
-        return tables.reshape(core[0], *lead, core[1], 2, 2)
-    var_t = np.moveaxis(var, -3, 0)
-    tables = np.zeros((*var_t.shape, 2))
-    tables[..., 0, 0] = var_t[..., 0]
-    tables[..., 1, 1] = var_t[..., 1]
-    return tables
-
-
-@kernels.jit
-def _ckm_tables_kernel(var):  # pragma: no cover - compiled
-    m, T, K = var.shape[0], var.shape[1], var.shape[2]
-    out = np.empty((T, m, K, 2, 2))
-    for j in range(T):
-        for i in range(m):
-            for k in range(K):
-                out[j, i, k, 0, 0] = var[i, j, k, 0]
-                out[j, i, k, 0, 1] = 0.0
-                out[j, i, k, 1, 0] = 0.0
-                out[j, i, k, 1, 1] = var[i, j, k, 1]
-    return out
 
 
 def _batch(mean: np.ndarray, var: np.ndarray) -> tuple[int, ...]:
@@ -479,7 +452,7 @@ def _backward_totals(program, result, var: np.ndarray) -> tuple[np.ndarray, np.n
     etas, precs = [], []
     for j in range(1, T + 1):
         factor = program.graph.factor(f"observation{j}")
-        prepared = factor.with_params(covariance=var[..., j - 1, :, :, None] * np.eye(2))
+        prepared = factor.with_params(covariance=var[..., j - 1, :, :])
         five = factor.rules()["x"].fn(prepared, msg(f"prior_y{j}", f"y{j}"),
                                       msg(f"prior_k{j}", f"k{j}"), collapse=True)
         tot = as_canonical(multiply([five, future[j - 1]]))

@@ -176,3 +176,59 @@ def test_table_instead_of_callback_and_random_spd_tables():
     f = SwitchingGaussianObservation("obs", y, s, k, C_POS, table)
     gy, gs = random_moment(rng, 2), random_moment(rng, 4)
     check_rule_monte_carlo(f, "k", {"y": gy, "s": gs}, n_samples=100_000, seed=7)
+
+
+def _diagonal_pair(rng, batch, sigma2):
+    """The same observation declared with diagonal Σₖ, once as diagonals, once dense."""
+    y, s = GaussianVariable("y", 2), GaussianVariable("s", 4)
+    k = DiscreteVariable("k", Support(K_LABELS))
+    diag = rng.uniform(0.1, 2.0, (*batch, len(K_LABELS), 2))
+    dense = np.zeros((*diag.shape, 2))
+    dense[..., 0, 0], dense[..., 1, 1] = diag[..., 0], diag[..., 1]
+    fd = SwitchingGaussianObservation("obs", y, s, k, C_POS, diag, sigma2, diagonal=True)
+    ff = SwitchingGaussianObservation("obs", y, s, k, C_POS, dense, sigma2)
+    return fd, ff, k
+
+
+@pytest.mark.parametrize("batch", [(), (5,), (70,)])
+@pytest.mark.parametrize("sigma2", [None, 1e4])
+@pytest.mark.parametrize("kernels_on", [True, False])
+def test_diagonal_tables_give_the_dense_tables_messages(monkeypatch, batch, sigma2, kernels_on):
+    """``diagonal=True``: every rule gives exactly the messages of the dense table."""
+    from fgraph import kernels
+    from fgraph.factors.evidence import one_hot
+
+    monkeypatch.setattr(kernels, "ENABLED", kernels.ENABLED and kernels_on)
+    rng = np.random.default_rng(len(batch))
+    fd, ff, k = _diagonal_pair(rng, batch, sigma2)
+    gy = MomentGaussian(rng.standard_normal((*batch, 2)), random_spd(rng, 2))
+    gx = MomentGaussian(rng.standard_normal((*batch, 4)), random_spd(rng, 4, batch))
+    msgs_k = [Categorical(k.support, rng.standard_normal((*batch, len(K_LABELS)))),
+              one_hot(k, rng.integers(0, len(K_LABELS), batch))]
+    for msg_k in msgs_k:
+        a = fd.message("s", {"y": gy, "k": msg_k})
+        b = ff.message("s", {"y": gy, "k": msg_k})
+        np.testing.assert_array_equal(a.eta, b.eta)
+        np.testing.assert_array_equal(a.prec, b.prec)
+        a, b = fd.message("y", {"s": gx, "k": msg_k}), ff.message("y", {"s": gx, "k": msg_k})
+        np.testing.assert_array_equal(a.cov, b.cov)
+    a, b = fd.message("k", {"y": gy, "s": gx}), ff.message("k", {"y": gy, "s": gx})
+    np.testing.assert_array_equal(a.log_p, b.log_p)
+    values = {"y": rng.standard_normal((*batch, 2)), "s": rng.standard_normal((*batch, 4)),
+              "k": rng.integers(0, len(K_LABELS), batch)}
+    np.testing.assert_array_equal(fd.log_density(values), ff.log_density(values))
+    # a new table of diagonals through the engine's update path (unchecked)
+    new = rng.uniform(0.1, 2.0, (*batch, len(K_LABELS), 2))
+    p = fd.with_params(False, covariance=new)
+    assert p.diag is new and p.kernel_table[0] is new
+    np.testing.assert_array_equal(p.table[..., 1, 1], new[..., 1])
+
+
+def test_diagonal_tables_are_validated():
+    y, s = GaussianVariable("y", 2), GaussianVariable("s", 4)
+    k = DiscreteVariable("k", Support(K_LABELS))
+    good = np.ones((len(K_LABELS), 2))
+    for bad, match in ((-good, "negative"), (np.full_like(good, np.nan), "NaN|finite"),
+                       (np.ones((len(K_LABELS), 3)), "shape|diagonals")):
+        with pytest.raises(ValueError, match=match):
+            SwitchingGaussianObservation("obs", y, s, k, C_POS, bad, diagonal=True)

@@ -96,24 +96,12 @@ def test_each_kernel_is_compiled_once():
     dispatchers += [getattr(kernels_lanes, n) for n in
                     ("_pull_back_4x4", "_pull_back_4x2", "_fuse4", "_affine4")]
     dispatchers += [getattr(kernels_switching, n) for n in
-                    ("_obs_lift2", "_obs_lift2_4", "_obs_evidence2", "_obs_evidence2_4")]
-    dispatchers += [efe._efe_kernel, planning._ckm_tables_kernel, inference._spd_passes,
+                    ("_obs_lift2", "_obs_lift2_4", "_obs_lift2_4d", "_obs_evidence2",
+                     "_obs_evidence2_4", "_obs_evidence2_4d")]
+    dispatchers += [efe._efe_kernel, inference._spd_passes,
                     planning._shifted_rows, planning._row_sum, planning._normalise_rows]
     for d in dispatchers:
         assert len(d.signatures) <= 1, (d, d.signatures)
-
-
-@pytest.mark.parametrize("lead", [(), (5,), (2, 3)])
-def test_ckm_tables_kernel_equals_numpy(monkeypatch, lead):
-    from models.isac.planning import _ckm_tables
-
-    var = np.random.default_rng(len(lead)).uniform(0.1, 2.0, (*lead, 4, 3, 2))
-    fast = _ckm_tables(var)
-    with monkeypatch.context() as m:
-        m.setattr(kernels, "ENABLED", False)
-        slow = _ckm_tables(var)
-    assert fast.shape == slow.shape == (4, *lead, 3, 2, 2)
-    assert np.array_equal(fast, slow)
 
 
 def test_log_normalized_kernels_equal_numpy(monkeypatch):
