@@ -121,8 +121,8 @@ def inputs(shaping: tuple[tuple[np.ndarray, int], ...],
         out = []
         for a, _ in shaping + others:
             f = a.flags  # plain(a), inlined for the common case of a kernel-ready array
-            out.append(a[None] if f.c_contiguous and f.writeable and a.dtype == _F64
-                       else plain(a)[None])
+            out.append(a[None] if f.c_contiguous and f.writeable and a.dtype is _F64
+                       else plain(a)[None])  # (an identity test: plain() decides the rest)
         return (), out
     fast = _one_batch_axis(shaping, others)
     if fast is not None:
@@ -151,7 +151,7 @@ def _one_batch_axis(shaping, others):
     out = []
     for a, core in shaping + others:
         f = a.flags
-        if not (f.c_contiguous and f.writeable and a.dtype == _F64):
+        if not (f.c_contiguous and f.writeable and a.dtype is _F64):
             out.append(flat(a, core, (n,)))
         elif a.ndim == core:
             out.append(a[None])
