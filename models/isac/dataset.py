@@ -88,8 +88,10 @@ def _atomic_write_text(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def _plan(sizes: dict[str, int], seed: int, config: SceneConfig, chunk_size: int,
-          noise: NoiseModel) -> dict[str, Any]:
+def dataset_plan(sizes: dict[str, int], seed: int, config: SceneConfig, chunk_size: int,
+                 noise: NoiseModel) -> dict[str, Any]:
+    """Everything that determines a dataset's contents (stored in it and in its work folder:
+    a resumed or reused dataset must have been made with the same plan)."""
     plan = {"format": FORMAT, "format_version": FORMAT_VERSION, "seed": int(seed),
             "sizes": {s: int(sizes[s]) for s in SPLITS}, "chunk_size": int(chunk_size),
             "scene": config.to_metadata(), "noise": noise.to_metadata()}
@@ -102,6 +104,36 @@ def _check_sizes(sizes: dict[str, int]) -> None:
     for split, n in sizes.items():
         if int(n) < 1:
             raise ValueError(f"sizes[{split!r}] must be >= 1, got {n}")
+
+
+def start_or_resume(work: Path, plan: dict[str, Any], footprints: Any, region: Any) -> np.ndarray:
+    """The ME positions of the dataset being traced in the work folder ``work``: drawn once
+    (outdoors, uniformly over ``region``, seeded by the plan) and saved with the plan;
+    a resumed run reloads them after checking that its plan is the folder's (ValueError)."""
+    from models.isac.scene import sample_outdoor_positions
+
+    plan_file = work / "plan.json"
+    if plan_file.exists():
+        _require_same_plan(json.loads(plan_file.read_text()), plan, plan_file)
+        return np.load(work / "positions.npy")
+    work.mkdir(parents=True, exist_ok=True)
+    positions = sample_outdoor_positions(sum(plan["sizes"].values()),
+                                         np.random.default_rng(plan["seed"]), footprints, region)
+    _atomic_save_npy(work / "positions.npy", positions)
+    _atomic_write_text(plan_file, json.dumps(plan, indent=1, sort_keys=True))
+    return positions
+
+
+def commit_chunk(work: Path, index: int, cfr: np.ndarray, positions: np.ndarray,
+                 chunk_size: int) -> None:
+    """Store the traced CFRs of chunk ``index`` atomically (``chunk_<index>.npy``); a CFR
+    that is not finite is a ValueError naming its position."""
+    start = index * chunk_size
+    if not np.all(np.isfinite(cfr.view(np.float32))):
+        bad = start + int(np.flatnonzero(~np.isfinite(cfr).all(axis=(1, 2)))[0])
+        raise ValueError(f"traced CFR of position {bad} ({positions[bad].tolist()}) "
+                         "is not finite")
+    _atomic_save_npy(work / f"chunk_{index:05d}.npy", cfr)
 
 
 def generate_dataset(out_dir: str | os.PathLike, sizes: dict[str, int], seed: int,
@@ -134,31 +166,21 @@ def _generate(out_dir: str | os.PathLike, sizes: dict[str, int], seed: int,
     from tqdm import tqdm
 
     from models.isac.channels import trace_cfr
-    from models.isac.scene import StreetCanyon, sample_outdoor_positions
+    from models.isac.scene import StreetCanyon
 
     config = config or SceneConfig()
     noise = noise or NoiseModel()
     out = Path(out_dir)
     final = out / FILE_NAME
-    plan = _plan(sizes, seed, config, chunk_size, noise)
+    plan = dataset_plan(sizes, seed, config, chunk_size, noise)
     if final.exists():
         existing = json.loads(read_metadata(final)["plan_json"])
         _require_same_plan(existing, plan, final)
         return final
     out.mkdir(parents=True, exist_ok=True)
     work = out / WORK_DIR_NAME
-    plan_file = work / "plan.json"
     canyon = StreetCanyon(config)
-    if plan_file.exists():
-        _require_same_plan(json.loads(plan_file.read_text()), plan, plan_file)
-        positions = np.load(work / "positions.npy")
-    else:
-        work.mkdir(exist_ok=True)
-        rng = np.random.default_rng(seed)
-        positions = sample_outdoor_positions(sum(sizes.values()), rng, canyon.footprints,
-                                             config.region)
-        _atomic_save_npy(work / "positions.npy", positions)
-        _atomic_write_text(plan_file, json.dumps(plan, indent=1, sort_keys=True))
+    positions = start_or_resume(work, plan, canyon.footprints, config.region)
     total = positions.shape[0]
     starts = range(0, total, chunk_size)
     done = [j for j, _ in enumerate(starts) if (work / f"chunk_{j:05d}.npy").exists()]
@@ -169,12 +191,7 @@ def _generate(out_dir: str | os.PathLike, sizes: dict[str, int], seed: int,
         if path.exists():
             continue
         stop = min(start + chunk_size, total)
-        cfr = trace_cfr(canyon, positions[start:stop])
-        if not np.all(np.isfinite(cfr.view(np.float32))):
-            bad = start + int(np.flatnonzero(~np.isfinite(cfr).all(axis=(1, 2)))[0])
-            raise ValueError(f"traced CFR of position {bad} ({positions[bad].tolist()}) "
-                             "is not finite")
-        _atomic_save_npy(path, cfr)
+        commit_chunk(work, j, trace_cfr(canyon, positions[start:stop]), positions, chunk_size)
         bar.update(stop - start)
     bar.close()
     _assemble(final, work, positions, plan, config, noise, canyon)

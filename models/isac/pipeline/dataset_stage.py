@@ -11,7 +11,6 @@ paths resume from the same files and assemble the same ``channels.h5`` (bit for 
 
 from __future__ import annotations
 
-import json
 import threading
 from collections.abc import Mapping
 from typing import Any
@@ -134,31 +133,17 @@ def _canyon(scene: Any, threads: int | None) -> Any:
 
 
 def _trace_chunks_on_executor(ctx: StageContext, settings: Mapping[str, Any], scene: Any) -> None:
-    import numpy as np
-
     from models.isac import dataset
     from models.isac.channels import NoiseModel
     from models.isac.executors import Shard
-    from models.isac.scene import sample_outdoor_positions
 
     if (ctx.work_dir / dataset.FILE_NAME).exists():
         return
     work = ctx.work_dir / dataset.WORK_DIR_NAME
     sizes, chunk = settings["sizes"], settings["chunk_size"]
-    plan = dataset._plan(sizes, settings["seed"], scene, chunk, NoiseModel())
-    if (work / "plan.json").exists():
-        dataset._require_same_plan(json.loads((work / "plan.json").read_text()), plan,
-                                   work / "plan.json")
-        positions = np.load(work / "positions.npy")
-    else:
-        work.mkdir(parents=True, exist_ok=True)
-        rng = np.random.default_rng(settings["seed"])
-        positions = sample_outdoor_positions(sum(sizes.values()), rng,
-                                             _canyon(scene, settings["threads"]).footprints,
-                                             scene.region)
-        dataset._atomic_save_npy(work / "positions.npy", positions)
-        dataset._atomic_write_text(work / "plan.json", json.dumps(plan, indent=1,
-                                                                  sort_keys=True))
+    plan = dataset.dataset_plan(sizes, settings["seed"], scene, chunk, NoiseModel())
+    positions = dataset.start_or_resume(
+        work, plan, _canyon(scene, settings["threads"]).footprints, scene.region)
     shards = []
     for j, start in enumerate(range(0, positions.shape[0], chunk)):
         if not (work / f"chunk_{j:05d}.npy").exists():
@@ -167,7 +152,8 @@ def _trace_chunks_on_executor(ctx: StageContext, settings: Mapping[str, Any], sc
                                  "threads": settings["threads"]}))
     results = ctx.run_shards(shards, name="chunk_shards")
     for key, result in results.items():
-        dataset._atomic_save_npy(work / f"{key}.npy", result["cfr"])
+        index = int(key.removeprefix("chunk_"))
+        dataset.commit_chunk(work, index, result["cfr"], positions, chunk)
 
 
 DATASET_STAGE = Stage(
