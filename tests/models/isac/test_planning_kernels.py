@@ -80,7 +80,7 @@ def test_each_kernel_is_compiled_once():
     """Whatever the inputs (batched or not, read-only, broadcast), the rules hand the kernels
     one array type, so numba compiles each kernel once (~1 s each), not once per variant."""
     from fgraph import kernels_lanes, kernels_linear, kernels_switching
-    from models.isac import efe, inference, planning
+    from models.isac import efe, inference, plan_readout
 
     rng = np.random.default_rng(3)
     ckm = CountingCkm()
@@ -99,13 +99,14 @@ def test_each_kernel_is_compiled_once():
                     ("_obs_lift2", "_obs_lift2_4", "_obs_lift2_4d", "_obs_evidence2",
                      "_obs_evidence2_4", "_obs_evidence2_4d")]
     dispatchers += [efe._efe_kernel, inference._spd_passes,
-                    planning._shifted_rows, planning._row_sum, planning._normalise_rows]
+                    plan_readout._shifted_rows, plan_readout._row_sum,
+                    plan_readout._normalise_rows]
     for d in dispatchers:
         assert len(d.signatures) <= 1, (d, d.signatures)
 
 
 def test_log_normalized_kernels_equal_numpy(monkeypatch):
-    from models.isac.planning import _log_normalized
+    from models.isac.plan_readout import _log_normalized
 
     rng = np.random.default_rng(2)
     log_p, prior = rng.normal(0.0, 30.0, (70, 10, 8)), rng.normal(0.0, 3.0, (10, 8))
@@ -122,7 +123,7 @@ def test_log_normalized_kernels_equal_numpy(monkeypatch):
 
 @pytest.mark.parametrize("lead", [(), (70,), (2, 3)])
 def test_control_covariance_kernel_equals_numpy(monkeypatch, lead):
-    from models.isac.planning import _control_covariance
+    from models.isac.plan_readout import _control_covariance
 
     rng = np.random.default_rng(9)
     X = rng.standard_normal((*lead, 10, 2, 2))
