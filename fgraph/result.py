@@ -21,6 +21,18 @@ def _decision_value(var: Variable, clamp: Any) -> Any:
     return clamp.mean
 
 
+#: the core ndim of each field of a message or clamp (see :meth:`Result.stacked`)
+FIELD_CORE = {"mean": 1, "eta": 1, "log_p": 1, "cov": 2, "prec": 2, "index": 0}
+
+
+def stack_fields(values: list[np.ndarray], field: str) -> np.ndarray:
+    """Arrays of one field, broadcast to their common batch and stacked after it."""
+    core = FIELD_CORE[field]
+    lead = np.broadcast_shapes(*[v.shape[:v.ndim - core] for v in values])
+    values = [np.broadcast_to(v, (*lead, *v.shape[v.ndim - core:])) for v in values]
+    return np.stack(values, axis=len(lead))
+
+
 class Result:
     """What a run produced: messages by (factor, variable), beliefs, decisions."""
 
@@ -66,6 +78,14 @@ class Result:
             self._program.graph.variable(variable)  # raises for an unknown name
             raise ValueError(f"variable '{variable}' is neither observed nor decided")
         return self._msgs[s]
+
+    def stacked(self, items: list[tuple[str, str] | str], field: str) -> np.ndarray:
+        """Field ``field`` (``mean``, ``cov``, ``eta``, ``prec``, ``log_p`` or ``index``) of
+        the messages ``(factor, variable)`` or clamps (a variable's name) in ``items``,
+        broadcast to one batch and stacked along a new axis after it:
+        ``(..., len(items), *core)`` (e.g. a horizon's controls ``(..., T, 2)``)."""
+        return stack_fields([getattr(self.message(*it) if isinstance(it, tuple)
+                                     else self.clamp(it), field) for it in items], field)
 
     def _incoming(self, variable: str) -> tuple[bool, list[Any]]:
         prog = self._program

@@ -9,6 +9,8 @@ replace numpy sequences that are slow on short trailing axes.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from fgraph import kernels, multiply
@@ -47,17 +49,30 @@ def extract_actions(result, T: int, batch: tuple) -> dict:
     products are taken for all τ at once (stacked over the horizon). The decisions are the
     clamps the engine's ``Decide`` steps left on u_τ and k_{τ+1}.
     """
-    msg, clamp = result.message, result.clamp
     prior_prec, prior_log_p, labels = _static_priors(result, T)
-    prec = _stacked([msg(f"transition{j}", f"u{j}").prec for j in range(T)], batch, (2, 2))
+    items = _action_items(T)
+    prec = _batched(result.stacked(items[0], "prec"), batch, 3)
     u_cov = _control_covariance(prec, prior_prec)
-    log_q = _stacked([msg(f"observation{j}", f"k{j}").log_p for j in range(1, T + 1)], batch,
-                     (len(labels),))
+    log_q = _batched(result.stacked(items[1], "log_p"), batch, 2)
     log_q, q = _log_normalized(log_q, prior_log_p)  # finite, as p_k and the evidence
-    u = _stacked([clamp(f"u{j}").mean for j in range(T)], batch, (2,))
-    k_index = _stacked([clamp(f"k{j}").index for j in range(1, T + 1)], batch, ())
+    u = _batched(result.stacked(items[2], "mean"), batch, 2)
+    k_index = _batched(result.stacked(items[3], "index"), batch, 1)
     return {"u_horizon": u, "u_cov": u_cov, "k_horizon": labels[k_index],
             "log_q_k_horizon": log_q, "q_k": q}
+
+
+@lru_cache(maxsize=32)
+def _action_items(T: int) -> tuple[list, list, list, list]:
+    """The messages and clamps :func:`extract_actions` stacks over the horizon."""
+    return ([(f"transition{j}", f"u{j}") for j in range(T)],
+            [(f"observation{j}", f"k{j}") for j in range(1, T + 1)],
+            [f"u{j}" for j in range(T)], [f"k{j}" for j in range(1, T + 1)])
+
+
+def _batched(a: np.ndarray, batch: tuple, core: int) -> np.ndarray:
+    """``a`` broadcast to the plan's batch (its messages may share a smaller one)."""
+    shape = (*batch, *a.shape[a.ndim - core:])
+    return a if a.shape == shape else np.broadcast_to(a, shape)
 
 
 def _control_covariance(prec: np.ndarray, prior_prec: np.ndarray) -> np.ndarray:

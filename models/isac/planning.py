@@ -9,10 +9,14 @@ executed (receding horizon); the rest is returned for inspection.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
-from functools import cached_property, partial
+from functools import cached_property
 
 import numpy as np
+
+from fgraph import Result, kernels
+from fgraph.fusion import FusedProgram, FusionError
 
 from .config import IsacConfig
 from .efe import efe_unchecked
@@ -206,11 +210,14 @@ def plan(mean, cov, desired, ckm, config: IsacConfig) -> Plan:
     T = desired.shape[-2]
     program = planning_program(config, T)
     var = query_ckm(ckm, desired, config)  # (..., T, |K|, 2), one call
-    result = program.run(_updates(mean, cov, desired, var), check=False)
+    updates = _updates(mean, cov, desired, var)
+    result = _run(program, config, T, updates, _batch(mean, var))
     if config.ckm_at == "predicted":  # option: re-plan with the CKM at the predicted positions
         var = query_ckm(ckm, predicted_positions(result, T, _batch(mean, var)), config)
-        result = program.run(_updates(mean, cov, desired, var), check=False)
+        updates = _updates(mean, cov, desired, var)
+        result = _run(program, config, T, updates, _batch(mean, var))
     batch = _batch(mean, var)
+    engine_result = _EngineResult(program, updates, result)
     out = extract_actions(result, T, batch)
     var_b = np.broadcast_to(var, (*batch, *var.shape[-3:]))
     desired_b = np.broadcast_to(desired, batch + desired.shape[-2:])
@@ -221,8 +228,64 @@ def plan(mean, cov, desired, ckm, config: IsacConfig) -> Plan:
         u=out["u_horizon"][..., 0, :], k=out["k_horizon"][..., 0],
         log_q_k=out["log_q_k_horizon"][..., 0, :], efe=steps.sum(axis=-1), efe_steps=steps,
         ckm_var=var_b, support=config.K(),
-        _states=partial(extract_states, result, T, batch),
-        _backward=partial(backward_totals, program, result, var), **out)
+        _states=lambda: extract_states(engine_result(), T, batch),
+        _backward=lambda: backward_totals(program, engine_result(), var), **out)
+
+
+#: the largest batch that plans on the fused program (one compiled pass over the batch,
+#: :mod:`fgraph.fusion`); larger batches run the engine, whose lane-blocked kernels are
+#: faster there (``benchmarks/bench_plan.py`` measures both)
+FUSED_MAX_BATCH = 256
+
+_FUSED: dict[tuple, FusedProgram | None] = {}
+
+
+def fused_program(config: IsacConfig, T: int, updates: dict) -> FusedProgram | None:
+    """The planning program lowered to one compiled pass (:class:`fgraph.FusedProgram`),
+    cached per (config, T); ``updates`` are a call's engine updates (they show the messages'
+    forms). ``None`` where the schedule has no fused lowering (or numba is off)."""
+    key = (config, T)
+    if key not in _FUSED:
+        if len(_FUSED) >= 64:
+            _FUSED.clear()
+        keep = [(f"transition{j}", f"u{j}") for j in range(T)]
+        keep += [(f"observation{j}", f"k{j}") for j in range(1, T + 1)]
+        if config.ckm_at == "predicted":
+            keep += [(f"transition{j - 1}", f"s{j}") for j in range(1, T + 1)]
+        try:
+            _FUSED[key] = FusedProgram(planning_program(config, T), updates, keep) \
+                if kernels.ENABLED else None
+        except FusionError:
+            _FUSED[key] = None
+    return _FUSED[key]
+
+
+def _run(program, config: IsacConfig, T: int, updates: dict, batch: tuple):
+    """The planning schedule run on ``updates``: by the fused program for batches up to
+    :data:`FUSED_MAX_BATCH` (the engine where it returns ``None``: another parameter layout,
+    or a matrix that is not positive definite, which the engine's rules then name)."""
+    if kernels.ENABLED and math.prod(batch) <= FUSED_MAX_BATCH:
+        fused = fused_program(config, T, updates)
+        if fused is not None:
+            result = fused.run(updates)
+            if result is not None:
+                return result
+    return program.run(updates, check=False)
+
+
+class _EngineResult:
+    """The engine's :class:`fgraph.Result` of a plan's run, computed on first use when the plan
+    ran on the fused program (which keeps only the messages the plan reads): the inspection
+    quantities of :class:`Plan` read every message."""
+
+    def __init__(self, program, updates: dict, result) -> None:
+        self._program, self._updates = program, updates
+        self._result = result if isinstance(result, Result) else None
+
+    def __call__(self):
+        if self._result is None:
+            self._result = self._program.run(self._updates, check=False)
+        return self._result
 
 
 def _updates(mean, cov, desired, var) -> dict:
