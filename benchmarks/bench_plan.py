@@ -1,6 +1,7 @@
 """Benchmark of the ISAC planning stage: ``models.isac.plan`` (the compiled planning schedule on
-the declared graph, run by fgraph's engine) against the numpy transcriptions of
-``models.isac.reference``, measured in the same run.
+the declared graph, run as one fused compiled pass for small batches and by fgraph's engine for
+large ones) against the numpy transcriptions of ``models.isac.reference``, measured in the
+same run.
 
 Targets (issue 3): one plan (T = 10, |K| = 8, one agent) <= 0.5 ms; 1000 agents in one call
 <= 5 us per agent-plan. Prints every figure and the ratios.
@@ -21,7 +22,13 @@ from fgraph import kernels
 from models.isac import IsacConfig, plan
 from models.isac import reference as ref
 from models.isac.efe import efe_steps
-from models.isac.planning import _updates, planning_program, query_ckm
+from models.isac.planning import (
+    FUSED_MAX_BATCH,
+    _updates,
+    fused_program,
+    planning_program,
+    query_ckm,
+)
 
 
 def ckm(positions: np.ndarray, k: np.ndarray) -> np.ndarray:
@@ -47,15 +54,17 @@ def random_desired(rng: np.random.Generator, batch: tuple = (), start=None, hori
 
 
 def breakdown(mean, cov, desired, cfg: IsacConfig, repeats: int) -> dict:
-    """Median CPU time of the parts of one plan: the engine's run of the compiled schedule,
-    the EFE of the chosen actions, and the whole call (the rest is checks, the CKM query and
-    reading the results)."""
+    """Median CPU time of the parts of one plan: the fused program's run of the planning
+    schedule, the engine's run of the same schedule (for comparison), the EFE of the chosen
+    actions, and the whole call (the rest is checks, the CKM query and reading the results)."""
     program = planning_program(cfg, desired.shape[-2])
     var = query_ckm(ckm, desired, cfg)
     updates = _updates(mean, cov, desired, var)
+    fused = fused_program(cfg, desired.shape[-2], updates)
     p = plan(mean, cov, desired, ckm, cfg)
     return interleaved({
-        "run": lambda: program.run(updates, check=False),
+        "fused": lambda: fused.run(updates),
+        "engine": lambda: program.run(updates, check=False),
         "efe": lambda: efe_steps(mean, cov, p.u_horizon, p.u_cov, p.log_q_k_horizon,
                                  desired, var, cfg),
         "plan": lambda: plan(mean, cov, desired, ckm, cfg)}, repeats)
@@ -111,15 +120,16 @@ def main(argv=None) -> None:
                        "ref": lambda: ref.plan_looped(mean, cov, desired, ckm, cfg)}, args.repeats)
     t_plan, t_ref = one["plan"], one["ref"]
     print(f"one agent (compiled kernels: {'on' if kernels.ENABLED else 'off'}):")
-    print(f"  fgraph plan (compiled schedule)     {t_plan * 1e3:8.3f} ms   (target <= 0.5 ms)")
+    print(f"  fgraph plan (fused schedule)        {t_plan * 1e3:8.3f} ms   (target <= 0.5 ms)")
     print(f"  the same, rules on numpy paths      {one['numpy'] * 1e3:8.3f} ms")
     print(f"  numpy transcription (reference)     {t_ref * 1e3:8.3f} ms")
     print(f"  ratio plan / transcription          {t_plan / t_ref:8.2f}")
     parts = breakdown(mean, cov, desired, cfg, args.repeats)
     whole = parts["plan"]
-    print(f"  breakdown (its own interleaved runs; plan {whole * 1e3:.3f} ms): engine run "
-          f"{parts['run'] / whole:.0%}, EFE {parts['efe'] / whole:.0%}, the rest (checks, CKM "
-          f"query, results) {(whole - parts['run'] - parts['efe']) / whole:.0%}")
+    print(f"  breakdown (its own interleaved runs; plan {whole * 1e3:.3f} ms): fused run "
+          f"{parts['fused'] / whole:.0%}, EFE {parts['efe'] / whole:.0%}, the rest (checks, CKM "
+          f"query, results) {(whole - parts['fused'] - parts['efe']) / whole:.0%}; the engine's "
+          f"run of the same schedule alone {parts['engine'] * 1e3:.3f} ms")
 
     n = args.agents
     mean, cov = random_belief(rng, (n,))
@@ -127,9 +137,16 @@ def main(argv=None) -> None:
     window = desired[0]
     reps = max(3, args.repeats // 5)
     own = lambda: plan(mean, cov, desired, ckm, cfg)  # noqa: E731
+    var = query_ckm(ckm, desired, cfg)
+    updates = _updates(mean, cov, desired, var)
+    fused = fused_program(cfg, desired.shape[-2], updates)
+    program = planning_program(cfg, desired.shape[-2])
     many = interleaved({"own": own, "numpy": numpy_path(own),
                         "shared": lambda: plan(mean, cov, window, ckm, cfg),
-                        "ref": lambda: ref.plan_batched(mean, cov, desired, ckm, cfg)}, reps)
+                        "ref": lambda: ref.plan_batched(mean, cov, desired, ckm, cfg),
+                        "fused_run": lambda: fused.run(updates),
+                        "engine_run": lambda: program.run(updates, check=False),
+                        "ckm": lambda: query_ckm(ckm, desired, cfg)}, reps)
     t_b, t_bs, t_bref = many["own"], many["shared"], many["ref"]
     print(f"{n} agents in one call (per agent-plan):")
     print(f"  fgraph plan, own desired paths      {t_b / n * 1e6:8.2f} us   (target <= 5 us)")
@@ -138,6 +155,11 @@ def main(argv=None) -> None:
           "case: backward pass once)")
     print(f"  naively batched numpy transcription {t_bref / n * 1e6:8.2f} us")
     print(f"  ratio plan / batched transcription  {t_b / t_bref:8.2f}")
+    path = "fused program" if n <= FUSED_MAX_BATCH else "engine"
+    print(f"  of the plan: the CKM query (the callback) {many['ckm'] / n * 1e6:.2f} us; the "
+          f"schedule's run by the {path} (FUSED_MAX_BATCH = {FUSED_MAX_BATCH})")
+    print(f"  schedule run alone: engine {many['engine_run'] / n * 1e6:.2f} us, fused program "
+          f"{many['fused_run'] / n * 1e6:.2f} us")
     print(f"  batched speed-up over one-agent plan {t_plan * n / t_b:7.1f}x")
 
 

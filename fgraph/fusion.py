@@ -165,8 +165,9 @@ def _const(low: _Lowering, fi: int, fn: Callable, out: int, msg: Any) -> None:
     for j, (arr, core) in enumerate(_fields(kind, msg)):
         size = int(np.prod(arr.shape[arr.ndim - core:], dtype=int))
 
-        def get(prep, fi=fi, fn=fn, j=j, kind=kind):
-            return _fields(kind, fn(prep[fi]))[j][0]
+        def get(prep, fi=fi, fn=fn, j=j, kind=kind, cls=msg.__class__):
+            m = fn(prep[fi])
+            return _fields(kind, m)[j][0] if m.__class__ is cls else None  # None: another form
         get.factor = fi if fi >= 0 else None
         low.params.append((get, core, size, row))
         row += size
@@ -251,6 +252,8 @@ def _lower_switching_to_x(low: _Lowering, fi: int, fn: Callable, ins: list[int],
         raise FusionError("the switching observation's message to x is fused for a 2-D moment "
                           "message on y")
     K = len(k.support)
+    if K > vm.SCRATCH:
+        raise FusionError(f"a support of {K} labels exceeds the fused scratch ({vm.SCRATCH})")
     low.emit("lift_index" if k.kind == "one_hot" else "lift_weights", res.row, y.row, k.row,
              table, C, null, K)
 
@@ -468,6 +471,8 @@ class FusedProgram:
                 a = get(prep)
                 if a is tarr[p]:
                     continue
+                if a is None:
+                    return None
                 nd = a.ndim - core
                 if nd == 0:
                     if a.size != size:

@@ -59,6 +59,7 @@ _LOG_2PI = math.log(2.0 * math.pi)
 # scratch offsets of the temporaries
 _S, _B, _AP, _M, _X, _V, _COL, _W, _WA = 0, 16, 20, 36, 52, 68, 72, 76, 92  # up to 108
 _L, _Z = 108, 124  # Cholesky factor (16) and L⁻¹ [A | m − b] (4 × 5 = 20), up to 144
+_SOFT = 0  # the weights of the switching observation's mixture (K ≤ SCRATCH)
 
 
 @inline
@@ -358,10 +359,12 @@ def _lift(w, out, y, k, table, C, null, K, use_index, dx):  # pragma: no cover -
         for j in range(1, K):
             top = max(top, w[k + j])
         total = 0.0
+        for j in range(K):  # the normalised weights (as fgraph's _weights), in the scratch
+            e = math.exp(w[k + j] - top)
+            w[_SOFT + j] = e
+            total += e
         for j in range(K):
-            total += math.exp(w[k + j] - top)
-        for j in range(K):
-            wj = math.exp(w[k + j] - top) / total
+            wj = w[_SOFT + j] / total
             a += wj * w[table + 2 * j]
             b += wj * 0.0
             dd += wj * w[table + 2 * j + 1]
