@@ -2,7 +2,8 @@
 
 Declare a :class:`FactorGraph` of variables and factors, write (or build) a
 :class:`Schedule` of message updates and decisions, and :func:`run` it, or
-:func:`compile` it once and re-run it on new parameters.
+:func:`compile` it once and re-run it on new parameters; a :class:`FusedProgram` runs a
+compiled schedule as one compiled pass over the batch.
 """
 
 from fgraph.engine import Program, Result, compile, multiply, run
@@ -17,6 +18,7 @@ from fgraph.factors import (
     Rule,
     SwitchingGaussianObservation,
 )
+from fgraph.fusion import FusedProgram, FusionError
 from fgraph.graph import FactorGraph
 from fgraph.schedule import (
     Decide,
@@ -40,6 +42,8 @@ __all__ = [
     "Evidence",
     "Factor",
     "FactorGraph",
+    "FusedProgram",
+    "FusionError",
     "GaussianPrior",
     "GaussianVariable",
     "LinearGaussian",
