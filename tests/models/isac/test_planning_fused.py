@@ -14,8 +14,7 @@ import pytest
 
 from fgraph import kernels
 from fgraph.fusion import FusedProgram
-from models.isac import IsacConfig, plan
-from models.isac import planning
+from models.isac import IsacConfig, plan, planning
 from tests.models.isac.helpers import CountingCkm, random_belief, random_desired
 
 pytestmark = pytest.mark.skipif(not kernels.ENABLED, reason="numba kernels disabled")
