@@ -116,9 +116,18 @@ class FusedProgram:
         self.ops = np.array(low.ops, dtype=np.int64).reshape(-1, vm.WIDTH)
         self._layouts = low.layouts
         self._build_template(low.params, prep)
-        keep = [program.slot_of[(f, v)] for f, v in keep_messages]
+        keep = []
+        for f, v in keep_messages:
+            if (f, v) not in program.slot_of:
+                raise ValueError(f"keep_messages: the schedule of graph '{program.graph.name}' "
+                                 f"computes no message {f} -> {v}")
+            keep.append(program.slot_of[(f, v)])
         clamps = [v for v, _ in program.decisions] if keep_clamps is None else list(keep_clamps)
-        keep += [program.final_clamp[v] for v in clamps]
+        for v in clamps:
+            if v not in program.final_clamp:
+                raise ValueError(f"keep_clamps: variable '{v}' is neither observed nor decided "
+                                 f"in graph '{program.graph.name}'")
+            keep.append(program.final_clamp[v])
         rows, col, self._columns = [], 0, {}
         for s in dict.fromkeys(keep):
             if s in self._static:

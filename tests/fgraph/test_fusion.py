@@ -173,6 +173,15 @@ def test_unkept_messages_are_named():
     assert result.clamp("u0").mean.shape == (2,)
 
 
+def test_unknown_kept_messages_and_clamps_are_named():
+    program = compile_schedule(_graph(1e3), _schedule())
+    upd = _updates(np.random.default_rng(9))
+    with pytest.raises(ValueError, match="computes no message prior_u0 -> s0"):
+        FusedProgram(program, upd, keep_messages=[("prior_u0", "s0")])
+    with pytest.raises(ValueError, match="variable 's1' is neither observed nor decided"):
+        FusedProgram(program, upd, keep_clamps=["s1"])
+
+
 def test_a_parameter_of_another_form_returns_none():
     program = compile_schedule(_graph(1e3), _schedule())
     rng = np.random.default_rng(7)
