@@ -50,8 +50,10 @@ from fgraph.result import stack_fields
 __all__ = ["LOWERINGS", "FusedProgram", "FusedResult", "FusionError", "register_lowering"]
 
 
-def _trace(program: engine.Program, updates: Mapping | None) -> tuple[list[Any], list[Any]]:
-    """The engine's run on ``updates`` with every message kept (no product released)."""
+def _trace(program: engine.Program, updates: Mapping | None
+           ) -> tuple[list[Any], list[Any], list[Any]]:
+    """The engine's run on ``updates``: the initial messages (priors' clamps, constants), each
+    step's output message, and the prepared parameters."""
     prep = program.prepared(updates, check=True)
     prep.append(None)
     msgs: list[Any] = [None] * program.n_slots
@@ -59,8 +61,12 @@ def _trace(program: engine.Program, updates: Mapping | None) -> tuple[list[Any],
         msgs[s] = m
     for s, fi in program._evidence:
         msgs[s] = prep[fi].message
-    engine._execute([(*st[:5], ()) for st in program.steps], msgs, prep)
-    return msgs, prep
+    initial = list(msgs)
+    outs = []
+    for step in program.steps:
+        engine._execute([(*step[:5], ())], msgs, prep)
+        outs.append(msgs[step[3]])
+    return initial, outs, prep
 
 
 # --------------------------------------------------------------------------- the program
@@ -81,7 +87,7 @@ class FusedProgram:
         if program.schedule.iterative:
             raise FusionError(f"graph '{program.graph.name}': an iterated schedule is not fused")
         self.program = program
-        msgs, prep = _trace(program, example)
+        msgs, outs, prep = _trace(program, example)
         low = Lowering(program, msgs)
         self._static: dict[int, tuple[int, Callable]] = {}  # slot -> (factor, rule) of consts
         for s, m in program._consts:
@@ -91,6 +97,7 @@ class FusedProgram:
             self._static[s] = (fi, _clamp_message)
         names = program.factor_names
         for i, (fn, fi, specs, out, arity, _free) in enumerate(program.steps):
+            low.current = outs[i]
             try:
                 if fi == -1:
                     if fn is engine._product_pair or fn is engine._product_step:
@@ -99,7 +106,7 @@ class FusedProgram:
                         lower_decide(low, fn.args[0], specs[0], out)
                     continue
                 if arity == 0:
-                    const(low, fi, fn, out, msgs[out])
+                    const(low, fi, fn, out, outs[i])
                     self._static[out] = (fi, fn)
                     continue
                 base = fn.func if isinstance(fn, partial) else fn
@@ -148,7 +155,7 @@ class FusedProgram:
         self._template_prep = list(prep)
         self._template_arrays: list[Any] = []
         groups: dict[int, list] = {}
-        for p, (get, core, size, row) in enumerate(params):
+        for p, (get, core, size, row, value) in enumerate(params):
             fi = getattr(get, "factor", None)
             a = get(prep)
             if a.ndim == core and a.size == size:
@@ -156,8 +163,29 @@ class FusedProgram:
                 self._template_arrays.append(a)
             else:
                 self._template_arrays.append(None)
-            groups.setdefault(fi, []).append((get, core, size, row, p))
+            groups.setdefault(fi, []).append((get, core, size, row, value, p))
         self._groups = list(groups.items())
+        self._splits: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+    def _split(self, batched_values: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """The ops cut into those that read only shared values (parameters loaded once, or
+        results of such ops: run once per call, for the whole batch) and the rest (run per
+        element), for a run whose parameters of ``batched_values`` (their values' rows) carry
+        the batch. Every operand of an op is the first row of a value or a count below
+        :data:`fgraph.fusion_vm.SCRATCH`, and every op writes fresh rows, so this is exact."""
+        split = self._splits.get(batched_values)
+        if split is None:
+            varying, once, each = set(batched_values), [], []
+            for op in self.ops:
+                if any(int(x) in varying for x in op[2:]):
+                    varying.add(int(op[1]))
+                    each.append(op)
+                else:
+                    once.append(op)
+            split = self._splits[batched_values] = (
+                np.array(once, dtype=np.int64).reshape(-1, vm.WIDTH),
+                np.array(each, dtype=np.int64).reshape(-1, vm.WIDTH))
+        return split
 
     def _gather(self, items: list, field: str) -> tuple[np.ndarray, tuple] | bool:
         """The columns of ``out`` holding ``field`` of the kept ``items`` (``False`` if some
@@ -193,12 +221,12 @@ class FusedProgram:
         the engine then)."""
         prep = self.program.prepared(updates, check=False)
         prep.append(None)
-        shared, batched, batch = [], [], None
+        shared, batched, values, batch = [], [], [], None
         tprep, tarr = self._template_prep, self._template_arrays
         for fi, params in self._groups:
             if fi is not None and prep[fi] is tprep[fi]:
                 continue  # the same prepared parameters as in the template
-            for get, core, size, row, p in params:
+            for get, core, size, row, value, p in params:
                 a = get(prep)
                 if a is tarr[p]:
                     continue
@@ -221,12 +249,14 @@ class FusedProgram:
                 if a.size // max(1, int(np.prod(lead, dtype=int))) != size:
                     return None
                 batched.append((a, row, core))
+                values.append(value)
         n = 1 if batch is None else int(np.prod(batch, dtype=int))
         sh_vec, sh_loads = _pack_shared(shared)
         b_mat, b_loads = _pack_batched(batched, batch, n)
+        once, each = self._split(tuple(sorted(set(values))))
         out = np.empty((n, self._width))
-        bad, _ = vm.run(self.ops, self._template, sh_vec, sh_loads, b_mat, b_loads, self._keep,
-                        out)
+        bad, _ = vm.run(once, each, self._template, sh_vec, sh_loads, b_mat, b_loads,
+                        self._keep, out)
         if bad >= 0:
             return None
         return FusedResult(self, prep, out, () if batch is None else tuple(batch))

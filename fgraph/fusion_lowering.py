@@ -81,7 +81,9 @@ class Lowering:
         self.msgs = msgs
         self.rows = vm.SCRATCH
         self.layouts: dict[int, Layout] = {}
-        self.params: list[tuple[Callable[[list[Any]], np.ndarray], int, int, int]] = []
+        #: (getter, core ndim, size, workspace row, row of the value it belongs to)
+        self.params: list[tuple[Callable[[list[Any]], np.ndarray], int, int, int, int]] = []
+        self.current: Any = None  # the traced output message of the step being lowered
         self._param_rows: dict[tuple, int] = {}
         self.ops: list[list[int]] = []
 
@@ -93,15 +95,14 @@ class Lowering:
         return self.layouts[slot]
 
     def output(self, slot: int) -> Layout:
-        """The layout of a step's output slot, from the traced message (rows allocated once)."""
-        lay = self.layouts.get(slot)
-        kind, dim, support = _form(self.msgs[slot])
-        if lay is None:
-            lay = Layout(kind, dim, 0, support)
-            lay.row = self.alloc(lay.size)
-            self.layouts[slot] = lay
-        elif (lay.kind, lay.dim) != (kind, dim):
-            raise FusionError(f"message slot {slot} changes form ({lay.kind} → {kind})")
+        """Fresh rows for the current step's output slot, laid out as the traced message of this
+        step (``current``). Every write gets its own rows (a slot written twice, as the
+        observation's message to x in the backward and the forward pass, has two versions), so
+        a value computed once for the whole batch is never overwritten by a per-element one."""
+        kind, dim, support = _form(self.current)
+        lay = Layout(kind, dim, 0, support)
+        lay.row = self.alloc(lay.size)
+        self.layouts[slot] = lay
         return lay
 
     def temp(self, kind: str, dim: int) -> Layout:
@@ -116,7 +117,7 @@ class Lowering:
         row = self._param_rows.get(key)
         if row is None:
             row = self._param_rows[key] = self.alloc(size)
-            self.params.append((get, core, size, row))
+            self.params.append((get, core, size, row, row))
         return row
 
     def emit(self, name: str, out: int, *args: int) -> None:
@@ -148,7 +149,7 @@ def const(low: Lowering, fi: int, fn: Callable, out: int, msg: Any) -> None:
             m = fn(prep[fi])
             return _fields(kind, m)[j][0] if m.__class__ is cls else None  # None: another form
         get.factor = fi if fi >= 0 else None
-        low.params.append((get, core, size, row))
+        low.params.append((get, core, size, row, lay.row))
         row += size
 
 

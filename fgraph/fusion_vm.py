@@ -11,12 +11,14 @@ schedule in its layout, and a scratch area at offset 0 (:data:`SCRATCH` floats) 
 - point mass: its value (d); categorical over K labels: log weights (K); one-hot: the index;
 - matrices row-major; the switching observation's table: the diagonals of Σₖ, (K, 2).
 
-:func:`run` loads the shared parameters once, then, for each batch element, its own
-parameters, runs every op, and copies the kept messages out. The ops are the closed-form rules
-of :mod:`fgraph.kernels_linear` and :mod:`fgraph.kernels_switching` for one element
-(the same algebra; each is tested against the engine's run of the same schedule). An op that
-meets a matrix that is not positive definite stops the run and reports (element, op); the
-caller then re-runs the engine, whose rules raise the named error.
+:func:`run` loads the shared parameters and runs the ops that read only shared values once
+(e.g. the whole backward pass when a batch of agents shares one desired window), then, for each
+batch element, loads its own parameters, runs the other ops and copies the kept messages out.
+The ops are the closed-form rules of :mod:`fgraph.kernels_linear` and
+:mod:`fgraph.kernels_switching` for one element (the same algebra; tested against the engine's
+run of the same schedule). An op that meets a matrix that is not positive definite stops the
+run and reports (element, op); the caller then re-runs the engine, whose rules raise the named
+error.
 """
 
 from __future__ import annotations
@@ -98,26 +100,32 @@ def _dispatch(w, op):  # pragma: no cover - compiled
 
 
 @jit
-def run(ops, template, shared, shared_loads, batched, batched_loads, keep, out):  # pragma: no cover
-    """Run the ops for every batch element on a copy of the workspace ``template`` (the
-    static parameters in place): ``shared`` (S,) loaded once and ``batched`` (n, B) per
-    element by ``*_loads`` rows (source, workspace offset, length); ``keep`` rows (workspace
-    offset, column of ``out``, length) copied to ``out`` (n, ·) after each element. Returns
-    (element, op) of the first op that met a matrix not positive definite, or (−1, −1)."""
+def run(once, each, template, shared, shared_loads, batched, batched_loads, keep,
+        out):  # pragma: no cover - compiled
+    """Run a fused program on a copy of the workspace ``template`` (the static parameters in
+    place): load ``shared`` (S,) by ``shared_loads`` rows (source, workspace offset, length)
+    and run the ops ``once`` (those reading shared values only), then, for each batch element,
+    load its row of ``batched`` (n, B) by ``batched_loads``, run the ops ``each`` and copy the
+    ``keep`` rows (workspace offset, column of ``out``, length) to ``out`` (n, ·). Returns
+    (element, op) of the first op that met a matrix not positive definite (op indices past
+    ``once`` count in ``each``), or (−1, −1)."""
     n = out.shape[0]
     w = template.copy()
     for t in range(shared_loads.shape[0]):
         src, dst, m = shared_loads[t, 0], shared_loads[t, 1], shared_loads[t, 2]
         for j in range(m):
             w[dst + j] = shared[src + j]
+    for t in range(once.shape[0]):
+        if not _dispatch(w, once[t]):
+            return 0, t
     for i in range(n):
         for t in range(batched_loads.shape[0]):
             src, dst, m = batched_loads[t, 0], batched_loads[t, 1], batched_loads[t, 2]
             for j in range(m):
                 w[dst + j] = batched[i, src + j]
-        for t in range(ops.shape[0]):
-            if not _dispatch(w, ops[t]):
-                return i, t
+        for t in range(each.shape[0]):
+            if not _dispatch(w, each[t]):
+                return i, once.shape[0] + t
         for t in range(keep.shape[0]):
             src, dst, m = keep[t, 0], keep[t, 1], keep[t, 2]
             for j in range(m):

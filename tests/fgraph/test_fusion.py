@@ -89,12 +89,13 @@ KEEP = [(f"transition{j}", f"u{j}") for j in range(T)] + \
 
 
 def _updates(rng, batch=(), shared_targets=False):
+    """Engine updates: the belief, and the targets and covariance tables of every step."""
     X = rng.standard_normal((*batch, 4, 4))
     upd = {"belief": {"mean": rng.normal(0, 2, (*batch, 4)),
                       "cov": 0.2 * X @ X.swapaxes(-1, -2) + 0.05 * np.eye(4)}}
+    tb = () if shared_targets else batch  # shared targets: their covariance tables too
     for j in range(1, T + 1):
-        upd[f"observation{j}"] = {"covariance": rng.uniform(0.05, 3.0, (*batch, len(K), 2))}
-        tb = () if shared_targets else batch
+        upd[f"observation{j}"] = {"covariance": rng.uniform(0.05, 3.0, (*tb, len(K), 2))}
         upd[f"prior_y{j}"] = {"mean": rng.normal(0, 3, (*tb, 2))}
     return upd
 
@@ -141,6 +142,24 @@ def test_shared_parameters_broadcast_against_batched_ones():
     fused = FusedProgram(program, _updates(rng), keep_messages=KEEP)  # lowered unbatched
     upd = _updates(rng, (4,), shared_targets=True)
     _assert_same(fused.run(upd), program.run(upd))
+
+
+def test_ops_reading_only_shared_values_run_once():
+    program = compile_schedule(_graph(1e3), _schedule())
+    rng = np.random.default_rng(10)
+    fused = FusedProgram(program, _updates(rng), keep_messages=KEEP)
+    counts = {}
+    for case, upd in (("one", _updates(rng)), ("shared_targets", _updates(rng, (4,), True)),
+                      ("own_targets", _updates(rng, (4,)))):
+        fused._splits.clear()
+        _assert_same(fused.run(upd), program.run(upd))
+        (once, each), = fused._splits.values()
+        counts[case] = (len(once), len(each))
+    n_ops = len(fused.ops)
+    assert counts["one"] == (n_ops, 0)  # nothing varies: every op runs once
+    # shared targets: the backward pass (before the belief enters) is computed once
+    assert counts["shared_targets"][0] >= 2 * T > counts["own_targets"][0]
+    assert all(sum(c) == n_ops for c in counts.values())
 
 
 def test_stacked_equals_the_engine_results():
@@ -198,6 +217,15 @@ def test_a_matrix_that_is_not_positive_definite_returns_none():
     fused = FusedProgram(program, _updates(rng), keep_messages=KEEP)
     upd = _updates(rng, (3,))
     upd["observation2"]["covariance"][1, :, 0] = -50.0  # Λ = P_y + Σ_k not PD (unchecked)
+    assert fused.run(upd) is None
+
+
+def test_a_shared_matrix_that_is_not_positive_definite_returns_none():
+    program = compile_schedule(_graph(1e3), _schedule())
+    rng = np.random.default_rng(11)
+    fused = FusedProgram(program, _updates(rng), keep_messages=KEEP)
+    upd = _updates(rng)
+    upd["observation1"]["covariance"][:, 0] = -50.0  # fails in an op run once for the batch
     assert fused.run(upd) is None
 
 
