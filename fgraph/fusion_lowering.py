@@ -232,10 +232,14 @@ def _lower_switching_to_x(low: Lowering, fi: int, fn: Callable, ins: list[int], 
         raise FusionError("the switching observation's message to x is fused for a 2-D moment "
                           "message on y")
     K = len(k.support)
-    if K > vm.SCRATCH:
-        raise FusionError(f"a support of {K} labels exceeds the fused scratch ({vm.SCRATCH})")
-    low.emit("lift_index" if k.kind == "one_hot" else "lift_weights", res.row, y.row, k.row,
-             table, C, null, K)
+    if K >= vm.SCRATCH:  # counts among the operands stay below the first value's row
+        raise FusionError(f"a support of {K} labels is too large to fuse (< {vm.SCRATCH})")
+    if k.kind == "one_hot":
+        low.emit("lift_index", res.row, y.row, k.row, table, C, null, K)
+        return
+    weights = low.temp("categorical", K)  # run once per call where the message on k is shared
+    low.emit("softmax", weights.row, k.row, K)
+    low.emit("lift_weights", res.row, y.row, weights.row, table, C, null, K)
 
 
 def _lower_switching_to_k(low: Lowering, fi: int, fn: Callable, ins: list[int], out: int,

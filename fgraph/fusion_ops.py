@@ -18,14 +18,13 @@ import numpy as np
 from fgraph._numba import inline
 
 __all__ = ["evidence", "fuse", "inverse", "lift", "pull_back_c", "pull_back_m", "push_point",
-           "to_canonical4", "to_moment2"]
+           "softmax", "to_canonical4", "to_moment2"]
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
 # scratch offsets of the temporaries
 _S, _B, _AP, _M, _X, _V, _COL, _W, _WA = 0, 16, 20, 36, 52, 68, 72, 76, 92  # up to 108
 _L, _Z = 108, 124  # Cholesky factor (16) and L⁻¹ [A | m − b] (4 × 5 = 20), up to 144
-_SOFT = 0  # the weights of the switching observation's mixture (K ≤ fusion_vm.SCRATCH)
 
 
 @inline
@@ -312,25 +311,18 @@ def push_point(w, out, x, u, A, B, N0, b0, d, du):  # pragma: no cover - compile
 @inline
 def lift(w, out, y, k, table, C, null, K, use_index, dx):  # pragma: no cover - compiled
     """The switching observation's collapsed message to x (⑤, eq. ``obs_msg_sum``):
-    Λ = P_y + Σₖ wₖ Σₖ (or Σ_{k*}), precision Cᵀ Λ⁻¹ C + the nullspace precision, information
-    Cᵀ Λ⁻¹ m_y (:func:`fgraph.kernels_switching.obs_lift2`, diagonal Σₖ). False if Λ is not
-    positive definite."""
+    Λ = P_y + Σₖ wₖ Σₖ (the normalised weights at ``k``, or Σ_{k*} for the index at ``k``),
+    precision Cᵀ Λ⁻¹ C + the nullspace precision, information Cᵀ Λ⁻¹ m_y
+    (:func:`fgraph.kernels_switching.obs_lift2`, diagonal Σₖ). False if Λ is not positive
+    definite."""
     a, b, dd = w[y + 2], w[y + 4], w[y + 5]
     if use_index:
         kk = int(w[k])
         a += w[table + 2 * kk]
         dd += w[table + 2 * kk + 1]
     else:
-        top = w[k]
-        for j in range(1, K):
-            top = max(top, w[k + j])
-        total = 0.0
-        for j in range(K):  # the normalised weights (as fgraph's _weights), in the scratch
-            e = math.exp(w[k + j] - top)
-            w[_SOFT + j] = e
-            total += e
-        for j in range(K):
-            wj = w[_SOFT + j] / total
+        for j in range(K):  # the normalised weights of the mixture (see `softmax`)
+            wj = w[k + j]
             a += wj * w[table + 2 * j]
             b += wj * 0.0
             dd += wj * w[table + 2 * j + 1]
@@ -351,6 +343,22 @@ def lift(w, out, y, k, table, C, null, K, use_index, dx):  # pragma: no cover - 
             w[prec + p * dx + q] = t
             w[prec + q * dx + p] = t
     return True
+
+
+@inline
+def softmax(w, out, a, K):  # pragma: no cover - compiled
+    """The normalised weights of the log weights at ``a``: exp(a − max a) / Σ (as fgraph's
+    ``switching_observation._weights``)."""
+    top = w[a]
+    for j in range(1, K):
+        top = max(top, w[a + j])
+    total = 0.0
+    for j in range(K):
+        e = math.exp(w[a + j] - top)
+        w[out + j] = e
+        total += e
+    for j in range(K):
+        w[out + j] /= total
 
 
 @inline

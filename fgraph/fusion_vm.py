@@ -48,9 +48,10 @@ OPS = {
     "pull_back_m442": 10,  # the same from a moment y (ops.pull_back_m)
     "pull_back_m424": 11,
     "push_point": 12,  # linear Gaussian to y: moment input a, point-mass input b
-    "lift_weights": 13,  # switching observation to x, message on k a categorical
+    "lift_weights": 13,  # switching observation to x, b the normalised weights on k
     "lift_index": 14,  # the same under a decided k (one-hot)
     "evidence": 15,  # switching observation to k: per-k evidence
+    "softmax": 16,  # categorical a over b labels → its normalised weights
 }
 
 
@@ -94,6 +95,8 @@ def _dispatch(w, op):  # pragma: no cover - compiled
         return ops.lift(w, out, a, b, c, d, e, f, False, 4)
     elif code == 14:
         return ops.lift(w, out, a, b, c, d, e, f, True, 4)
+    elif code == 16:
+        ops.softmax(w, out, a, b)
     elif code == 15:
         return ops.evidence(w, out, a, b, c, d, e, 4)
     return True
