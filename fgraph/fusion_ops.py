@@ -16,6 +16,7 @@ import math
 import numpy as np
 
 from fgraph._numba import inline
+from fgraph.kernels_linear import _inverse4
 
 __all__ = ["evidence", "fuse", "inverse", "lift", "pull_back_c", "pull_back_m", "push_point",
            "softmax", "to_canonical4", "to_moment2"]
@@ -28,48 +29,10 @@ _L, _Z = 108, 124  # Cholesky factor (16) and L⁻¹ [A | m − b] (4 × 5 = 20)
 
 
 @inline
-def _inv4(w, m, x):  # pragma: no cover - compiled
-    """w[x:x+16] ← (w[m:m+16])⁻¹, the adjugate of :func:`fgraph.kernels_linear._inverse4`."""
-    a00, a01, a02, a03 = w[m + 0], w[m + 1], w[m + 2], w[m + 3]
-    a10, a11, a12, a13 = w[m + 4], w[m + 5], w[m + 6], w[m + 7]
-    a20, a21, a22, a23 = w[m + 8], w[m + 9], w[m + 10], w[m + 11]
-    a30, a31, a32, a33 = w[m + 12], w[m + 13], w[m + 14], w[m + 15]
-    s0 = a00 * a11 - a10 * a01
-    s1 = a00 * a12 - a10 * a02
-    s2 = a00 * a13 - a10 * a03
-    s3 = a01 * a12 - a11 * a02
-    s4 = a01 * a13 - a11 * a03
-    s5 = a02 * a13 - a12 * a03
-    c5 = a22 * a33 - a32 * a23
-    c4 = a21 * a33 - a31 * a23
-    c3 = a21 * a32 - a31 * a22
-    c2 = a20 * a33 - a30 * a23
-    c1 = a20 * a32 - a30 * a22
-    c0 = a20 * a31 - a30 * a21
-    r = 1.0 / (s0 * c5 - s1 * c4 + s2 * c3 + s3 * c2 - s4 * c1 + s5 * c0)
-    w[x + 0] = (a11 * c5 - a12 * c4 + a13 * c3) * r
-    w[x + 1] = (a02 * c4 - a01 * c5 - a03 * c3) * r
-    w[x + 2] = (a31 * s5 - a32 * s4 + a33 * s3) * r
-    w[x + 3] = (a22 * s4 - a21 * s5 - a23 * s3) * r
-    w[x + 4] = (a12 * c2 - a10 * c5 - a13 * c1) * r
-    w[x + 5] = (a00 * c5 - a02 * c2 + a03 * c1) * r
-    w[x + 6] = (a32 * s2 - a30 * s5 - a33 * s1) * r
-    w[x + 7] = (a20 * s5 - a22 * s2 + a23 * s1) * r
-    w[x + 8] = (a10 * c4 - a11 * c2 + a13 * c0) * r
-    w[x + 9] = (a01 * c2 - a00 * c4 - a03 * c0) * r
-    w[x + 10] = (a30 * s4 - a31 * s2 + a33 * s0) * r
-    w[x + 11] = (a21 * s2 - a20 * s4 - a23 * s0) * r
-    w[x + 12] = (a11 * c1 - a10 * c3 - a12 * c0) * r
-    w[x + 13] = (a00 * c3 - a01 * c1 + a02 * c0) * r
-    w[x + 14] = (a31 * s1 - a30 * s3 - a32 * s0) * r
-    w[x + 15] = (a20 * s3 - a21 * s1 + a22 * s0) * r
-
-
-@inline
 def inverse(w, m, x, d):  # pragma: no cover - compiled
     """w[x:] ← (w[m:])⁻¹ for d = 4 or 2 (closed form; d a compile-time constant)."""
-    if d == 4:
-        _inv4(w, m, x)
+    if d == 4:  # the adjugate of the kernels, on views of the workspace
+        _inverse4(w[m:m + 16].reshape((4, 4)), w[x:x + 16].reshape((4, 4)))
     else:
         r = 1.0 / (w[m] * w[m + 3] - w[m + 1] * w[m + 2])
         w[x], w[x + 1] = w[m + 3] * r, -w[m + 1] * r
