@@ -88,7 +88,7 @@ class FusedProgram:
             raise FusionError(f"graph '{program.graph.name}': an iterated schedule is not fused")
         self.program = program
         msgs, outs, prep = _trace(program, example)
-        low = Lowering(program, msgs)
+        low = Lowering(program)
         self._static: dict[int, tuple[int, Callable]] = {}  # slot -> (factor, rule) of consts
         for s, m in program._consts:
             const(low, -1, lambda _p, m=m: m, s, m)
@@ -121,7 +121,6 @@ class FusedProgram:
                                   ) from None
         self.size = low.rows
         self.ops = np.array(low.ops, dtype=np.int64).reshape(-1, vm.WIDTH)
-        self._layouts = low.layouts
         self._build_template(low.params, prep)
         keep = []
         for f, v in keep_messages:

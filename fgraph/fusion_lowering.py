@@ -76,9 +76,8 @@ def _fields(kind: str, msg: Any) -> tuple[tuple[np.ndarray, int], ...]:
 class Lowering:
     """The state of lowering one program: workspace rows, parameters, ops."""
 
-    def __init__(self, program: engine.Program, msgs: list[Any]) -> None:
+    def __init__(self, program: engine.Program) -> None:
         self.program = program
-        self.msgs = msgs
         self.rows = vm.SCRATCH
         self.layouts: dict[int, Layout] = {}
         #: (getter, core ndim, size, workspace row, row of the value it belongs to)

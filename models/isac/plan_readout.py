@@ -31,16 +31,6 @@ def _canonical(batch, *msgs):
             np.broadcast_to(g.prec, (*batch, *g.prec.shape[-2:])))
 
 
-def _stacked(values: list[np.ndarray], batch: tuple, core: tuple) -> np.ndarray:
-    """``values`` (each ``(..., *core)``) stacked along a horizon axis after the batch."""
-    shape = (*batch, *core)
-    if any(v.shape != shape for v in values):
-        values = [np.broadcast_to(v, shape) for v in values]
-    if not batch:
-        return np.array(values)  # one C-level copy (np.stack costs ~4× more on small arrays)
-    return np.stack(values, axis=len(batch))
-
-
 def extract_actions(result, T: int, batch: tuple) -> dict:
     """The decisions and the action posteriors q(u_τ), q(k_{τ+1}), from the engine's run.
 
