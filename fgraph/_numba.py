@@ -3,12 +3,15 @@
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+
 try:
     from numba import njit
 except ImportError:  # pragma: no cover - numba is a dependency; the numpy paths remain
     njit = None
 
-__all__ = ["AVAILABLE", "inline", "jit"]
+__all__ = ["AVAILABLE", "inline", "jit", "slp_vectorization"]
 
 #: whether numba is importable
 AVAILABLE = njit is not None
@@ -25,3 +28,23 @@ def inline(fn):
     """A kernel body, inlined into entry points that fix its dimension d: with d a
     compile-time constant the small loops unroll (about twice as fast as a generic d)."""
     return njit(inline="always", error_model="numpy")(fn) if AVAILABLE else fn
+
+
+@contextlib.contextmanager
+def slp_vectorization() -> Iterator[None]:
+    """Compile with LLVM's SLP vectorizer on (numba's default is off since numba#8852, after
+    miscompilations with older LLVMs): for code written out once per SIMD lane
+    (:mod:`fgraph.fusion_vm_lanes`), whose compiled results the tests check against the
+    scalar rules. The setting is read when a function is compiled, so calls inside this
+    context compile (or load from the on-disk cache) with it; it is restored after."""
+    if not AVAILABLE:
+        yield
+        return
+    from numba.core import config
+
+    before = getattr(config, "SLP_VECTORIZE", 0)
+    config.SLP_VECTORIZE = 1
+    try:
+        yield
+    finally:
+        config.SLP_VECTORIZE = before

@@ -7,7 +7,10 @@ memory. :class:`FusedProgram` lowers the same steps, in the same order, to ops o
 compiled interpreter (:mod:`fgraph.fusion_vm`): the whole schedule then runs in one call,
 element by element of the batch, with every message of an element in one workspace that stays
 in cache. The messages are the same sum-product messages (the ops are the rules' closed forms;
-tested against the engine's run to 1e-12).
+tested against the engine's run to 1e-12). Batches of :data:`LANES_MIN_BATCH` elements or more
+run on the interpreter's lane form (:mod:`fgraph.fusion_vm_lanes`, generated from the scalar
+ops by :mod:`fgraph.fusion_lanes`): four elements per pass of the ops, in SIMD registers, with
+the scalar interpreter's results bit for bit.
 
 Lowering needs each message's form (moment, canonical, point mass, categorical, one-hot), which
 the rules choose from their inputs' forms: :class:`FusedProgram` runs the engine once on
@@ -33,6 +36,8 @@ import numpy as np
 
 from fgraph import engine
 from fgraph import fusion_vm as vm
+from fgraph import fusion_vm_lanes as vm_lanes
+from fgraph._numba import slp_vectorization
 from fgraph.categorical import Categorical
 from fgraph.factors.evidence import one_hot, point_mass_of
 from fgraph.fusion_lowering import (
@@ -254,11 +259,21 @@ class FusedProgram:
         b_mat, b_loads = _pack_batched(batched, batch, n)
         once, each = self._split(tuple(sorted(set(values))))
         out = np.empty((n, self._width))
-        bad, _ = vm.run(once, each, self._template, sh_vec, sh_loads, b_mat, b_loads,
-                        self._keep, out)
+        args = (once, each, self._template, sh_vec, sh_loads, b_mat, b_loads, self._keep, out)
+        if n >= LANES_MIN_BATCH:
+            with slp_vectorization():
+                bad, _ = vm_lanes.run(*args)
+        else:
+            bad, _ = vm.run(*args)
         if bad >= 0:
             return None
         return FusedResult(self, prep, out, () if batch is None else tuple(batch))
+
+
+#: the smallest batch that runs on the lane form of the interpreter
+#: (:mod:`fgraph.fusion_vm_lanes`, :data:`~fgraph.fusion_vm_lanes.LANES` elements per pass);
+#: smaller batches run the scalar one (:mod:`fgraph.fusion_vm`)
+LANES_MIN_BATCH = vm_lanes.LANES
 
 
 def _clamp_message(p: Any) -> Any:

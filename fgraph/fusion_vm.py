@@ -432,8 +432,8 @@ def evidence(w, out, x, y, table, C, K, dx):  # pragma: no cover - compiled
         det = a * dd - b * b
         if not (0.0 < a < np.inf and 0.0 < det < np.inf):
             return False
-        q = (dd * xx - b * xy + a * yy) / det
-        w[out + j] = -0.5 * (q + math.log(det)) - _LOG_2PI
+        quad = (dd * xx - b * xy + a * yy) / det
+        w[out + j] = -0.5 * (quad + math.log(det)) - _LOG_2PI
     return True
 
 
@@ -460,8 +460,7 @@ def _dispatch(w, op):  # pragma: no cover - compiled
     elif code == 7:
         best = 0
         for j in range(1, b):
-            if w[a + j] > w[a + best]:
-                best = j
+            best = j if w[a + j] > w[a + best] else best
         w[out] = best
     elif code == 8:
         pull_back_c(w, out, a, b, c, d, e, f, 4, 4, 2)

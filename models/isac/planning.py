@@ -232,10 +232,11 @@ def plan(mean, cov, desired, ckm, config: IsacConfig) -> Plan:
         _backward=lambda: backward_totals(program, engine_result(), var), **out)
 
 
-#: the largest batch that plans on the fused program (one compiled pass over the batch,
-#: :mod:`fgraph.fusion`); larger batches run the engine, whose lane-blocked kernels are
-#: faster there (``benchmarks/bench_plan.py`` measures both)
-FUSED_MAX_BATCH = 256
+#: the largest batch that plans on the fused program (:mod:`fgraph.fusion`; its lane form,
+#: :mod:`fgraph.fusion_vm_lanes`, for batches of 4 or more); ``None``: every batch, the
+#: default (the fused program is faster than the engine at every batch size that
+#: ``benchmarks/bench_plan.py`` measures); 0: every plan runs the engine
+FUSED_MAX_BATCH: int | None = None
 
 _FUSED: dict[tuple, FusedProgram | None] = {}
 
@@ -264,7 +265,7 @@ def _run(program, config: IsacConfig, T: int, updates: dict, batch: tuple):
     """The planning schedule run on ``updates``: by the fused program for batches up to
     :data:`FUSED_MAX_BATCH` (the engine where it returns ``None``: another parameter layout,
     or a matrix that is not positive definite, which the engine's rules then name)."""
-    if kernels.ENABLED and math.prod(batch) <= FUSED_MAX_BATCH:
+    if kernels.ENABLED and (FUSED_MAX_BATCH is None or math.prod(batch) <= FUSED_MAX_BATCH):
         fused = fused_program(config, T, updates)
         if fused is not None:
             result = fused.run(updates)

@@ -124,7 +124,8 @@ def _assert_same(fused, engine, keep=KEEP):
 
 
 @pytest.mark.parametrize("terminal", [1e3, None], ids=["moment_terminal", "improper_terminal"])
-@pytest.mark.parametrize("batch", [(), (5,), (2, 3)], ids=["one", "batch5", "batch2x3"])
+@pytest.mark.parametrize("batch", [(), (3,), (5,), (2, 3), (9,)],
+                         ids=["one", "batch3", "batch5", "batch2x3", "batch9"])
 def test_fused_run_equals_the_engine(terminal, batch):
     program = compile_schedule(_graph(terminal), _schedule())
     rng = np.random.default_rng(3)
@@ -217,6 +218,16 @@ def test_a_matrix_that_is_not_positive_definite_returns_none():
     fused = FusedProgram(program, _updates(rng), keep_messages=KEEP)
     upd = _updates(rng, (3,))
     upd["observation2"]["covariance"][1, :, 0] = -50.0  # Λ = P_y + Σ_k not PD (unchecked)
+    assert fused.run(upd) is None
+
+
+@pytest.mark.parametrize("bad", [0, 5])
+def test_a_matrix_that_is_not_positive_definite_in_one_lane_returns_none(bad):
+    program = compile_schedule(_graph(1e3), _schedule())
+    rng = np.random.default_rng(12)
+    fused = FusedProgram(program, _updates(rng), keep_messages=KEEP)
+    upd = _updates(rng, (6,))  # two lane blocks, the second padded
+    upd["observation2"]["covariance"][bad, :, 0] = -50.0
     assert fused.run(upd) is None
 
 

@@ -1,10 +1,11 @@
 """The planner on the fused planning program (:mod:`fgraph.fusion`) equals the planner on the
 engine's run of the same schedule.
 
-``plan`` runs the fused program for batches up to ``FUSED_MAX_BATCH``; with that limit at 0 it
-runs the engine (with the same compiled kernels). The plans agree to 1e-12 and choose the same
-k, for the paper's constants, the exact limits and both ``ckm_at`` options; the inspection
-quantities (read from the engine's messages on first use) are the engine's.
+``plan`` runs the fused program (its scalar interpreter for one to three agents, its lane form
+for four or more) for batches up to ``FUSED_MAX_BATCH`` (no limit by default); with that
+limit at 0 it runs the engine (with the same compiled kernels). The plans agree to 1e-12 and
+choose the same k, for the paper's constants, the exact limits and both ``ckm_at`` options;
+the inspection quantities (read from the engine's messages on first use) are the engine's.
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ def _plans(monkeypatch, cfg, batch, share_window=False, seed=0):
 
 
 @pytest.mark.parametrize("changes", CONFIGS)
-@pytest.mark.parametrize("batch", [(), (4,), (2, 3)])
+@pytest.mark.parametrize("batch", [(), (3,), (4,), (2, 3)])
 def test_fused_plan_equals_the_engine_plan(monkeypatch, changes, batch):
     cfg = CFG.replace(**changes) if changes else CFG
     fused, engine = _plans(monkeypatch, cfg, batch, seed=len(batch) + 7 * len(changes))
@@ -67,13 +68,22 @@ def test_agents_sharing_one_window(monkeypatch):
     _close(fused.log_q_k, engine.log_q_k)
 
 
-def test_large_batches_run_the_engine(monkeypatch):
+def test_batches_above_the_limit_run_the_engine(monkeypatch):
     rng = np.random.default_rng(1)
+    monkeypatch.setattr(planning, "FUSED_MAX_BATCH", 4)
     n = planning.FUSED_MAX_BATCH + 1
     mean, cov = random_belief(rng, (n,))
     desired = random_desired(rng, (n,))
     monkeypatch.setattr(FusedProgram, "run", lambda *a: pytest.fail("ran the fused program"))
     assert plan(mean, cov, desired, CountingCkm(), CFG).u.shape == (n, 2)
+
+
+def test_large_batches_run_the_fused_program_by_default(monkeypatch):
+    assert planning.FUSED_MAX_BATCH is None
+    fused, engine = _plans(monkeypatch, CFG, (37,), seed=4)  # nine lane blocks and one lane
+    np.testing.assert_array_equal(fused.k_horizon, engine.k_horizon)
+    for name in ("u_horizon", "u_cov", "log_q_k_horizon", "efe_steps"):
+        _close(getattr(fused, name), getattr(engine, name))
 
 
 def test_the_planning_schedule_is_fused_for_every_config():
