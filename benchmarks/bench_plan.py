@@ -32,10 +32,27 @@ from models.isac.planning import (
 
 
 def ckm(positions: np.ndarray, k: np.ndarray) -> np.ndarray:
-    """A smooth analytic stand-in CKM: variance ∝ (200/k)² with a bump near (20, 5)."""
-    d2 = ((positions - np.array([20.0, 5.0])) ** 2).sum(-1)
-    base = (1.0 + 30.0 * np.exp(-d2 / 200.0)) * (200.0 / k) ** 2 * 0.05
-    return np.stack([base, 0.7 * base], -1)
+    """A smooth analytic stand-in CKM: variance (1 + 30 exp(−|l − (20, 5)|² / 200)) ·
+    0.05 (200/k)² in x, 0.7 times that in y (a bump near (20, 5)), written as a callback for
+    many queries should be: elementwise passes in place (numpy's reductions over a short last
+    axis, ``.sum(-1)`` on ``(n, 2)``, cost more than the rest of the map)."""
+    base = positions[:, 0] - 20.0
+    dy = positions[:, 1] - 5.0
+    base *= base
+    dy *= dy
+    base += dy
+    base /= -200.0
+    np.exp(base, out=base)
+    base *= 30.0
+    base += 1.0
+    scale = 200.0 / k
+    scale *= scale
+    scale *= 0.05
+    base *= scale
+    out = np.empty((base.shape[0], 2))
+    out[:, 0] = base
+    np.multiply(base, 0.7, out=out[:, 1])
+    return out
 
 
 def random_belief(rng: np.random.Generator, batch: tuple = ()):
@@ -155,9 +172,10 @@ def main(argv=None) -> None:
           "case: backward pass once)")
     print(f"  naively batched numpy transcription {t_bref / n * 1e6:8.2f} us")
     print(f"  ratio plan / batched transcription  {t_b / t_bref:8.2f}")
-    path = "fused program" if n <= FUSED_MAX_BATCH else "engine"
+    fused_path = FUSED_MAX_BATCH is None or n <= FUSED_MAX_BATCH
     print(f"  of the plan: the CKM query (the callback) {many['ckm'] / n * 1e6:.2f} us; the "
-          f"schedule's run by the {path} (FUSED_MAX_BATCH = {FUSED_MAX_BATCH})")
+          f"schedule's run by the {'fused program' if fused_path else 'engine'} "
+          f"(FUSED_MAX_BATCH = {FUSED_MAX_BATCH})")
     print(f"  schedule run alone: engine {many['engine_run'] / n * 1e6:.2f} us, fused program "
           f"{many['fused_run'] / n * 1e6:.2f} us")
     print(f"  batched speed-up over one-agent plan {t_plan * n / t_b:7.1f}x")

@@ -28,6 +28,7 @@ messages (priors, evidence), and :meth:`~FusedResult.clamp` for the decisions.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable, Mapping
 from functools import partial
 from typing import Any
@@ -250,11 +251,11 @@ class FusedProgram:
                         batch = np.broadcast_shapes(batch, lead)
                     except ValueError:
                         return None
-                if a.size // max(1, int(np.prod(lead, dtype=int))) != size:
+                if a.size // max(1, math.prod(lead)) != size:
                     return None
                 batched.append((a, row, core))
                 values.append(value)
-        n = 1 if batch is None else int(np.prod(batch, dtype=int))
+        n = 1 if batch is None else math.prod(batch)
         sh_vec, sh_loads = _pack_shared(shared)
         b_mat, b_loads = _pack_batched(batched, batch, n)
         once, each = self._split(tuple(sorted(set(values))))
@@ -296,16 +297,18 @@ def _pack_batched(batched: list, batch: tuple | None, n: int
                   ) -> tuple[np.ndarray | None, np.ndarray]:
     if not batched:
         return np.zeros((n, 0)), np.zeros((0, 3), dtype=np.int64)
-    cols, loads, src = [], np.empty((len(batched), 3), dtype=np.int64), 0
+    loads, src = np.empty((len(batched), 3), dtype=np.int64), 0
     for t, (a, row, core) in enumerate(batched):
+        width = math.prod(a.shape[a.ndim - core:])
+        loads[t] = src, row, width
+        src += width
+    out = np.empty((n, src))  # each parameter copied in once, in the batch's element order
+    for (a, _, core), (start, _, width) in zip(batched, loads, strict=True):
         core_shape = a.shape[a.ndim - core:]
-        if a.shape[:a.ndim - core] != batch:
-            a = np.broadcast_to(a, (*batch, *core_shape))
-        flat = a.reshape(n, -1)
-        cols.append(flat)
-        loads[t] = src, row, flat.shape[1]
-        src += flat.shape[1]
-    return np.concatenate(cols, axis=1).astype(np.float64, copy=False), loads
+        dst = out[:, start:start + width].reshape(*batch, *core_shape)
+        assert np.may_share_memory(dst, out)  # a view (the batch axes only split axis 0)
+        dst[...] = a
+    return out, loads
 
 
 class FusedResult:

@@ -292,10 +292,10 @@ class _EngineResult:
 def _updates(mean, cov, desired, var) -> dict:
     """Per-call factor parameters: the belief, the desired positions, the CKM tables."""
     T = desired.shape[-2]
-    # Σ̂^ckm(k) = diag(σ_x², σ_y²): the observation factors take the diagonals, laid out
-    # (T, ..., |K|, 2), the horizon axis first, so that each step's is one contiguous block
-    tables = np.ascontiguousarray(np.moveaxis(var, -3, 0)) if var.ndim > 3 else var
-    desired_t = np.ascontiguousarray(np.moveaxis(desired, -2, 0)) if desired.ndim > 2 else desired
+    # Σ̂^ckm(k) = diag(σ_x², σ_y²): the observation factors take the diagonals, (..., |K|, 2)
+    # per step (views into the CKM's answer: the fused program gathers them in one copy)
+    tables = np.moveaxis(var, -3, 0) if var.ndim > 3 else var
+    desired_t = np.moveaxis(desired, -2, 0) if desired.ndim > 2 else desired
     updates = {"belief": {"mean": mean, "cov": cov}}
     for j in range(1, T + 1):
         updates[f"observation{j}"] = {"covariance": tables[j - 1]}
