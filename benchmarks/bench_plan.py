@@ -21,9 +21,12 @@ from machine import cpu_model  # benchmarks/machine.py (run as a script)
 from fgraph import kernels
 from models.isac import IsacConfig, plan
 from models.isac import reference as ref
-from models.isac.efe import efe_steps
+from models.isac.efe import efe_unchecked
+from models.isac.inference import check_belief
+from models.isac.plan_readout import extract_actions
 from models.isac.planning import (
     FUSED_MAX_BATCH,
+    _check_desired,
     _updates,
     fused_program,
     planning_program,
@@ -71,20 +74,37 @@ def random_desired(rng: np.random.Generator, batch: tuple = (), start=None, hori
 
 
 def breakdown(mean, cov, desired, cfg: IsacConfig, repeats: int) -> dict:
-    """Median CPU time of the parts of one plan: the fused program's run of the planning
-    schedule, the engine's run of the same schedule (for comparison), the EFE of the chosen
-    actions, and the whole call (the rest is checks, the CKM query and reading the results)."""
+    """Median CPU time of the parts of one ``plan`` call (interleaved): the checks of its
+    inputs, the CKM query, building the engine updates, the fused program's run of the planning
+    schedule, reading q(u), q(k) and the decisions out, the EFE of the chosen actions, and the
+    whole call; for comparison also the engine's run of the same schedule."""
+    batch = mean.shape[:-1]
     program = planning_program(cfg, desired.shape[-2])
     var = query_ckm(ckm, desired, cfg)
     updates = _updates(mean, cov, desired, var)
     fused = fused_program(cfg, desired.shape[-2], updates)
-    p = plan(mean, cov, desired, ckm, cfg)
+    result = fused.run(updates)
+    out = extract_actions(result, desired.shape[-2], batch)
+    q_k = out.pop("q_k")
     return interleaved({
+        "checks": lambda: (check_belief(mean, cov), _check_desired(desired, batch)),
+        "ckm": lambda: query_ckm(ckm, desired, cfg),
+        "updates": lambda: _updates(mean, cov, desired, var),
         "fused": lambda: fused.run(updates),
+        "readout": lambda: extract_actions(result, desired.shape[-2], batch),
+        "efe": lambda: efe_unchecked(mean, cov, out["u_horizon"], out["u_cov"],
+                                     out["log_q_k_horizon"], desired, var, cfg, q_k),
         "engine": lambda: program.run(updates, check=False),
-        "efe": lambda: efe_steps(mean, cov, p.u_horizon, p.u_cov, p.log_q_k_horizon,
-                                 desired, var, cfg),
         "plan": lambda: plan(mean, cov, desired, ckm, cfg)}, repeats)
+
+
+def print_breakdown(parts: dict, per: float, unit: str) -> None:
+    whole = parts["plan"]
+    named = ("checks", "ckm", "updates", "fused", "readout", "efe")
+    rest = whole - sum(parts[k] for k in named)
+    print(f"  parts (their own interleaved runs; plan {whole * per:.3f} {unit}): " + ", ".join(
+        f"{k} {parts[k] * per:.3f}" for k in named) + f", the rest {rest * per:.3f} {unit}; "
+        f"the engine's run of the same schedule {parts['engine'] * per:.3f} {unit}")
 
 
 def numpy_path(fn):
@@ -141,12 +161,7 @@ def main(argv=None) -> None:
     print(f"  the same, rules on numpy paths      {one['numpy'] * 1e3:8.3f} ms")
     print(f"  numpy transcription (reference)     {t_ref * 1e3:8.3f} ms")
     print(f"  ratio plan / transcription          {t_plan / t_ref:8.2f}")
-    parts = breakdown(mean, cov, desired, cfg, args.repeats)
-    whole = parts["plan"]
-    print(f"  breakdown (its own interleaved runs; plan {whole * 1e3:.3f} ms): fused run "
-          f"{parts['fused'] / whole:.0%}, EFE {parts['efe'] / whole:.0%}, the rest (checks, CKM "
-          f"query, results) {(whole - parts['fused'] - parts['efe']) / whole:.0%}; the engine's "
-          f"run of the same schedule alone {parts['engine'] * 1e3:.3f} ms")
+    print_breakdown(breakdown(mean, cov, desired, cfg, args.repeats), 1e3, "ms")
 
     n = args.agents
     mean, cov = random_belief(rng, (n,))
@@ -179,6 +194,7 @@ def main(argv=None) -> None:
     print(f"  schedule run alone: engine {many['engine_run'] / n * 1e6:.2f} us, fused program "
           f"{many['fused_run'] / n * 1e6:.2f} us")
     print(f"  batched speed-up over one-agent plan {t_plan * n / t_b:7.1f}x")
+    print_breakdown(breakdown(mean, cov, desired, cfg, reps), 1e6 / n, "us per agent")
 
 
 if __name__ == "__main__":

@@ -458,9 +458,12 @@ def _dispatch(w, op):  # pragma: no cover - compiled
         for j in range(b):
             w[out + j] = w[a + j]
     elif code == 7:
-        best = 0
+        best = 0  # the first maximum, the running maximum kept in a register
+        top = w[a]
         for j in range(1, b):
-            best = j if w[a + j] > w[a + best] else best
+            v = w[a + j]
+            best = j if v > top else best
+            top = v if v > top else top
         w[out] = best
     elif code == 8:
         pull_back_c(w, out, a, b, c, d, e, f, 4, 4, 2)
