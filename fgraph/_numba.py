@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import contextlib
+import threading
 from collections.abc import Iterator
 
 try:
@@ -30,21 +31,33 @@ def inline(fn):
     return njit(inline="always", error_model="numpy")(fn) if AVAILABLE else fn
 
 
+_SLP_LOCK = threading.Lock()
+_SLP_USERS = [0, 0]  # [contexts open, numba's setting before the first of them]
+
+
 @contextlib.contextmanager
 def slp_vectorization() -> Iterator[None]:
     """Compile with LLVM's SLP vectorizer on (numba's default is off since numba#8852, after
     miscompilations with older LLVMs): for code written out once per SIMD lane
-    (:mod:`fgraph.fusion_vm_lanes`), whose compiled results the tests check against the
-    scalar rules. The setting is read when a function is compiled, so calls inside this
-    context compile (or load from the on-disk cache) with it; it is restored after."""
+    (:mod:`fgraph.fusion_vm_lanes`), whose compiled results the tests check bit for bit
+    against the scalar interpreter. numba reads the setting when it compiles a function, so
+    calls inside this context compile (or load from the on-disk cache) with it. The setting is
+    process-wide: it stays on while any thread is inside the context and is restored when the
+    last one leaves."""
     if not AVAILABLE:
         yield
         return
     from numba.core import config
 
-    before = getattr(config, "SLP_VECTORIZE", 0)
-    config.SLP_VECTORIZE = 1
+    with _SLP_LOCK:
+        if _SLP_USERS[0] == 0:
+            _SLP_USERS[1] = getattr(config, "SLP_VECTORIZE", 0)
+            config.SLP_VECTORIZE = 1
+        _SLP_USERS[0] += 1
     try:
         yield
     finally:
-        config.SLP_VECTORIZE = before
+        with _SLP_LOCK:
+            _SLP_USERS[0] -= 1
+            if _SLP_USERS[0] == 0:
+                config.SLP_VECTORIZE = _SLP_USERS[1]

@@ -12,6 +12,7 @@ form it can transform.
 from __future__ import annotations
 
 import ast
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +20,7 @@ import pytest
 
 from fgraph import compile as compile_schedule
 from fgraph import fusion, fusion_lanes, fusion_vm_lanes, kernels
+from fgraph._numba import slp_vectorization
 from fgraph.fusion import FusedProgram
 from tests.fgraph.test_fusion import KEEP, _graph, _schedule, _updates
 
@@ -86,3 +88,26 @@ def test_a_failing_lane_fails_the_op():
 def test_ops_outside_the_transformable_form_are_named(source, why):
     with pytest.raises(ValueError, match=f"fusion_vm.op, {why}"):
         _lane_form(source)
+
+
+def test_slp_vectorization_is_restored_after_nested_and_threaded_use():
+    from numba.core import config
+
+    before = config.SLP_VECTORIZE
+    entered, release = threading.Barrier(2), threading.Event()
+
+    def hold():
+        with slp_vectorization():
+            entered.wait()
+            release.wait()
+
+    worker = threading.Thread(target=hold)
+    worker.start()
+    with slp_vectorization():
+        entered.wait()
+        with slp_vectorization():
+            assert config.SLP_VECTORIZE == 1
+    assert config.SLP_VECTORIZE == 1  # the other thread is still inside
+    release.set()
+    worker.join()
+    assert config.SLP_VECTORIZE == before
