@@ -23,7 +23,7 @@ from models.isac import IsacConfig, plan
 from models.isac import reference as ref
 from models.isac.efe import efe_unchecked
 from models.isac.inference import check_belief
-from models.isac.plan_readout import extract_actions
+from models.isac.plan_readout import extract_actions, extract_actions_with_efe
 from models.isac.planning import (
     FUSED_MAX_BATCH,
     _check_desired,
@@ -84,23 +84,30 @@ def breakdown(mean, cov, desired, cfg: IsacConfig, repeats: int) -> dict:
     updates = _updates(mean, cov, desired, var)
     fused = fused_program(cfg, desired.shape[-2], updates)
     result = fused.run(updates)
-    out = extract_actions(result, desired.shape[-2], batch)
+    T = desired.shape[-2]
+    out = extract_actions(result, T, batch)
     q_k = out.pop("q_k")
-    return interleaved({
+    fns = {
         "checks": lambda: (check_belief(mean, cov), _check_desired(desired, batch)),
         "ckm": lambda: query_ckm(ckm, desired, cfg),
         "updates": lambda: _updates(mean, cov, desired, var),
-        "fused": lambda: fused.run(updates),
-        "readout": lambda: extract_actions(result, desired.shape[-2], batch),
-        "efe": lambda: efe_unchecked(mean, cov, out["u_horizon"], out["u_cov"],
-                                     out["log_q_k_horizon"], desired, var, cfg, q_k),
-        "engine": lambda: program.run(updates, check=False),
-        "plan": lambda: plan(mean, cov, desired, ckm, cfg)}, repeats)
+        "fused": lambda: fused.run(updates)}
+    if extract_actions_with_efe(result, T, batch, mean, cov, desired, var, cfg) is not None:
+        # the path plan takes: the read-out and the EFE in one compiled pass
+        fns["readout+efe"] = lambda: extract_actions_with_efe(result, T, batch, mean, cov,
+                                                              desired, var, cfg)
+    else:
+        fns["readout"] = lambda: extract_actions(result, T, batch)
+        fns["efe"] = lambda: efe_unchecked(mean, cov, out["u_horizon"], out["u_cov"],
+                                           out["log_q_k_horizon"], desired, var, cfg, q_k)
+    fns["engine"] = lambda: program.run(updates, check=False)
+    fns["plan"] = lambda: plan(mean, cov, desired, ckm, cfg)
+    return interleaved(fns, repeats)
 
 
 def print_breakdown(parts: dict, per: float, unit: str) -> None:
     whole = parts["plan"]
-    named = ("checks", "ckm", "updates", "fused", "readout", "efe")
+    named = [k for k in parts if k not in ("engine", "plan")]
     rest = whole - sum(parts[k] for k in named)
     print(f"  parts (their own interleaved runs; plan {whole * per:.3f} {unit}): " + ", ".join(
         f"{k} {parts[k] * per:.3f}" for k in named) + f", the rest {rest * per:.3f} {unit}; "

@@ -340,6 +340,28 @@ class FusedResult:
         mat = block[:, d:].reshape(*b, d, d)
         return MomentGaussian(vec, mat) if lay.kind == "moment" else CanonicalGaussian(vec, mat)
 
+    @property
+    def table(self) -> np.ndarray:
+        """The kept messages of every batch element, ``(n, width)`` (read-only view): row i
+        is element i of the batch in C order; :meth:`columns` says where a field lies."""
+        view = self._out.view()
+        view.flags.writeable = False
+        return view
+
+    def columns(self, items: list[tuple[str, str] | str], field: str) -> np.ndarray | None:
+        """The columns of :attr:`table` that hold ``field`` of ``items`` (messages
+        ``(factor, variable)`` or clamps ``variable``), ``(len(items), *field shape)`` flattened
+        to ``(len(items), size)``: ``table[:, columns]`` is :meth:`stacked`'s block. ``None``
+        where some item was not kept (or is static). For compiled read-outs that gather and
+        combine kept messages in one pass."""
+        key = (tuple(items), field)
+        idx = self._fused._gathers.get(key)
+        if idx is None:
+            idx = self._fused._gather(items, field)
+        if idx is False:
+            return None
+        return idx[0].reshape(len(items), -1)
+
     def stacked(self, items: list[tuple[str, str] | str], field: str) -> np.ndarray:
         """:meth:`fgraph.Result.stacked`: one gather from the kept columns when every item was
         kept (the general path otherwise)."""

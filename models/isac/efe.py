@@ -25,6 +25,7 @@ from fgraph import kernels
 from fgraph.linalg import matvec, sandwich
 
 from .config import IsacConfig
+from .efe_kernels import efe_kernel
 
 __all__ = ["efe_steps", "k_index"]
 
@@ -154,8 +155,9 @@ def _efe_numpy(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
 
 def _efe_compiled(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
                   config: IsacConfig, q_k: np.ndarray | None = None) -> np.ndarray:
-    """:func:`efe_steps` by one compiled pass over the batch (:func:`_efe_kernel`); inputs
-    that are shared by the batch (a shared desired window and its CKM tables) stay shared."""
+    """:func:`efe_steps` by one compiled pass over the batch
+    (:func:`models.isac.efe_kernels.efe_kernel`); inputs that are shared by the batch (a
+    shared desired window and its CKM tables) stay shared."""
     c = _constants(config)
     items = ((mean, 1), (cov, 2), (u_mean, 2), (u_cov, 3), (log_q_k, 2), (desired, 2),
              (ckm_var, 3))
@@ -164,91 +166,5 @@ def _efe_compiled(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
     if q_k is None:
         q_k = np.exp(log_q_k)  # numpy's exp is vectorised; numba's is not
     q_k = kernels.flat(q_k, 2, batch)
-    out = _efe_kernel(*flat, q_k, c.A, c.B, c.Q, c.Qg, c.R, c.log_pk, c.logdet_R, c.log_Zy)
+    out = efe_kernel(*flat, q_k, c.A, c.B, c.Q, c.Qg, c.R, c.log_pk, c.logdet_R, c.log_Zy)
     return kernels.unflat(out, batch)
-
-
-def _efe_kernel_py(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var, q_k, A, B, Q, Qg, R,
-                   log_pk, logdet_R, log_Zy):  # pragma: no cover - compiled
-    """Per batch element i and step j: KL[q(u) ‖ p_u] + KL[q(k) ‖ p_k] + the risk, with the
-    open-loop chain m ← A m + B m^u, P ← A P Aᵀ + Q + B P^u Bᵀ (the formulas of
-    :func:`_efe_numpy`, term by term; the model's dimensions d = 4, du = 2 are compile-time
-    constants, so the small loops unroll)."""
-    n = max(mean.shape[0], cov.shape[0], u_mean.shape[0], u_cov.shape[0], log_q_k.shape[0],
-            desired.shape[0], ckm_var.shape[0])
-    T, nK, d, du = u_mean.shape[1], log_q_k.shape[2], 4, 2
-    s_m, s_p, s_um, s_uc = mean.shape[0] > 1, cov.shape[0] > 1, u_mean.shape[0] > 1, \
-        u_cov.shape[0] > 1
-    s_q, s_d, s_v = log_q_k.shape[0] > 1, desired.shape[0] > 1, ckm_var.shape[0] > 1
-    out = np.empty((n, T))
-    m = np.empty(d)
-    m2 = np.empty(d)
-    P = np.empty((d, d))
-    AP = np.empty((d, d))
-    BPu = np.empty((d, du))
-    for i in range(n):
-        for a in range(d):
-            m[a] = mean[i * s_m, a]
-            for b in range(d):
-                P[a, b] = cov[i * s_p, a, b]
-        for j in range(T):
-            um, uc = u_mean[i * s_um, j], u_cov[i * s_uc, j]
-            lq, des, var = log_q_k[i * s_q, j], desired[i * s_d, j], ckm_var[i * s_v, j]
-            qk = q_k[i * s_q, j]
-            # control complexity KL[N(m_u, P_u) ‖ N(0, R⁻¹)]
-            tr_rp = 0.0
-            mrm = 0.0
-            for a in range(du):
-                for b in range(du):
-                    tr_rp += R[b, a] * uc[b, a]
-                    mrm += um[a] * R[a, b] * um[b]
-            det_p = uc[0, 0] * uc[1, 1] - uc[0, 1] * uc[1, 0]
-            kl_u = 0.5 * (tr_rp + mrm - 2.0 - (logdet_R + np.log(det_p)))
-            # sensing complexity KL[q(k) ‖ p_k] and E_q(k)[tr(Q_goal Σ̂^ckm(k))]
-            kl_k = 0.0
-            tr_qs = 0.0
-            for k in range(nK):
-                q = qk[k]
-                if q > 0.0:
-                    kl_k += q * (lq[k] - log_pk[k])
-                t = 0.0
-                for a in range(2):
-                    t += var[k, a] * Qg[a, a]
-                tr_qs += q * t
-            # the open-loop chain, then the risk E[−log p_y(y)]
-            for a in range(d):
-                t = 0.0
-                for b in range(d):
-                    t += A[a, b] * m[b]
-                for b in range(du):
-                    t += B[a, b] * um[b]
-                m2[a] = t
-                for b in range(d):
-                    t = 0.0
-                    for c in range(d):
-                        t += A[a, c] * P[c, b]
-                    AP[a, b] = t
-                for b in range(du):
-                    t = 0.0
-                    for c in range(du):
-                        t += B[a, c] * uc[c, b]
-                    BPu[a, b] = t
-            for a in range(d):  # A P Aᵀ + Q + B P_u Bᵀ: the upper triangle, mirrored
-                m[a] = m2[a]
-                for b in range(a, d):
-                    t = 0.5 * (Q[a, b] + Q[b, a])
-                    for c in range(d):
-                        t += AP[a, c] * A[b, c]
-                    for c in range(du):
-                        t += BPu[a, c] * B[b, c]
-                    P[a, b] = t
-                    P[b, a] = t
-            d0, d1 = m[0] - des[0], m[1] - des[1]
-            quad = d0 * (Qg[0, 0] * d0 + Qg[0, 1] * d1) + d1 * (Qg[1, 0] * d0 + Qg[1, 1] * d1)
-            tr_qp = Qg[0, 0] * P[0, 0] + Qg[0, 1] * P[1, 0] + Qg[1, 0] * P[0, 1] \
-                + Qg[1, 1] * P[1, 1]
-            out[i, j] = kl_u + kl_k + log_Zy + 0.5 * (quad + tr_qp + tr_qs)
-    return out
-
-
-_efe_kernel = kernels.jit(_efe_kernel_py)

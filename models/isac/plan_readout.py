@@ -9,14 +9,21 @@ replace numpy sequences that are slow on short trailing axes.
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 
 import numpy as np
 
 from fgraph import kernels, multiply
+from fgraph.fusion import FusedResult
 from fgraph.gaussian import as_canonical, as_moment
 
-__all__ = ["backward_totals", "extract_actions", "extract_states", "predicted_positions"]
+from .config import IsacConfig
+from .efe import _constants
+from .efe_kernels import readout_efe_kernel, row_sums, shifted_log_weights
+
+__all__ = ["backward_totals", "extract_actions", "extract_actions_with_efe", "extract_states",
+           "predicted_positions"]
 
 
 def _moment(batch, *msgs):
@@ -49,6 +56,50 @@ def extract_actions(result, T: int, batch: tuple) -> dict:
     k_index = _batched(result.stacked(items[3], "index"), batch, 1)
     return {"u_horizon": u, "u_cov": u_cov, "k_horizon": labels[k_index],
             "log_q_k_horizon": log_q, "q_k": q}
+
+
+def extract_actions_with_efe(result, T: int, batch: tuple, mean: np.ndarray, cov: np.ndarray,
+                             desired: np.ndarray, var: np.ndarray, config: IsacConfig
+                             ) -> tuple[dict, np.ndarray] | None:
+    """:func:`extract_actions` and the EFE of the actions (:func:`models.isac.efe.efe_steps`)
+    in one compiled pass over the kept columns of a fused run (:meth:`FusedResult.columns`),
+    the same numbers to the bit: no gathered copies of the messages, no pass per quantity.
+
+    ``mean (..., 4)``, ``cov (..., 4, 4)``, ``desired (..., T, 2)`` and ``var (..., T, |K|, 2)``
+    broadcast against ``batch``. Returns ``(actions, efe_steps)``, or ``None`` where this path
+    does not apply (the engine ran, the kernels are off, a message was not kept, or a batch of a
+    few agents: :func:`_log_normalized` normalises those with numpy's reductions)."""
+    if not (kernels.ENABLED and isinstance(result, FusedResult) and result.batch == batch):
+        return None
+    n, nK = math.prod(batch), len(config.subcarriers)
+    if n * T * nK < _KERNEL_MIN_SIZE:
+        return None
+    items = _action_items(T)
+    cols = [result.columns(it, field) for it, field in zip(items, ("prec", "log_p", "mean",
+                                                                   "index"), strict=True)]
+    if any(c is None for c in cols):
+        return None
+    prec_cols, log_p_cols, u_cols, k_cols = cols
+    prior_prec, prior_log_p, labels = _static_priors(result, T)
+    table = result.table
+    log_q = shifted_log_weights(table, log_p_cols, kernels.plain(prior_log_p))
+    q = np.exp(log_q)  # numpy's exp and log are vectorised; numba's are not
+    total = row_sums(q)
+    log_total = np.log(total)
+    c = _constants(config)
+    shared = [kernels.flat(a, core, batch) for a, core in ((mean, 1), (cov, 2), (desired, 2),
+                                                           (var, 3))]
+    u, u_cov, k_index, steps = readout_efe_kernel(
+        table, prec_cols, u_cols, k_cols[:, 0], kernels.plain(prior_prec), log_q, q, log_total,
+        total, *shared, c.A, c.B, c.Q, c.Qg, c.R, c.log_pk, c.logdet_R, c.log_Zy)
+    actions = {"u_horizon": u.reshape(*batch, T, 2), "u_cov": u_cov.reshape(*batch, T, 2, 2),
+               "k_horizon": labels[k_index.reshape(*batch, T)],
+               "log_q_k_horizon": log_q.reshape(*batch, T, nK), "q_k": q.reshape(*batch, T, nK)}
+    return actions, steps.reshape(*batch, T)
+
+
+#: the size (agents × T × |K|) from which q(k) is normalised by compiled passes
+_KERNEL_MIN_SIZE = 512
 
 
 @lru_cache(maxsize=32)
@@ -103,7 +154,7 @@ def _log_normalized(log_p: np.ndarray, prior: np.ndarray | None = None
     (``log_p (..., T, K)``, ``prior (T, K)``), for finite values, and the probabilities. The
     max and the sum run over the |K| columns (numpy's reductions over a short last axis are
     ~10× slower than |K| elementwise passes over the batch)."""
-    if log_p.size >= 512 and kernels.ENABLED:
+    if log_p.size >= _KERNEL_MIN_SIZE and kernels.ENABLED:
         # the prior added and the row maxima subtracted in one compiled pass, the exp and log
         # vectorised by numpy, then the row sums and the normalisation compiled
         shape = log_p.shape
@@ -116,7 +167,7 @@ def _log_normalized(log_p: np.ndarray, prior: np.ndarray | None = None
         return shifted.reshape(shape), e.reshape(shape)
     if prior is not None:
         log_p = log_p + prior
-    if log_p.size < 512:  # a few agents: numpy's reductions beat |K| passes
+    if log_p.size < _KERNEL_MIN_SIZE:  # a few agents: numpy's reductions beat |K| passes
         shifted = log_p - log_p.max(axis=-1, keepdims=True)
         e = np.exp(shifted)
         total = e.sum(axis=-1, keepdims=True)

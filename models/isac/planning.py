@@ -22,7 +22,13 @@ from .config import IsacConfig
 from .efe import efe_unchecked
 from .graph import planning_program
 from .inference import check_belief
-from .plan_readout import backward_totals, extract_actions, extract_states, predicted_positions
+from .plan_readout import (
+    backward_totals,
+    extract_actions,
+    extract_actions_with_efe,
+    extract_states,
+    predicted_positions,
+)
 
 __all__ = ["Plan", "plan", "query_ckm"]
 
@@ -218,12 +224,18 @@ def plan(mean, cov, desired, ckm, config: IsacConfig) -> Plan:
         result = _run(program, config, T, updates, _batch(mean, var))
     batch = _batch(mean, var)
     engine_result = _EngineResult(program, updates, result)
-    out = extract_actions(result, T, batch)
     var_b = np.broadcast_to(var, (*batch, *var.shape[-3:]))
-    desired_b = np.broadcast_to(desired, batch + desired.shape[-2:])
-    steps = efe_unchecked(np.broadcast_to(mean, (*batch, 4)),
-                          np.broadcast_to(cov, (*batch, 4, 4)), out["u_horizon"], out["u_cov"],
-                          out["log_q_k_horizon"], desired_b, var_b, config, out.pop("q_k"))
+    fast = extract_actions_with_efe(result, T, batch, mean, cov, desired, var, config)
+    if fast is not None:  # one compiled pass over the fused run's kept columns
+        out, steps = fast
+        out.pop("q_k")
+    else:
+        out = extract_actions(result, T, batch)
+        desired_b = np.broadcast_to(desired, batch + desired.shape[-2:])
+        steps = efe_unchecked(np.broadcast_to(mean, (*batch, 4)),
+                              np.broadcast_to(cov, (*batch, 4, 4)), out["u_horizon"],
+                              out["u_cov"], out["log_q_k_horizon"], desired_b, var_b, config,
+                              out.pop("q_k"))
     return Plan(
         u=out["u_horizon"][..., 0, :], k=out["k_horizon"][..., 0],
         log_q_k=out["log_q_k_horizon"][..., 0, :], efe=steps.sum(axis=-1), efe_steps=steps,

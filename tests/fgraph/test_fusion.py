@@ -181,6 +181,29 @@ def test_stacked_equals_the_engine_results():
     np.testing.assert_array_equal(fused.stacked(priors, "cov"), engine.stacked(priors, "cov"))
 
 
+def test_columns_of_the_table_hold_the_stacked_fields():
+    program = compile_schedule(_graph(None), _schedule())
+    rng = np.random.default_rng(15)
+    upd = _updates(rng, (2, 3))
+    fused = FusedProgram(program, upd, keep_messages=KEEP).run(upd)
+    table = fused.table
+    assert table.shape[0] == 6 and not table.flags.writeable
+    items = [(f"transition{j}", f"u{j}") for j in range(T)]
+    for field, core in (("eta", (2,)), ("prec", (2, 2))):
+        cols = fused.columns(items, field)
+        assert cols.shape == (T, int(np.prod(core)))
+        np.testing.assert_array_equal(table[:, cols].reshape(2, 3, T, *core),
+                                      fused.stacked(items, field))
+    ks = [f"k{j}" for j in range(1, T + 1)]
+    np.testing.assert_array_equal(table[:, fused.columns(ks, "index")[:, 0]].astype(np.intp)
+                                  .reshape(2, 3, T), fused.stacked(ks, "index"))
+    # a static message (a prior) has no column; neither has an unkept one
+    assert fused.columns([(f"prior_u{j}", f"u{j}") for j in range(T)], "cov") is None
+    assert fused.columns([("observation1", "s1")], "mean") is None
+    with pytest.raises(ValueError, match="was not kept"):
+        fused.message("observation1", "s1")
+
+
 def test_unkept_messages_are_named():
     program = compile_schedule(_graph(1e3), _schedule())
     rng = np.random.default_rng(6)

@@ -76,11 +76,66 @@ def test_efe_kernel_equals_numpy_formula(batch):
     _close(fast_b, slow)
 
 
+@pytest.mark.parametrize("batch", [(70,), (7, 11)])
+@pytest.mark.parametrize("changes", [{}, {"sigma2": None, "sigma0_2": None},
+                                     {"ckm_at": "predicted"}])
+@pytest.mark.parametrize("shared", [False, True])
+def test_one_pass_readout_equals_the_separate_passes(batch, changes, shared):
+    """The plan's read-out and EFE in one compiled pass over the fused run's columns give the
+    numbers of extract_actions + efe_unchecked (the gathers and passes it replaces) to the
+    bit."""
+    from models.isac.efe import efe_unchecked
+    from models.isac.plan_readout import extract_actions, extract_actions_with_efe
+    from models.isac.planning import _run, _updates, planning_program, query_ckm
+
+    cfg = CFG.replace(**changes) if changes else CFG
+    rng = np.random.default_rng(31 + len(batch))
+    mean, cov = random_belief(rng, batch)
+    desired = random_desired(rng, () if shared else batch)
+    T = desired.shape[-2]
+    var = query_ckm(CountingCkm(scale=2.0), desired, cfg)
+    updates = _updates(mean, cov, desired, var)
+    result = _run(planning_program(cfg, T), cfg, T, updates, batch)
+    fast, steps = extract_actions_with_efe(result, T, batch, mean, cov, desired, var, cfg)
+    slow = extract_actions(result, T, batch)
+    slow_steps = efe_unchecked(mean, cov, slow["u_horizon"], slow["u_cov"],
+                               slow["log_q_k_horizon"], np.broadcast_to(desired, (*batch, T, 2)),
+                               np.broadcast_to(var, (*batch, *var.shape[-3:])), cfg, slow["q_k"])
+    assert fast.keys() == slow.keys()
+    for name in fast:
+        assert fast[name].shape == slow[name].shape, name
+        assert np.array_equal(fast[name], slow[name]), name
+    assert steps.shape == (*batch, T) and np.array_equal(steps, slow_steps)
+    # and plan takes this path: its EFE is the sum of these steps
+    assert np.array_equal(plan(mean, cov, desired, CountingCkm(scale=2.0), cfg).efe_steps,
+                          steps) or changes.get("ckm_at") == "predicted"
+
+
+def test_one_pass_readout_applies_to_fused_runs_of_many_agents_only(monkeypatch):
+    """A few agents (q(k) normalised by numpy's reductions) and the engine's results keep the
+    separate passes (the function answers None)."""
+    from models.isac import planning
+    from models.isac.plan_readout import extract_actions_with_efe
+    from models.isac.planning import _run, _updates, planning_program, query_ckm
+
+    rng = np.random.default_rng(4)
+    for batch, fused in (((3,), True), ((70,), False)):
+        mean, cov = random_belief(rng, batch)
+        desired = random_desired(rng, batch)
+        var = query_ckm(CountingCkm(), desired, CFG)
+        updates = _updates(mean, cov, desired, var)
+        with monkeypatch.context() as m:
+            if not fused:
+                m.setattr(planning, "FUSED_MAX_BATCH", 0)
+            result = _run(planning_program(CFG, 10), CFG, 10, updates, batch)
+        assert extract_actions_with_efe(result, 10, batch, mean, cov, desired, var, CFG) is None
+
+
 def test_each_kernel_is_compiled_once():
     """Whatever the inputs (batched or not, read-only, broadcast), the rules hand the kernels
     one array type, so numba compiles each kernel once (~1 s each), not once per variant."""
     from fgraph import kernels_lanes, kernels_linear, kernels_switching
-    from models.isac import efe, inference, plan_readout
+    from models.isac import efe_kernels, inference, plan_readout
 
     rng = np.random.default_rng(3)
     ckm = CountingCkm()
@@ -98,7 +153,8 @@ def test_each_kernel_is_compiled_once():
     dispatchers += [getattr(kernels_switching, n) for n in
                     ("_obs_lift2", "_obs_lift2_4", "_obs_lift2_4d", "_obs_evidence2",
                      "_obs_evidence2_4", "_obs_evidence2_4d")]
-    dispatchers += [efe._efe_kernel, inference._spd_passes,
+    dispatchers += [efe_kernels.efe_kernel, efe_kernels.readout_efe_kernel,
+                    efe_kernels.shifted_log_weights, efe_kernels.row_sums, inference._spd_passes,
                     plan_readout._shifted_rows, plan_readout._row_sum,
                     plan_readout._normalise_rows]
     for d in dispatchers:

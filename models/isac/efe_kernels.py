@@ -1,0 +1,190 @@
+"""Compiled kernels of the expected free energy (eq. ``efe``) and of a plan's read-out.
+
+:func:`efe_kernel` is G_τ of :mod:`models.isac.efe` for every batch element; and
+:func:`readout_efe_kernel` reads a fused run's kept columns (:class:`fgraph.FusedResult`:
+the transitions' messages toward u_τ, the evidence toward k_{τ+1}, the decisions) into q(u_τ),
+q(k_{τ+1}) and u*_τ, k*_{τ+1}, and computes G_τ of those actions in the same pass over the
+batch (the read-out of :mod:`models.isac.plan_readout` and then :func:`efe_kernel`, without
+the intermediate gathers and passes). Both compute G_τ by one function, :func:`_efe_agent`,
+so their results are the same to the bit.
+
+numba's on-disk cache tracks only the file of a compiled function: the helpers these kernels
+inline live here.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fgraph._numba import inline, jit
+
+__all__ = ["efe_kernel", "readout_efe_kernel", "row_sums", "shifted_log_weights"]
+
+
+@inline
+def _efe_agent(out, mean, cov, u_mean, u_cov, log_q_k, q_k, desired, ckm_var, A, B, Q, Qg, R,
+               log_pk, logdet_R, log_Zy, m, m2, P, AP, BPu):  # pragma: no cover - compiled
+    """``out[j]`` ← G_τ (τ = t + j) of one batch element: KL[q(u) ‖ p_u] + KL[q(k) ‖ p_k] + the
+    risk, with the open-loop chain m ← A m + B m^u, P ← A P Aᵀ + Q + B P^u Bᵀ (the formulas of
+    :func:`models.isac.efe._efe_numpy`, term by term; d = 4, du = 2 are compile-time constants,
+    so the small loops unroll). ``m, m2, P, AP, BPu`` are scratch arrays."""
+    T, nK, d, du = u_mean.shape[0], log_q_k.shape[1], 4, 2
+    for a in range(d):
+        m[a] = mean[a]
+        for b in range(d):
+            P[a, b] = cov[a, b]
+    for j in range(T):
+        um, uc = u_mean[j], u_cov[j]
+        lq, des, var, qk = log_q_k[j], desired[j], ckm_var[j], q_k[j]
+        # control complexity KL[N(m_u, P_u) ‖ N(0, R⁻¹)]
+        tr_rp = 0.0
+        mrm = 0.0
+        for a in range(du):
+            for b in range(du):
+                tr_rp += R[b, a] * uc[b, a]
+                mrm += um[a] * R[a, b] * um[b]
+        det_p = uc[0, 0] * uc[1, 1] - uc[0, 1] * uc[1, 0]
+        kl_u = 0.5 * (tr_rp + mrm - 2.0 - (logdet_R + np.log(det_p)))
+        # sensing complexity KL[q(k) ‖ p_k] and E_q(k)[tr(Q_goal Σ̂^ckm(k))]
+        kl_k = 0.0
+        tr_qs = 0.0
+        for k in range(nK):
+            q = qk[k]
+            if q > 0.0:
+                kl_k += q * (lq[k] - log_pk[k])
+            t = 0.0
+            for a in range(2):
+                t += var[k, a] * Qg[a, a]
+            tr_qs += q * t
+        # the open-loop chain, then the risk E[−log p_y(y)]
+        for a in range(d):
+            t = 0.0
+            for b in range(d):
+                t += A[a, b] * m[b]
+            for b in range(du):
+                t += B[a, b] * um[b]
+            m2[a] = t
+            for b in range(d):
+                t = 0.0
+                for c in range(d):
+                    t += A[a, c] * P[c, b]
+                AP[a, b] = t
+            for b in range(du):
+                t = 0.0
+                for c in range(du):
+                    t += B[a, c] * uc[c, b]
+                BPu[a, b] = t
+        for a in range(d):  # A P Aᵀ + Q + B P_u Bᵀ: the upper triangle, mirrored
+            m[a] = m2[a]
+            for b in range(a, d):
+                t = 0.5 * (Q[a, b] + Q[b, a])
+                for c in range(d):
+                    t += AP[a, c] * A[b, c]
+                for c in range(du):
+                    t += BPu[a, c] * B[b, c]
+                P[a, b] = t
+                P[b, a] = t
+        d0, d1 = m[0] - des[0], m[1] - des[1]
+        quad = d0 * (Qg[0, 0] * d0 + Qg[0, 1] * d1) + d1 * (Qg[1, 0] * d0 + Qg[1, 1] * d1)
+        tr_qp = Qg[0, 0] * P[0, 0] + Qg[0, 1] * P[1, 0] + Qg[1, 0] * P[0, 1] \
+            + Qg[1, 1] * P[1, 1]
+        out[j] = kl_u + kl_k + log_Zy + 0.5 * (quad + tr_qp + tr_qs)
+
+
+@jit
+def efe_kernel(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var, q_k, A, B, Q, Qg, R,
+               log_pk, logdet_R, log_Zy):  # pragma: no cover - compiled
+    """G_τ ``(n, T)`` of every batch element (:func:`_efe_agent`); each input is ``(n or 1,
+    *core)`` in the layout of :func:`fgraph.kernels.flat` (1: shared by the batch)."""
+    n = max(mean.shape[0], cov.shape[0], u_mean.shape[0], u_cov.shape[0], log_q_k.shape[0],
+            desired.shape[0], ckm_var.shape[0])
+    s_m, s_p, s_um, s_uc = mean.shape[0] > 1, cov.shape[0] > 1, u_mean.shape[0] > 1, \
+        u_cov.shape[0] > 1
+    s_q, s_d, s_v = log_q_k.shape[0] > 1, desired.shape[0] > 1, ckm_var.shape[0] > 1
+    out = np.empty((n, u_mean.shape[1]))
+    m, m2, P, AP, BPu = np.empty(4), np.empty(4), np.empty((4, 4)), np.empty((4, 4)), \
+        np.empty((4, 2))
+    for i in range(n):
+        _efe_agent(out[i], mean[i * s_m], cov[i * s_p], u_mean[i * s_um], u_cov[i * s_uc],
+                   log_q_k[i * s_q], q_k[i * s_q], desired[i * s_d], ckm_var[i * s_v], A, B, Q,
+                   Qg, R, log_pk, logdet_R, log_Zy, m, m2, P, AP, BPu)
+    return out
+
+
+@jit
+def shifted_log_weights(table, log_p_cols, prior):  # pragma: no cover - compiled
+    """(log μ⑧ + log p_k) minus its maximum over K, ``(n, T, |K|)``: the evidence's log
+    weights toward k_{τ+1} read from the columns ``log_p_cols (T, |K|)`` of a fused run's
+    ``table (n, width)``, with the prior ``prior (T, |K|)`` (the unnormalised log q(k_{τ+1}),
+    shifted for a stable exp)."""
+    n, (T, nK) = table.shape[0], log_p_cols.shape
+    out = np.empty((n, T, nK))
+    for i in range(n):
+        for j in range(T):
+            top = table[i, log_p_cols[j, 0]] + prior[j, 0]
+            for k in range(1, nK):
+                top = max(top, table[i, log_p_cols[j, k]] + prior[j, k])
+            for k in range(nK):
+                out[i, j, k] = (table[i, log_p_cols[j, k]] + prior[j, k]) - top
+    return out
+
+
+@jit
+def row_sums(e):  # pragma: no cover - compiled
+    """Σ_k e[i, j, k] of ``e (n, T, |K|)``, in order (the normaliser of q(k_{τ+1}))."""
+    n, T, nK = e.shape
+    out = np.empty((n, T))
+    for i in range(n):
+        for j in range(T):
+            t = e[i, j, 0]
+            for k in range(1, nK):
+                t += e[i, j, k]
+            out[i, j] = t
+    return out
+
+
+@jit
+def readout_efe_kernel(table, prec_cols, u_cols, k_cols, prior_prec, log_q, q, log_total,
+                       total, mean, cov, desired, ckm_var, A, B, Q, Qg, R, log_pk, logdet_R,
+                       log_Zy):  # pragma: no cover - compiled
+    """A plan's read-out and EFE in one pass over the batch.
+
+    From a fused run's ``table (n, width)``: the precision Λ_τ of the transition's message ⑩
+    toward u_τ (columns ``prec_cols (T, 4)``, row-major 2 × 2), u*_τ (``u_cols (T, 2)``) and
+    the index of k*_{τ+1} (``k_cols (T,)``). ``log_q``/``q`` are the shifted log weights of
+    :func:`shifted_log_weights` and their exp, ``log_total``/``total`` their row sums and its
+    log; they are normalised here in place (log q(k_{τ+1}) and q(k_{τ+1})).
+
+    Returns u*_τ ``(n, T, 2)``, P^u_τ = (Λ_τ + R_goal)⁻¹ ``(n, T, 2, 2)`` (the 2 × 2 inverse
+    in closed form, as :func:`models.isac.plan_readout._control_covariance`), the indices of
+    k*_{τ+1} ``(n, T)`` and G_τ ``(n, T)`` (:func:`_efe_agent`). ``mean, cov, desired,
+    ckm_var`` are ``(n or 1, *core)`` as in :func:`efe_kernel`.
+    """
+    n, T = table.shape[0], prec_cols.shape[0]
+    s_m, s_p, s_d, s_v = mean.shape[0] > 1, cov.shape[0] > 1, desired.shape[0] > 1, \
+        ckm_var.shape[0] > 1
+    nK = log_q.shape[2]
+    u, u_cov = np.empty((n, T, 2)), np.empty((n, T, 2, 2))
+    k_index, efe = np.empty((n, T), dtype=np.int64), np.empty((n, T))
+    m, m2, P, AP, BPu = np.empty(4), np.empty(4), np.empty((4, 4)), np.empty((4, 4)), \
+        np.empty((4, 2))
+    for i in range(n):
+        for j in range(T):
+            c, Rj = prec_cols[j], prior_prec[j]
+            a = table[i, c[0]] + Rj[0, 0]
+            b = 0.5 * ((table[i, c[1]] + Rj[0, 1]) + (table[i, c[2]] + Rj[1, 0]))
+            d = table[i, c[3]] + Rj[1, 1]
+            r = 1.0 / (a * d - b * b)
+            u_cov[i, j, 0, 0] = d * r
+            u_cov[i, j, 1, 1] = a * r
+            u_cov[i, j, 0, 1] = u_cov[i, j, 1, 0] = -b * r
+            u[i, j, 0] = table[i, u_cols[j, 0]]
+            u[i, j, 1] = table[i, u_cols[j, 1]]
+            k_index[i, j] = np.int64(table[i, k_cols[j]])
+            for k in range(nK):
+                log_q[i, j, k] -= log_total[i, j]
+                q[i, j, k] /= total[i, j]
+        _efe_agent(efe[i], mean[i * s_m], cov[i * s_p], u[i], u_cov[i], log_q[i], q[i],
+                   desired[i * s_d], ckm_var[i * s_v], A, B, Q, Qg, R, log_pk, logdet_R,
+                   log_Zy, m, m2, P, AP, BPu)
+    return u, u_cov, k_index, efe
