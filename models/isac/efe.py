@@ -68,6 +68,44 @@ def _constants(config: IsacConfig) -> _Constants:
                       log_Zy=LOG_2PI - 0.5 * float(np.linalg.slogdet(Qg)[1]))
 
 
+class _OpenLoop(NamedTuple):
+    """The open-loop chain's moments at the observed position, as linear functionals of its
+    inputs (for T steps): with F_j = C A^{j+1} and H_l = C A^l B,
+
+        C m_{j+1} = F_j m_t + Σ_{i ≤ j} H_{j−i} m^u_i,
+        tr(Q_goal C P_{j+1} Cᵀ) = ⟨G_j, P_t⟩ + Σ_{i ≤ j} ⟨K_{j−i}, P^u_i⟩ + c_j,
+
+    ⟨X, Y⟩ = Σ X_ab Y_ab, G_j = F_jᵀ Q_goal F_j, K_l = H_lᵀ Q_goal H_l and
+    c_j = Σ_{l ≤ j} tr(Q_goal C A^l Q A^lᵀ Cᵀ): the recursion m ← A m + B m^u,
+    P ← A P Aᵀ + Q + B P^u Bᵀ of :func:`_efe_numpy` unrolled, about a quarter of its
+    arithmetic (only the position block of P enters the risk)."""
+
+    F: np.ndarray  #: (T, 2, 4)
+    G: np.ndarray  #: (T, 4, 4)
+    H: np.ndarray  #: (T, 2, 2), by lag l
+    K: np.ndarray  #: (T, 2, 2), by lag l
+    c: np.ndarray  #: (T,)
+
+
+@lru_cache(maxsize=64)
+def _open_loop(config: IsacConfig, T: int) -> _OpenLoop:
+    """:class:`_OpenLoop` for ``config`` and horizon ``T``, built once; read-only."""
+    A, B, Qg = config.A(), config.B(), config.Q_goal()
+    Q = 0.5 * (config.Q() + config.Q().T)
+    CA = [config.C()]  # C A^l, l = 0 … T
+    for _ in range(T):
+        CA.append(CA[-1] @ A)
+    F = np.stack(CA[1:])
+    H = np.stack([CA[lag] @ B for lag in range(T)])
+    G = np.swapaxes(F, -1, -2) @ Qg @ F
+    K = np.swapaxes(H, -1, -2) @ Qg @ H
+    c = np.cumsum([np.trace(Qg @ CA[lag] @ Q @ CA[lag].T) for lag in range(T)])
+    arrays = [np.ascontiguousarray(a, dtype=np.float64) for a in (F, G, H, K, c)]
+    for arr in arrays:
+        arr.setflags(write=False)
+    return _OpenLoop(*arrays)
+
+
 def _kl_categorical(log_q: np.ndarray, log_p: np.ndarray) -> np.ndarray:
     q = np.exp(log_q)
     support = q > 0
@@ -166,5 +204,6 @@ def _efe_compiled(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
     if q_k is None:
         q_k = np.exp(log_q_k)  # numpy's exp is vectorised; numba's is not
     q_k = kernels.flat(q_k, 2, batch)
-    out = efe_kernel(*flat, q_k, c.A, c.B, c.Q, c.Qg, c.R, c.log_pk, c.logdet_R, c.log_Zy)
+    ol = _open_loop(config, u_mean.shape[-2])
+    out = efe_kernel(*flat, q_k, c.Qg, c.R, c.log_pk, c.logdet_R, c.log_Zy, *ol)
     return kernels.unflat(out, batch)

@@ -6,7 +6,9 @@ the transitions' messages toward u_τ, the evidence toward k_{τ+1}, the decisio
 q(k_{τ+1}) and u*_τ, k*_{τ+1}, and computes G_τ of those actions in the same pass over the
 batch (the read-out of :mod:`models.isac.plan_readout` and then :func:`efe_kernel`, without
 the intermediate gathers and passes). Both compute G_τ by one function, :func:`_efe_agent`,
-so their results are the same to the bit.
+so their results are the same to the bit. The open-loop chain of the risk term enters through
+its linear functionals (:class:`models.isac.efe._OpenLoop`, ``docs/isac/efe.md``): only its
+position block is needed.
 
 numba's on-disk cache tracks only the file of a compiled function: the helpers these kernels
 inline live here.
@@ -22,17 +24,13 @@ __all__ = ["efe_kernel", "readout_efe_kernel", "row_sums", "shifted_log_weights"
 
 
 @inline
-def _efe_agent(out, mean, cov, u_mean, u_cov, log_q_k, q_k, desired, ckm_var, A, B, Q, Qg, R,
-               log_pk, logdet_R, log_Zy, m, m2, P, AP, BPu):  # pragma: no cover - compiled
+def _efe_agent(out, mean, cov, u_mean, u_cov, log_q_k, q_k, desired, ckm_var, Qg, R, log_pk,
+               logdet_R, log_Zy, F, G, H, K, c):  # pragma: no cover - compiled
     """``out[j]`` ← G_τ (τ = t + j) of one batch element: KL[q(u) ‖ p_u] + KL[q(k) ‖ p_k] + the
-    risk, with the open-loop chain m ← A m + B m^u, P ← A P Aᵀ + Q + B P^u Bᵀ (the formulas of
-    :func:`models.isac.efe._efe_numpy`, term by term; d = 4, du = 2 are compile-time constants,
-    so the small loops unroll). ``m, m2, P, AP, BPu`` are scratch arrays."""
-    T, nK, d, du = u_mean.shape[0], log_q_k.shape[1], 4, 2
-    for a in range(d):
-        m[a] = mean[a]
-        for b in range(d):
-            P[a, b] = cov[a, b]
+    risk (the formulas of :func:`models.isac.efe._efe_numpy`, term by term), the open-loop
+    chain's position moments from its linear functionals ``F, G, H, K, c``
+    (:class:`models.isac.efe._OpenLoop`)."""
+    T, nK, du = u_mean.shape[0], log_q_k.shape[1], 2
     for j in range(T):
         um, uc = u_mean[j], u_cov[j]
         lq, des, var, qk = log_q_k[j], desired[j], ckm_var[j], q_k[j]
@@ -56,44 +54,29 @@ def _efe_agent(out, mean, cov, u_mean, u_cov, log_q_k, q_k, desired, ckm_var, A,
             for a in range(2):
                 t += var[k, a] * Qg[a, a]
             tr_qs += q * t
-        # the open-loop chain, then the risk E[−log p_y(y)]
-        for a in range(d):
-            t = 0.0
-            for b in range(d):
-                t += A[a, b] * m[b]
-            for b in range(du):
-                t += B[a, b] * um[b]
-            m2[a] = t
-            for b in range(d):
-                t = 0.0
-                for c in range(d):
-                    t += A[a, c] * P[c, b]
-                AP[a, b] = t
-            for b in range(du):
-                t = 0.0
-                for c in range(du):
-                    t += B[a, c] * uc[c, b]
-                BPu[a, b] = t
-        for a in range(d):  # A P Aᵀ + Q + B P_u Bᵀ: the upper triangle, mirrored
-            m[a] = m2[a]
-            for b in range(a, d):
-                t = 0.5 * (Q[a, b] + Q[b, a])
-                for c in range(d):
-                    t += AP[a, c] * A[b, c]
-                for c in range(du):
-                    t += BPu[a, c] * B[b, c]
-                P[a, b] = t
-                P[b, a] = t
-        d0, d1 = m[0] - des[0], m[1] - des[1]
+        # the open-loop chain at s_{τ+1}: C m and tr(Q_goal C P Cᵀ), then the risk
+        x0 = 0.0
+        x1 = 0.0
+        tr_qp = c[j]
+        for b in range(4):
+            x0 += F[j, 0, b] * mean[b]
+            x1 += F[j, 1, b] * mean[b]
+            for a in range(4):
+                tr_qp += G[j, a, b] * cov[a, b]
+        for i in range(j + 1):
+            lag, ui, ci = j - i, u_mean[i], u_cov[i]
+            x0 += H[lag, 0, 0] * ui[0] + H[lag, 0, 1] * ui[1]
+            x1 += H[lag, 1, 0] * ui[0] + H[lag, 1, 1] * ui[1]
+            tr_qp += K[lag, 0, 0] * ci[0, 0] + K[lag, 0, 1] * ci[0, 1] \
+                + K[lag, 1, 0] * ci[1, 0] + K[lag, 1, 1] * ci[1, 1]
+        d0, d1 = x0 - des[0], x1 - des[1]
         quad = d0 * (Qg[0, 0] * d0 + Qg[0, 1] * d1) + d1 * (Qg[1, 0] * d0 + Qg[1, 1] * d1)
-        tr_qp = Qg[0, 0] * P[0, 0] + Qg[0, 1] * P[1, 0] + Qg[1, 0] * P[0, 1] \
-            + Qg[1, 1] * P[1, 1]
         out[j] = kl_u + kl_k + log_Zy + 0.5 * (quad + tr_qp + tr_qs)
 
 
 @jit
-def efe_kernel(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var, q_k, A, B, Q, Qg, R,
-               log_pk, logdet_R, log_Zy):  # pragma: no cover - compiled
+def efe_kernel(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var, q_k, Qg, R, log_pk,
+               logdet_R, log_Zy, F, G, H, K, c):  # pragma: no cover - compiled
     """G_τ ``(n, T)`` of every batch element (:func:`_efe_agent`); each input is ``(n or 1,
     *core)`` in the layout of :func:`fgraph.kernels.flat` (1: shared by the batch)."""
     n = max(mean.shape[0], cov.shape[0], u_mean.shape[0], u_cov.shape[0], log_q_k.shape[0],
@@ -102,12 +85,10 @@ def efe_kernel(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var, q_k, A, B, Q
         u_cov.shape[0] > 1
     s_q, s_d, s_v = log_q_k.shape[0] > 1, desired.shape[0] > 1, ckm_var.shape[0] > 1
     out = np.empty((n, u_mean.shape[1]))
-    m, m2, P, AP, BPu = np.empty(4), np.empty(4), np.empty((4, 4)), np.empty((4, 4)), \
-        np.empty((4, 2))
     for i in range(n):
         _efe_agent(out[i], mean[i * s_m], cov[i * s_p], u_mean[i * s_um], u_cov[i * s_uc],
-                   log_q_k[i * s_q], q_k[i * s_q], desired[i * s_d], ckm_var[i * s_v], A, B, Q,
-                   Qg, R, log_pk, logdet_R, log_Zy, m, m2, P, AP, BPu)
+                   log_q_k[i * s_q], q_k[i * s_q], desired[i * s_d], ckm_var[i * s_v], Qg, R,
+                   log_pk, logdet_R, log_Zy, F, G, H, K, c)
     return out
 
 
@@ -145,8 +126,8 @@ def row_sums(e):  # pragma: no cover - compiled
 
 @jit
 def readout_efe_kernel(table, prec_cols, u_cols, k_cols, prior_prec, log_q, q, log_total,
-                       total, mean, cov, desired, ckm_var, A, B, Q, Qg, R, log_pk, logdet_R,
-                       log_Zy):  # pragma: no cover - compiled
+                       total, mean, cov, desired, ckm_var, Qg, R, log_pk, logdet_R, log_Zy,
+                       F, G, H, K, c):  # pragma: no cover - compiled
     """A plan's read-out and EFE in one pass over the batch.
 
     From a fused run's ``table (n, width)``: the precision Λ_τ of the transition's message ⑩
@@ -166,14 +147,12 @@ def readout_efe_kernel(table, prec_cols, u_cols, k_cols, prior_prec, log_q, q, l
     nK = log_q.shape[2]
     u, u_cov = np.empty((n, T, 2)), np.empty((n, T, 2, 2))
     k_index, efe = np.empty((n, T), dtype=np.int64), np.empty((n, T))
-    m, m2, P, AP, BPu = np.empty(4), np.empty(4), np.empty((4, 4)), np.empty((4, 4)), \
-        np.empty((4, 2))
     for i in range(n):
         for j in range(T):
-            c, Rj = prec_cols[j], prior_prec[j]
-            a = table[i, c[0]] + Rj[0, 0]
-            b = 0.5 * ((table[i, c[1]] + Rj[0, 1]) + (table[i, c[2]] + Rj[1, 0]))
-            d = table[i, c[3]] + Rj[1, 1]
+            cols, Rj = prec_cols[j], prior_prec[j]
+            a = table[i, cols[0]] + Rj[0, 0]
+            b = 0.5 * ((table[i, cols[1]] + Rj[0, 1]) + (table[i, cols[2]] + Rj[1, 0]))
+            d = table[i, cols[3]] + Rj[1, 1]
             r = 1.0 / (a * d - b * b)
             u_cov[i, j, 0, 0] = d * r
             u_cov[i, j, 1, 1] = a * r
@@ -185,6 +164,6 @@ def readout_efe_kernel(table, prec_cols, u_cols, k_cols, prior_prec, log_q, q, l
                 log_q[i, j, k] -= log_total[i, j]
                 q[i, j, k] /= total[i, j]
         _efe_agent(efe[i], mean[i * s_m], cov[i * s_p], u[i], u_cov[i], log_q[i], q[i],
-                   desired[i * s_d], ckm_var[i * s_v], A, B, Q, Qg, R, log_pk, logdet_R,
-                   log_Zy, m, m2, P, AP, BPu)
+                   desired[i * s_d], ckm_var[i * s_v], Qg, R, log_pk, logdet_R, log_Zy, F, G,
+                   H, K, c)
     return u, u_cov, k_index, efe

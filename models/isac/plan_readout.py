@@ -19,7 +19,7 @@ from fgraph.fusion import FusedResult
 from fgraph.gaussian import as_canonical, as_moment
 
 from .config import IsacConfig
-from .efe import _constants
+from .efe import _constants, _open_loop
 from .efe_kernels import readout_efe_kernel, row_sums, shifted_log_weights
 
 __all__ = ["backward_totals", "extract_actions", "extract_actions_with_efe", "extract_states",
@@ -91,7 +91,7 @@ def extract_actions_with_efe(result, T: int, batch: tuple, mean: np.ndarray, cov
                                                            (var, 3))]
     u, u_cov, k_index, steps = readout_efe_kernel(
         table, prec_cols, u_cols, k_cols[:, 0], kernels.plain(prior_prec), log_q, q, log_total,
-        total, *shared, c.A, c.B, c.Q, c.Qg, c.R, c.log_pk, c.logdet_R, c.log_Zy)
+        total, *shared, c.Qg, c.R, c.log_pk, c.logdet_R, c.log_Zy, *_open_loop(config, T))
     actions = {"u_horizon": u.reshape(*batch, T, 2), "u_cov": u_cov.reshape(*batch, T, 2, 2),
                "k_horizon": labels[k_index.reshape(*batch, T)],
                "log_q_k_horizon": log_q.reshape(*batch, T, nK), "q_k": q.reshape(*batch, T, nK)}

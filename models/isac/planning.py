@@ -154,7 +154,7 @@ def query_ckm(ckm, positions: np.ndarray, config: IsacConfig) -> np.ndarray:
     K = config.K()
     positions = np.asarray(positions, dtype=float)
     lead, nK = positions.shape[:-1], len(K)
-    flat_pos = np.repeat(positions.reshape(-1, 2), nK, axis=0)  # each position, |K| times
+    flat_pos = _repeat_rows(positions.reshape(-1, 2), nK)  # each position, |K| times
     flat_k = np.tile(K, flat_pos.shape[0] // nK)
     var = np.asarray(ckm(flat_pos, flat_k), dtype=float)
     n = flat_pos.shape[0]
@@ -166,6 +166,14 @@ def query_ckm(ckm, positions: np.ndarray, config: IsacConfig) -> np.ndarray:
             raise ValueError("ckm returned NaN or inf variances")
         raise ValueError(f"ckm returned non-positive variances (min {var.min():.3g})")
     return var.reshape((*lead, nK, 2))
+
+
+def _repeat_rows(rows: np.ndarray, times: int) -> np.ndarray:
+    """``np.repeat(rows, times, axis=0)`` for ``rows (m, 2)`` (a fresh, writeable array): each
+    row viewed as one 16-byte item, so numpy repeats items rather than copying 2-float rows one
+    at a time (about 6× faster for the planner's 10⁴–10⁵ rows)."""
+    items = np.ascontiguousarray(rows, dtype=np.float64).view(np.complex128).reshape(-1)
+    return np.repeat(items, times).view(np.float64).reshape(-1, 2)
 
 
 def _check_desired(desired, batch: tuple) -> np.ndarray:

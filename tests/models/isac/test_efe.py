@@ -103,3 +103,30 @@ def test_efe_bad_shapes_are_named():
     bad[4] = np.full_like(p.log_q_k_horizon, 0.5)
     with pytest.raises(ValueError, match="log_q_k must be normalised"):
         efe_steps(*bad)
+
+
+@pytest.mark.parametrize("T", [1, 7, 20])
+def test_open_loop_functionals_equal_the_recursion(T):
+    """C m̄ and tr(Q_goal C P̄ Cᵀ) of the open-loop chain from its linear functionals (the
+    compiled kernel's form) equal the recursion m ← A m + B m^u, P ← A P Aᵀ + Q + B P^u Bᵀ."""
+    from models.isac.efe import _open_loop
+
+    cfg = IsacConfig()
+    rng = np.random.default_rng(T)
+    m, X = rng.standard_normal(4), rng.standard_normal((4, 4))
+    P = X @ X.T + 0.1 * np.eye(4)
+    um = rng.standard_normal((T, 2))
+    Y = rng.standard_normal((T, 2, 2))
+    uc = Y @ Y.swapaxes(-1, -2) + 0.1 * np.eye(2)
+    ol = _open_loop(cfg, T)
+    A, B, Q, C, Qg = cfg.A(), cfg.B(), cfg.Q(), cfg.C(), cfg.Q_goal()
+    m_r, P_r = m.copy(), P.copy()
+    for j in range(T):
+        m_r = A @ m_r + B @ um[j]
+        P_r = A @ P_r @ A.T + Q + B @ uc[j] @ B.T
+        pos = ol.F[j] @ m + sum(ol.H[j - i] @ um[i] for i in range(j + 1))
+        tr = (ol.G[j] * P).sum() + ol.c[j] + sum((ol.K[j - i] * uc[i]).sum()
+                                                 for i in range(j + 1))
+        np.testing.assert_allclose(pos, C @ m_r, rtol=1e-13, atol=1e-13)
+        np.testing.assert_allclose(tr, np.trace(Qg @ C @ P_r @ C.T), rtol=1e-13)
+    assert not ol.G.flags.writeable

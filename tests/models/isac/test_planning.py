@@ -292,3 +292,14 @@ def test_large_batches_match_the_looped_reference(n_agents):
     assert np.array_equal(got.k, want["k"])
     np.testing.assert_allclose(got.log_q_k, want["log_q_k"], rtol=0, atol=1e-9)
     assert len(set(want["k"].tolist())) > 1  # the comparison covers more than one decision
+
+
+@pytest.mark.parametrize("shape", [(0, 2), (1, 2), (37, 2)])
+def test_repeat_rows_equals_numpy_repeat(shape):
+    from models.isac.planning import _repeat_rows
+
+    rows = np.random.default_rng(1).standard_normal(shape)
+    for source in (rows, np.asfortranarray(rows), rows[::-1]):
+        out = _repeat_rows(source, 8)
+        assert out.flags.writeable and out.flags.c_contiguous
+        np.testing.assert_array_equal(out, np.repeat(source, 8, axis=0))

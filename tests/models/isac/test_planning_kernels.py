@@ -190,3 +190,4 @@ def test_control_covariance_kernel_equals_numpy(monkeypatch, lead):
         slow = _control_covariance(prec, prior)
     assert np.array_equal(fast, slow)
     _close(fast, np.linalg.inv(prec + prior), 1e-12)
+
