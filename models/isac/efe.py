@@ -25,7 +25,7 @@ from fgraph import kernels
 from fgraph.linalg import matvec, sandwich
 
 from .config import IsacConfig
-from .efe_kernels import efe_kernel
+from .efe_kernels import efe_kernel, log_det_arg
 
 __all__ = ["efe_steps", "k_index"]
 
@@ -204,6 +204,7 @@ def _efe_compiled(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
     if q_k is None:
         q_k = np.exp(log_q_k)  # numpy's exp is vectorised; numba's is not
     q_k = kernels.flat(q_k, 2, batch)
-    ol = _open_loop(config, u_mean.shape[-2])
-    out = efe_kernel(*flat, q_k, c.Qg, c.R, c.log_pk, c.logdet_R, c.log_Zy, *ol)
+    log_det_u = np.log(log_det_arg(flat[3]))  # numpy's vectorised log, (n or 1, T)
+    out = efe_kernel(*flat[:4], log_det_u, *flat[4:], q_k, c.Qg, c.R, c.log_pk, c.logdet_R,
+                     c.log_Zy, *_open_loop(config, u_mean.shape[-2]))
     return kernels.unflat(out, batch)

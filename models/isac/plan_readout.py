@@ -20,7 +20,7 @@ from fgraph.gaussian import as_canonical, as_moment
 
 from .config import IsacConfig
 from .efe import _constants, _open_loop
-from .efe_kernels import readout_efe_kernel, row_sums, shifted_log_weights
+from .efe_kernels import normalise_efe_kernel, readout_kernel, row_sums
 
 __all__ = ["backward_totals", "extract_actions", "extract_actions_with_efe", "extract_states",
            "predicted_positions"]
@@ -81,17 +81,18 @@ def extract_actions_with_efe(result, T: int, batch: tuple, mean: np.ndarray, cov
         return None
     prec_cols, log_p_cols, u_cols, k_cols = cols
     prior_prec, prior_log_p, labels = _static_priors(result, T)
-    table = result.table
-    log_q = shifted_log_weights(table, log_p_cols, kernels.plain(prior_log_p))
+    u, u_cov, det_u, k_index, log_q = readout_kernel(
+        result.table, prec_cols, u_cols, k_cols[:, 0], kernels.plain(prior_prec), log_p_cols,
+        kernels.plain(prior_log_p))
     q = np.exp(log_q)  # numpy's exp and log are vectorised; numba's are not
     total = row_sums(q)
-    log_total = np.log(total)
+    log_total, log_det_u = np.log(total), np.log(det_u)
     c = _constants(config)
     shared = [kernels.flat(a, core, batch) for a, core in ((mean, 1), (cov, 2), (desired, 2),
                                                            (var, 3))]
-    u, u_cov, k_index, steps = readout_efe_kernel(
-        table, prec_cols, u_cols, k_cols[:, 0], kernels.plain(prior_prec), log_q, q, log_total,
-        total, *shared, c.Qg, c.R, c.log_pk, c.logdet_R, c.log_Zy, *_open_loop(config, T))
+    steps = normalise_efe_kernel(u, u_cov, log_det_u, log_q, q, log_total, total, *shared,
+                                 c.Qg, c.R, c.log_pk, c.logdet_R, c.log_Zy,
+                                 *_open_loop(config, T))
     actions = {"u_horizon": u.reshape(*batch, T, 2), "u_cov": u_cov.reshape(*batch, T, 2, 2),
                "k_horizon": labels[k_index.reshape(*batch, T)],
                "log_q_k_horizon": log_q.reshape(*batch, T, nK), "q_k": q.reshape(*batch, T, nK)}

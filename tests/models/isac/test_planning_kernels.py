@@ -153,8 +153,8 @@ def test_each_kernel_is_compiled_once():
     dispatchers += [getattr(kernels_switching, n) for n in
                     ("_obs_lift2", "_obs_lift2_4", "_obs_lift2_4d", "_obs_evidence2",
                      "_obs_evidence2_4", "_obs_evidence2_4d")]
-    dispatchers += [efe_kernels.efe_kernel, efe_kernels.readout_efe_kernel,
-                    efe_kernels.shifted_log_weights, efe_kernels.row_sums, inference._spd_passes,
+    dispatchers += [efe_kernels.efe_kernel, efe_kernels.readout_kernel,
+                    efe_kernels.normalise_efe_kernel, efe_kernels.row_sums, inference._spd_passes,
                     plan_readout._shifted_rows, plan_readout._row_sum,
                     plan_readout._normalise_rows]
     for d in dispatchers:
