@@ -208,6 +208,50 @@ def _split_dispatch(node: ast.FunctionDef) -> list[ast.FunctionDef]:
 _BUILTINS = {"range", "int", "float", "max", "min"}
 
 
+class _ReturnAsOk(ast.NodeTransformer):
+    """``return v`` → ``ok = v`` and the operand ``out`` → ``out_`` (``out`` is :func:`run`'s
+    result matrix)."""
+
+    def visit_Return(self, node: ast.Return) -> ast.Assign:
+        self.generic_visit(node)
+        return ast.Assign([ast.Name("ok", ast.Store())], node.value, lineno=node.lineno)
+
+    def visit_Name(self, node: ast.Name) -> ast.Name:
+        return ast.Name("out_", node.ctx) if node.id == "out" else node
+
+
+def _inline_dispatch(dispatch: ast.FunctionDef, table: str, indent: int) -> str:
+    """The lane ``_dispatch``'s body as statements of :func:`run`'s loop over the ops of
+    ``table`` (op ``t``): its operands read from the table, each ``return v`` as ``ok = v``.
+    Called as an inlined function, numba wraps the dispatch in reference-count calls on the
+    workspace (about 15 ns per op: the branches call the compiled ops); written into the loop,
+    it has none."""
+    body = [st for st in dispatch.body
+            if not (isinstance(st, ast.Expr) and isinstance(st.value, ast.Constant))]
+    unpack, chain, last = body
+    if not (isinstance(unpack, ast.Assign) and isinstance(chain, ast.If)
+            and isinstance(last, ast.Return)):
+        raise ValueError("fusion_vm._dispatch: expected the operand unpacking, if/elif and "
+                         "`return True`")
+    branch = chain
+    while branch is not None:  # a return may only end a branch of the chain
+        for node in ast.walk(ast.Module(branch.body[:-1])):
+            if isinstance(node, ast.Return):
+                raise ValueError(f"fusion_vm._dispatch, line {node.lineno}: a return that "
+                                 "does not end a branch of the dispatch")
+        nxt = branch.orelse
+        branch = nxt[0] if len(nxt) == 1 and isinstance(nxt[0], ast.If) else None
+        if branch is None and nxt:
+            raise ValueError(f"fusion_vm._dispatch, line {nxt[0].lineno}: an else branch")
+    targets = _ReturnAsOk().visit(copy.deepcopy(unpack.targets[0]))
+    operands = ast.Tuple([ast.parse(f"{table}[t, {k}]", mode="eval").body
+                          for k in range(len(targets.elts))], ast.Load())
+    stmts = [ast.Assign([targets], operands, lineno=unpack.lineno),
+             ast.parse("ok = True").body[0], _ReturnAsOk().visit(copy.deepcopy(chain))]
+    src = "\n".join(ast.unparse(ast.fix_missing_locations(st)) for st in stmts)
+    return "\n".join(" " * indent + line if line else line for line in src.split("\n"))
+
+
 def _pairs(node: ast.Assign) -> list[tuple[ast.expr, ast.expr]]:
     """(target, value) pairs of an assignment, tuple assignments split (all values are read
     before any target is written, as Python evaluates them)."""
@@ -276,7 +320,8 @@ def run(once, each, template, shared, shared_loads, batched, batched_loads, keep
             for lane in range({lanes}):
                 w[(dst + j) * {lanes} + lane] = shared[src + j]
     for t in range(once.shape[0]):
-        if not _dispatch(w, once[t]):
+{once}
+        if not ok:
             return 0, t
     for first in range(0, n, {lanes}):
         for lane in range({lanes}):
@@ -286,7 +331,8 @@ def run(once, each, template, shared, shared_loads, batched, batched_loads, keep
                 for j in range(m):
                     w[(dst + j) * {lanes} + lane] = batched[i, src + j]
         for t in range(each.shape[0]):
-            if not _dispatch(w, each[t]):
+{each}
+            if not ok:
                 return first, once.shape[0] + t
         for lane in range(min({lanes}, n - first)):
             i = first + lane
@@ -310,13 +356,20 @@ def generate(lanes: int = LANES) -> str:
                 ast.unparse(node.targets[0]).lstrip("(").startswith("_") and \
                 not ast.unparse(node.targets[0]).startswith("__"):
             parts.append(ast.unparse(node) + "\n")  # private constants (scratch offsets)
+    dispatch = None
     for node in tree.body:
         if isinstance(node, ast.FunctionDef) and any(
                 ast.unparse(d) == "inline" for d in node.decorator_list):
             for fn in _split_dispatch(node) if node.name == "_dispatch" else [node]:
                 fn = _Function(fn, lanes).generate()
+                if fn.name == "_dispatch":  # written into run's loops (see _inline_dispatch)
+                    dispatch = fn
+                    continue
                 parts.append("\n\n" + ast.unparse(ast.fix_missing_locations(fn)) + "\n")
-    parts.append(_RUN.format(lanes=lanes))
+    if dispatch is None:
+        raise ValueError("fusion_vm: no @inline _dispatch")
+    parts.append(_RUN.format(lanes=lanes, once=_inline_dispatch(dispatch, "once", 8),
+                             each=_inline_dispatch(dispatch, "each", 12)))
     return "".join(parts)
 
 

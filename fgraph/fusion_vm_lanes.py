@@ -1913,111 +1913,6 @@ def _op15(w, out, a, b, c, d, e, f):
     return evidence(w, out, a, b, c, d, e, 4)
 
 
-@inline
-def _dispatch(w, op):
-    """Lane form of :func:`fgraph.fusion_vm._dispatch` (generated)."""
-    code, out, a, b, c, d, e, f = (op[0], op[1], op[2], op[3], op[4], op[5], op[6], op[7])
-    if code == 0:
-        for j in range(c):
-            _v0__0 = w[_u((a + j) * 4 + 0)] + w[_u((b + j) * 4 + 0)]
-            _v0__1 = w[_u((a + j) * 4 + 1)] + w[_u((b + j) * 4 + 1)]
-            _v0__2 = w[_u((a + j) * 4 + 2)] + w[_u((b + j) * 4 + 2)]
-            _v0__3 = w[_u((a + j) * 4 + 3)] + w[_u((b + j) * 4 + 3)]
-            w[_u((out + j) * 4 + 0)] = _v0__0
-            w[_u((out + j) * 4 + 1)] = _v0__1
-            w[_u((out + j) * 4 + 2)] = _v0__2
-            w[_u((out + j) * 4 + 3)] = _v0__3
-    elif code == 1:
-        return _op1(w, out, a, b, c, d, e, f)
-    elif code == 2:
-        return _op2(w, out, a, b, c, d, e, f)
-    elif code == 3:
-        return _op3(w, out, a, b, c, d, e, f)
-    elif code == 4:
-        return _op4(w, out, a, b, c, d, e, f)
-    elif code == 5:
-        return _op5(w, out, a, b, c, d, e, f)
-    elif code == 6:
-        for j in range(b):
-            _v1__0 = w[_u((a + j) * 4 + 0)]
-            _v1__1 = w[_u((a + j) * 4 + 1)]
-            _v1__2 = w[_u((a + j) * 4 + 2)]
-            _v1__3 = w[_u((a + j) * 4 + 3)]
-            w[_u((out + j) * 4 + 0)] = _v1__0
-            w[_u((out + j) * 4 + 1)] = _v1__1
-            w[_u((out + j) * 4 + 2)] = _v1__2
-            w[_u((out + j) * 4 + 3)] = _v1__3
-    elif code == 7:
-        _v2__0 = 0
-        _v2__1 = 0
-        _v2__2 = 0
-        _v2__3 = 0
-        best__0 = _v2__0
-        best__1 = _v2__1
-        best__2 = _v2__2
-        best__3 = _v2__3
-        _v3__0 = w[_u(a * 4 + 0)]
-        _v3__1 = w[_u(a * 4 + 1)]
-        _v3__2 = w[_u(a * 4 + 2)]
-        _v3__3 = w[_u(a * 4 + 3)]
-        top__0 = _v3__0
-        top__1 = _v3__1
-        top__2 = _v3__2
-        top__3 = _v3__3
-        for j in range(1, b):
-            _v4__0 = w[_u((a + j) * 4 + 0)]
-            _v4__1 = w[_u((a + j) * 4 + 1)]
-            _v4__2 = w[_u((a + j) * 4 + 2)]
-            _v4__3 = w[_u((a + j) * 4 + 3)]
-            v__0 = _v4__0
-            v__1 = _v4__1
-            v__2 = _v4__2
-            v__3 = _v4__3
-            _v5__0 = j if v__0 > top__0 else best__0
-            _v5__1 = j if v__1 > top__1 else best__1
-            _v5__2 = j if v__2 > top__2 else best__2
-            _v5__3 = j if v__3 > top__3 else best__3
-            best__0 = _v5__0
-            best__1 = _v5__1
-            best__2 = _v5__2
-            best__3 = _v5__3
-            _v6__0 = v__0 if v__0 > top__0 else top__0
-            _v6__1 = v__1 if v__1 > top__1 else top__1
-            _v6__2 = v__2 if v__2 > top__2 else top__2
-            _v6__3 = v__3 if v__3 > top__3 else top__3
-            top__0 = _v6__0
-            top__1 = _v6__1
-            top__2 = _v6__2
-            top__3 = _v6__3
-        _v7__0 = best__0
-        _v7__1 = best__1
-        _v7__2 = best__2
-        _v7__3 = best__3
-        w[_u(out * 4 + 0)] = _v7__0
-        w[_u(out * 4 + 1)] = _v7__1
-        w[_u(out * 4 + 2)] = _v7__2
-        w[_u(out * 4 + 3)] = _v7__3
-    elif code == 8:
-        return _op8(w, out, a, b, c, d, e, f)
-    elif code == 9:
-        return _op9(w, out, a, b, c, d, e, f)
-    elif code == 10:
-        return _op10(w, out, a, b, c, d, e, f)
-    elif code == 11:
-        return _op11(w, out, a, b, c, d, e, f)
-    elif code == 12:
-        return _op12(w, out, a, b, c, d, e, f)
-    elif code == 13:
-        return _op13(w, out, a, b, c, d, e, f)
-    elif code == 14:
-        return _op14(w, out, a, b, c, d, e, f)
-    elif code == 16:
-        return _op16(w, out, a, b, c, d, e, f)
-    elif code == 15:
-        return _op15(w, out, a, b, c, d, e, f)
-    return True
-
-
 @jit
 def run(once, each, template, shared, shared_loads, batched, batched_loads, keep,
         out):  # pragma: no cover - compiled
@@ -2036,7 +1931,107 @@ def run(once, each, template, shared, shared_loads, batched, batched_loads, keep
             for lane in range(4):
                 w[(dst + j) * 4 + lane] = shared[src + j]
     for t in range(once.shape[0]):
-        if not _dispatch(w, once[t]):
+        code, out_, a, b, c, d, e, f = (once[t, 0], once[t, 1], once[t, 2], once[t, 3], once[t, 4], once[t, 5], once[t, 6], once[t, 7])
+        ok = True
+        if code == 0:
+            for j in range(c):
+                _v0__0 = w[_u((a + j) * 4 + 0)] + w[_u((b + j) * 4 + 0)]
+                _v0__1 = w[_u((a + j) * 4 + 1)] + w[_u((b + j) * 4 + 1)]
+                _v0__2 = w[_u((a + j) * 4 + 2)] + w[_u((b + j) * 4 + 2)]
+                _v0__3 = w[_u((a + j) * 4 + 3)] + w[_u((b + j) * 4 + 3)]
+                w[_u((out_ + j) * 4 + 0)] = _v0__0
+                w[_u((out_ + j) * 4 + 1)] = _v0__1
+                w[_u((out_ + j) * 4 + 2)] = _v0__2
+                w[_u((out_ + j) * 4 + 3)] = _v0__3
+        elif code == 1:
+            ok = _op1(w, out_, a, b, c, d, e, f)
+        elif code == 2:
+            ok = _op2(w, out_, a, b, c, d, e, f)
+        elif code == 3:
+            ok = _op3(w, out_, a, b, c, d, e, f)
+        elif code == 4:
+            ok = _op4(w, out_, a, b, c, d, e, f)
+        elif code == 5:
+            ok = _op5(w, out_, a, b, c, d, e, f)
+        elif code == 6:
+            for j in range(b):
+                _v1__0 = w[_u((a + j) * 4 + 0)]
+                _v1__1 = w[_u((a + j) * 4 + 1)]
+                _v1__2 = w[_u((a + j) * 4 + 2)]
+                _v1__3 = w[_u((a + j) * 4 + 3)]
+                w[_u((out_ + j) * 4 + 0)] = _v1__0
+                w[_u((out_ + j) * 4 + 1)] = _v1__1
+                w[_u((out_ + j) * 4 + 2)] = _v1__2
+                w[_u((out_ + j) * 4 + 3)] = _v1__3
+        elif code == 7:
+            _v2__0 = 0
+            _v2__1 = 0
+            _v2__2 = 0
+            _v2__3 = 0
+            best__0 = _v2__0
+            best__1 = _v2__1
+            best__2 = _v2__2
+            best__3 = _v2__3
+            _v3__0 = w[_u(a * 4 + 0)]
+            _v3__1 = w[_u(a * 4 + 1)]
+            _v3__2 = w[_u(a * 4 + 2)]
+            _v3__3 = w[_u(a * 4 + 3)]
+            top__0 = _v3__0
+            top__1 = _v3__1
+            top__2 = _v3__2
+            top__3 = _v3__3
+            for j in range(1, b):
+                _v4__0 = w[_u((a + j) * 4 + 0)]
+                _v4__1 = w[_u((a + j) * 4 + 1)]
+                _v4__2 = w[_u((a + j) * 4 + 2)]
+                _v4__3 = w[_u((a + j) * 4 + 3)]
+                v__0 = _v4__0
+                v__1 = _v4__1
+                v__2 = _v4__2
+                v__3 = _v4__3
+                _v5__0 = j if v__0 > top__0 else best__0
+                _v5__1 = j if v__1 > top__1 else best__1
+                _v5__2 = j if v__2 > top__2 else best__2
+                _v5__3 = j if v__3 > top__3 else best__3
+                best__0 = _v5__0
+                best__1 = _v5__1
+                best__2 = _v5__2
+                best__3 = _v5__3
+                _v6__0 = v__0 if v__0 > top__0 else top__0
+                _v6__1 = v__1 if v__1 > top__1 else top__1
+                _v6__2 = v__2 if v__2 > top__2 else top__2
+                _v6__3 = v__3 if v__3 > top__3 else top__3
+                top__0 = _v6__0
+                top__1 = _v6__1
+                top__2 = _v6__2
+                top__3 = _v6__3
+            _v7__0 = best__0
+            _v7__1 = best__1
+            _v7__2 = best__2
+            _v7__3 = best__3
+            w[_u(out_ * 4 + 0)] = _v7__0
+            w[_u(out_ * 4 + 1)] = _v7__1
+            w[_u(out_ * 4 + 2)] = _v7__2
+            w[_u(out_ * 4 + 3)] = _v7__3
+        elif code == 8:
+            ok = _op8(w, out_, a, b, c, d, e, f)
+        elif code == 9:
+            ok = _op9(w, out_, a, b, c, d, e, f)
+        elif code == 10:
+            ok = _op10(w, out_, a, b, c, d, e, f)
+        elif code == 11:
+            ok = _op11(w, out_, a, b, c, d, e, f)
+        elif code == 12:
+            ok = _op12(w, out_, a, b, c, d, e, f)
+        elif code == 13:
+            ok = _op13(w, out_, a, b, c, d, e, f)
+        elif code == 14:
+            ok = _op14(w, out_, a, b, c, d, e, f)
+        elif code == 16:
+            ok = _op16(w, out_, a, b, c, d, e, f)
+        elif code == 15:
+            ok = _op15(w, out_, a, b, c, d, e, f)
+        if not ok:
             return 0, t
     for first in range(0, n, 4):
         for lane in range(4):
@@ -2046,7 +2041,107 @@ def run(once, each, template, shared, shared_loads, batched, batched_loads, keep
                 for j in range(m):
                     w[(dst + j) * 4 + lane] = batched[i, src + j]
         for t in range(each.shape[0]):
-            if not _dispatch(w, each[t]):
+            code, out_, a, b, c, d, e, f = (each[t, 0], each[t, 1], each[t, 2], each[t, 3], each[t, 4], each[t, 5], each[t, 6], each[t, 7])
+            ok = True
+            if code == 0:
+                for j in range(c):
+                    _v0__0 = w[_u((a + j) * 4 + 0)] + w[_u((b + j) * 4 + 0)]
+                    _v0__1 = w[_u((a + j) * 4 + 1)] + w[_u((b + j) * 4 + 1)]
+                    _v0__2 = w[_u((a + j) * 4 + 2)] + w[_u((b + j) * 4 + 2)]
+                    _v0__3 = w[_u((a + j) * 4 + 3)] + w[_u((b + j) * 4 + 3)]
+                    w[_u((out_ + j) * 4 + 0)] = _v0__0
+                    w[_u((out_ + j) * 4 + 1)] = _v0__1
+                    w[_u((out_ + j) * 4 + 2)] = _v0__2
+                    w[_u((out_ + j) * 4 + 3)] = _v0__3
+            elif code == 1:
+                ok = _op1(w, out_, a, b, c, d, e, f)
+            elif code == 2:
+                ok = _op2(w, out_, a, b, c, d, e, f)
+            elif code == 3:
+                ok = _op3(w, out_, a, b, c, d, e, f)
+            elif code == 4:
+                ok = _op4(w, out_, a, b, c, d, e, f)
+            elif code == 5:
+                ok = _op5(w, out_, a, b, c, d, e, f)
+            elif code == 6:
+                for j in range(b):
+                    _v1__0 = w[_u((a + j) * 4 + 0)]
+                    _v1__1 = w[_u((a + j) * 4 + 1)]
+                    _v1__2 = w[_u((a + j) * 4 + 2)]
+                    _v1__3 = w[_u((a + j) * 4 + 3)]
+                    w[_u((out_ + j) * 4 + 0)] = _v1__0
+                    w[_u((out_ + j) * 4 + 1)] = _v1__1
+                    w[_u((out_ + j) * 4 + 2)] = _v1__2
+                    w[_u((out_ + j) * 4 + 3)] = _v1__3
+            elif code == 7:
+                _v2__0 = 0
+                _v2__1 = 0
+                _v2__2 = 0
+                _v2__3 = 0
+                best__0 = _v2__0
+                best__1 = _v2__1
+                best__2 = _v2__2
+                best__3 = _v2__3
+                _v3__0 = w[_u(a * 4 + 0)]
+                _v3__1 = w[_u(a * 4 + 1)]
+                _v3__2 = w[_u(a * 4 + 2)]
+                _v3__3 = w[_u(a * 4 + 3)]
+                top__0 = _v3__0
+                top__1 = _v3__1
+                top__2 = _v3__2
+                top__3 = _v3__3
+                for j in range(1, b):
+                    _v4__0 = w[_u((a + j) * 4 + 0)]
+                    _v4__1 = w[_u((a + j) * 4 + 1)]
+                    _v4__2 = w[_u((a + j) * 4 + 2)]
+                    _v4__3 = w[_u((a + j) * 4 + 3)]
+                    v__0 = _v4__0
+                    v__1 = _v4__1
+                    v__2 = _v4__2
+                    v__3 = _v4__3
+                    _v5__0 = j if v__0 > top__0 else best__0
+                    _v5__1 = j if v__1 > top__1 else best__1
+                    _v5__2 = j if v__2 > top__2 else best__2
+                    _v5__3 = j if v__3 > top__3 else best__3
+                    best__0 = _v5__0
+                    best__1 = _v5__1
+                    best__2 = _v5__2
+                    best__3 = _v5__3
+                    _v6__0 = v__0 if v__0 > top__0 else top__0
+                    _v6__1 = v__1 if v__1 > top__1 else top__1
+                    _v6__2 = v__2 if v__2 > top__2 else top__2
+                    _v6__3 = v__3 if v__3 > top__3 else top__3
+                    top__0 = _v6__0
+                    top__1 = _v6__1
+                    top__2 = _v6__2
+                    top__3 = _v6__3
+                _v7__0 = best__0
+                _v7__1 = best__1
+                _v7__2 = best__2
+                _v7__3 = best__3
+                w[_u(out_ * 4 + 0)] = _v7__0
+                w[_u(out_ * 4 + 1)] = _v7__1
+                w[_u(out_ * 4 + 2)] = _v7__2
+                w[_u(out_ * 4 + 3)] = _v7__3
+            elif code == 8:
+                ok = _op8(w, out_, a, b, c, d, e, f)
+            elif code == 9:
+                ok = _op9(w, out_, a, b, c, d, e, f)
+            elif code == 10:
+                ok = _op10(w, out_, a, b, c, d, e, f)
+            elif code == 11:
+                ok = _op11(w, out_, a, b, c, d, e, f)
+            elif code == 12:
+                ok = _op12(w, out_, a, b, c, d, e, f)
+            elif code == 13:
+                ok = _op13(w, out_, a, b, c, d, e, f)
+            elif code == 14:
+                ok = _op14(w, out_, a, b, c, d, e, f)
+            elif code == 16:
+                ok = _op16(w, out_, a, b, c, d, e, f)
+            elif code == 15:
+                ok = _op15(w, out_, a, b, c, d, e, f)
+            if not ok:
                 return first, once.shape[0] + t
         for lane in range(min(4, n - first)):
             i = first + lane

@@ -90,6 +90,42 @@ def test_ops_outside_the_transformable_form_are_named(source, why):
         _lane_form(source)
 
 
+_DISPATCH = """def _dispatch(w, op):
+    code, out, a = op[0], op[1], op[2]
+    if code == 0:
+        w[out] = w[a]
+    elif code == 1:
+        return _op1(w, out, a)
+    return True
+"""
+
+
+def test_the_dispatch_is_written_into_the_interpreter_loop():
+    """The dispatch's body becomes statements of run's loop: operands from the op table, each
+    `return v` as `ok = v`, and the operand `out` renamed (run's result matrix is `out`)."""
+    src = fusion_lanes._inline_dispatch(ast.parse(_DISPATCH).body[0], "each", 4)
+    lines = src.splitlines()
+    assert lines[0] == "    code, out_, a = (each[t, 0], each[t, 1], each[t, 2])"
+    assert lines[1] == "    ok = True"
+    assert "        ok = _op1(w, out_, a)" in lines and "        w[out_] = w[a]" in lines
+    assert not any("return" in line for line in lines)
+    generated = fusion_lanes.generate()
+    run = generated[generated.index("def run("):]
+    assert "_dispatch(" not in generated and run.count("ok = True") == 2
+
+
+@pytest.mark.parametrize("body, why", [
+    ("    if code == 0:\n        return True\n        w[out] = w[a]\n    return True\n",
+     "line 4: a return that does not end a branch"),
+    ("    if code == 0:\n        w[out] = w[a]\n    else:\n        w[out] = 0.0\n"
+     "    return True\n", "line 6: an else branch"),
+])
+def test_a_dispatch_outside_its_form_is_named(body, why):
+    source = "def _dispatch(w, op):\n    code, out, a = op[0], op[1], op[2]\n" + body
+    with pytest.raises(ValueError, match=f"fusion_vm._dispatch, {why}"):
+        fusion_lanes._inline_dispatch(ast.parse(source).body[0], "each", 4)
+
+
 def test_slp_vectorization_is_restored_after_nested_and_threaded_use():
     from numba.core import config
 
