@@ -224,26 +224,24 @@ def plan(mean, cov, desired, ckm, config: IsacConfig) -> Plan:
     T = desired.shape[-2]
     program = planning_program(config, T)
     var = query_ckm(ckm, desired, config)  # (..., T, |K|, 2), one call
-    updates = _updates(mean, cov, desired, var)
-    result = _run(program, config, T, updates, _batch(mean, var))
-    if config.ckm_at == "predicted":  # option: re-plan with the CKM at the predicted positions
-        var = query_ckm(ckm, predicted_positions(result, T, _batch(mean, var)), config)
-        updates = _updates(mean, cov, desired, var)
-        result = _run(program, config, T, updates, _batch(mean, var))
     batch = _batch(mean, var)
+    updates = _updates(mean, cov, desired, var)
+    result = _run(program, config, T, updates, batch)
+    if config.ckm_at == "predicted":  # option: re-plan with the CKM at the predicted positions
+        var = query_ckm(ckm, predicted_positions(result, T, batch), config)
+        updates = _updates(mean, cov, desired, var)
+        result = _run(program, config, T, updates, batch)
     engine_result = _EngineResult(program, updates, result)
-    var_b = np.broadcast_to(var, (*batch, *var.shape[-3:]))
+    var_b = _broadcast(var, batch, 3)
     fast = extract_actions_with_efe(result, T, batch, mean, cov, desired, var, config)
     if fast is not None:  # one compiled pass over the fused run's kept columns
         out, steps = fast
         out.pop("q_k")
     else:
         out = extract_actions(result, T, batch)
-        desired_b = np.broadcast_to(desired, batch + desired.shape[-2:])
-        steps = efe_unchecked(np.broadcast_to(mean, (*batch, 4)),
-                              np.broadcast_to(cov, (*batch, 4, 4)), out["u_horizon"],
-                              out["u_cov"], out["log_q_k_horizon"], desired_b, var_b, config,
-                              out.pop("q_k"))
+        steps = efe_unchecked(_broadcast(mean, batch, 1), _broadcast(cov, batch, 2),
+                              out["u_horizon"], out["u_cov"], out["log_q_k_horizon"],
+                              _broadcast(desired, batch, 2), var_b, config, out.pop("q_k"))
     return Plan(
         u=out["u_horizon"][..., 0, :], k=out["k_horizon"][..., 0],
         log_q_k=out["log_q_k_horizon"][..., 0, :], efe=steps.sum(axis=-1), efe_steps=steps,
@@ -321,6 +319,12 @@ def _updates(mean, cov, desired, var) -> dict:
         updates[f"observation{j}"] = {"covariance": tables[j - 1]}
         updates[f"prior_y{j}"] = {"mean": desired_t[j - 1]}
     return updates
+
+
+def _broadcast(a: np.ndarray, batch: tuple, core: int) -> np.ndarray:
+    """``a (..., *core)`` broadcast to ``(*batch, *core)`` (itself where it has that shape)."""
+    shape = (*batch, *a.shape[a.ndim - core:])
+    return a if a.shape == shape else np.broadcast_to(a, shape)
 
 
 def _batch(mean: np.ndarray, var: np.ndarray) -> tuple[int, ...]:
