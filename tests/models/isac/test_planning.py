@@ -303,3 +303,22 @@ def test_repeat_rows_equals_numpy_repeat(shape):
         out = _repeat_rows(source, 8)
         assert out.flags.writeable and out.flags.c_contiguous
         np.testing.assert_array_equal(out, np.repeat(source, 8, axis=0))
+
+
+@pytest.mark.parametrize("batch", [(), (70,)])
+def test_a_plan_is_not_changed_by_the_next_one(batch):
+    """Nothing a plan returns aliases memory that a later plan writes (the fused program's
+    tables, the read-out's temporaries): a second plan leaves the first one's arrays as they
+    were."""
+    rng = np.random.default_rng(41)
+    cfg = IsacConfig()
+    mean, cov = random_belief(rng, batch)
+    first = plan(mean, cov, random_desired(rng, batch), CountingCkm(), cfg)
+    names = ("u", "k", "log_q_k", "efe", "efe_steps", "u_horizon", "u_cov", "k_horizon",
+             "log_q_k_horizon", "ckm_var")
+    before = {name: np.array(getattr(first, name), copy=True) for name in names}
+    mean2, cov2 = random_belief(rng, batch)
+    plan(mean2, cov2, random_desired(rng, batch), CountingCkm(scale=3.0), cfg)
+    for name in names:
+        np.testing.assert_array_equal(getattr(first, name), before[name], err_msg=name)
+    assert np.all(np.isfinite(first.forward_mean))  # the lazy inspection quantities still work
