@@ -285,7 +285,7 @@ def test_packing_groups_evenly_spaced_views_and_keeps_every_value():
     """The batched parameters' block: views of one array at evenly spaced addresses (an
     unrolled model's per-step parameters) are copied as one group; each parameter's columns
     hold its values in the batch's element order, grouped or not."""
-    from fgraph.fusion import _pack_batched, _strided_groups
+    from fgraph.fusion_pack import _strided_groups, pack_batched
 
     rng = np.random.default_rng(21)
     batch = (2, 3)
@@ -300,7 +300,7 @@ def test_packing_groups_evenly_spaced_views_and_keeps_every_value():
     assert [len(g) for g in groups] == [1, 1, 1, 1, 1, 5]
     assert [batched[t][0][0, 0, 0, 0] for t in groups[-1]] == [table[0, 0, j, 0, 0]
                                                              for j in range(5)]
-    out, loads = _pack_batched(batched, batch, 6)
+    out, loads = pack_batched(batched, batch, 6)
     assert out.shape == (6, 5 * 8 + 3 * 2 + 4 + 2)
     for (a, row, core), (src, dst, width) in zip(batched, loads, strict=True):
         assert dst == row and width == math.prod(a.shape[a.ndim - core:])
