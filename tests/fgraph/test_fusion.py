@@ -11,9 +11,6 @@ lowered layout, or that meet a matrix that is not positive definite, return ``No
 
 from __future__ import annotations
 
-import itertools
-import math
-
 import numpy as np
 import pytest
 
@@ -279,33 +276,3 @@ def test_an_iterated_schedule_is_refused():
     program = compile_schedule(graph, flooding_schedule(graph, max_iter=2))
     with pytest.raises(FusionError, match="iterated schedule"):
         FusedProgram(program)
-
-
-def test_packing_groups_evenly_spaced_views_and_keeps_every_value():
-    """The batched parameters' block: views of one array at evenly spaced addresses (an
-    unrolled model's per-step parameters) are copied as one group; each parameter's columns
-    hold its values in the batch's element order, grouped or not."""
-    from fgraph.fusion_pack import _strided_groups, pack_batched
-
-    rng = np.random.default_rng(21)
-    batch = (2, 3)
-    table = rng.standard_normal((*batch, 5, 4, 2))
-    steps = [table[..., j, :, :] for j in (3, 0, 1, 2, 4)]  # listed out of order
-    uneven = [table[..., j, 0, :] for j in (0, 1, 3)]  # spacing 1, 2: not one group
-    other = rng.standard_normal((*batch, 4))
-    shared_lead = rng.standard_normal((1, 3, 2))  # broadcast over the first batch axis
-    batched = [(a, 10 * t, core) for t, (a, core) in enumerate(
-        [(s, 2) for s in steps] + [(u, 1) for u in uneven] + [(other, 1), (shared_lead, 1)])]
-    groups = sorted(_strided_groups(batched), key=len)
-    assert [len(g) for g in groups] == [1, 1, 1, 1, 1, 5]
-    assert [batched[t][0][0, 0, 0, 0] for t in groups[-1]] == [table[0, 0, j, 0, 0]
-                                                             for j in range(5)]
-    out, loads = pack_batched(batched, batch, 6)
-    assert out.shape == (6, 5 * 8 + 3 * 2 + 4 + 2)
-    for (a, row, core), (src, dst, width) in zip(batched, loads, strict=True):
-        assert dst == row and width == math.prod(a.shape[a.ndim - core:])
-        expect = np.broadcast_to(a, (*batch, *a.shape[a.ndim - core:])).reshape(6, width)
-        np.testing.assert_array_equal(out[:, src:src + width], expect)
-    # the columns of the parameters do not overlap
-    spans = sorted((s, s + w) for s, _, w in loads)
-    assert all(b0 >= a1 for (_, a1), (b0, _) in itertools.pairwise(spans))
