@@ -196,6 +196,9 @@ class FusedProgram:
     def _gather(self, items: list, field: str) -> tuple[np.ndarray, tuple] | bool:
         """The columns of ``out`` holding ``field`` of the kept ``items`` (``False`` if some
         item is not kept), cached."""
+        cached = self._gathers.get((tuple(items), field))
+        if cached is not None:
+            return cached
         prog, cols, core = self.program, [], None
         for it in items:
             s = prog.slot_of.get(it) if isinstance(it, tuple) else prog.final_clamp.get(it)
@@ -325,10 +328,7 @@ class FusedResult:
         to ``(len(items), size)``: ``table[:, columns]`` is :meth:`stacked`'s block. ``None``
         where some item was not kept (or is static). For compiled read-outs that gather and
         combine kept messages in one pass."""
-        key = (tuple(items), field)
-        idx = self._fused._gathers.get(key)
-        if idx is None:
-            idx = self._fused._gather(items, field)
+        idx = self._fused._gather(items, field)
         if idx is False:
             return None
         return idx[0].reshape(len(items), -1)
@@ -336,10 +336,7 @@ class FusedResult:
     def stacked(self, items: list[tuple[str, str] | str], field: str) -> np.ndarray:
         """:meth:`fgraph.Result.stacked`: one gather from the kept columns when every item was
         kept (the general path otherwise)."""
-        key = (tuple(items), field)
-        idx = self._fused._gathers.get(key)
-        if idx is None:
-            idx = self._fused._gather(items, field)
+        idx = self._fused._gather(items, field)
         if idx is False:
             return stack_fields([getattr(self.message(*it) if isinstance(it, tuple)
                                          else self.clamp(it), field) for it in items], field)

@@ -19,7 +19,7 @@ import numpy as np
 
 from fgraph._numba import inline, jit
 
-__all__ = ["efe_kernel", "log_det_arg", "normalise_efe_kernel", "readout_kernel", "row_sums"]
+__all__ = ["efe_kernel", "log_det_arg", "normalise_efe_kernel", "readout_kernel"]
 
 
 @inline
@@ -94,20 +94,6 @@ def efe_kernel(mean, cov, u_mean, u_cov, log_det_u, log_q_k, desired, ckm_var, q
         _efe_agent(out[i], mean[i * s_m], cov[i * s_p], u_mean[i * s_um], u_cov[i * s_uc],
                    log_det_u[i * s_uc], log_q_k[i * s_q], q_k[i * s_q], desired[i * s_d],
                    ckm_var[i * s_v], Qg, R, log_pk, logdet_R, log_Zy, F, G, H, K, c)
-    return out
-
-
-@jit
-def row_sums(e):  # pragma: no cover - compiled
-    """Σ_k e[i, j, k] of ``e (n, T, |K|)``, in order (the normaliser of q(k_{τ+1}))."""
-    n, T, nK = e.shape
-    out = np.empty((n, T))
-    for i in range(n):
-        for j in range(T):
-            t = e[i, j, 0]
-            for k in range(1, nK):
-                t += e[i, j, k]
-            out[i, j] = t
     return out
 
 

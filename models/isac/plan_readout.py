@@ -20,7 +20,7 @@ from fgraph.gaussian import as_canonical, as_moment
 
 from .config import IsacConfig
 from .efe import _constants, _open_loop
-from .efe_kernels import normalise_efe_kernel, readout_kernel, row_sums
+from .efe_kernels import normalise_efe_kernel, readout_kernel
 
 __all__ = ["backward_totals", "extract_actions", "extract_actions_with_efe", "extract_states",
            "predicted_positions"]
@@ -85,7 +85,7 @@ def extract_actions_with_efe(result, T: int, batch: tuple, mean: np.ndarray, cov
         result.table, prec_cols, u_cols, k_cols[:, 0], kernels.plain(prior_prec), log_p_cols,
         kernels.plain(prior_log_p))
     q = np.exp(log_q)  # numpy's exp and log are vectorised; numba's are not
-    total = row_sums(q)
+    total = _row_sum(q.reshape(-1, nK)).reshape(q.shape[:2])
     log_total, log_det_u = np.log(total), np.log(det_u)
     c = _constants(config)
     shared = [kernels.flat(a, core, batch) for a, core in ((mean, 1), (cov, 2), (desired, 2),

@@ -23,6 +23,7 @@ from .efe import efe_unchecked
 from .graph import planning_program
 from .inference import check_belief
 from .plan_readout import (
+    _batched,
     backward_totals,
     extract_actions,
     extract_actions_with_efe,
@@ -171,7 +172,7 @@ def query_ckm(ckm, positions: np.ndarray, config: IsacConfig) -> np.ndarray:
 def _repeat_rows(rows: np.ndarray, times: int) -> np.ndarray:
     """``np.repeat(rows, times, axis=0)`` for ``rows (m, 2)`` (a fresh, writeable array): each
     row viewed as one 16-byte item, so numpy repeats items rather than copying 2-float rows one
-    at a time (about 6× faster for the planner's 10⁴–10⁵ rows)."""
+    at a time."""
     items = np.ascontiguousarray(rows, dtype=np.float64).view(np.complex128).reshape(-1)
     return np.repeat(items, times).view(np.float64).reshape(-1, 2)
 
@@ -232,16 +233,16 @@ def plan(mean, cov, desired, ckm, config: IsacConfig) -> Plan:
         updates = _updates(mean, cov, desired, var)
         result = _run(program, config, T, updates, batch)
     engine_result = _EngineResult(program, updates, result)
-    var_b = _broadcast(var, batch, 3)
+    var_b = _batched(var, batch, 3)
     fast = extract_actions_with_efe(result, T, batch, mean, cov, desired, var, config)
     if fast is not None:  # one compiled pass over the fused run's kept columns
         out, steps = fast
         out.pop("q_k")
     else:
         out = extract_actions(result, T, batch)
-        steps = efe_unchecked(_broadcast(mean, batch, 1), _broadcast(cov, batch, 2),
+        steps = efe_unchecked(_batched(mean, batch, 1), _batched(cov, batch, 2),
                               out["u_horizon"], out["u_cov"], out["log_q_k_horizon"],
-                              _broadcast(desired, batch, 2), var_b, config, out.pop("q_k"))
+                              _batched(desired, batch, 2), var_b, config, out.pop("q_k"))
     return Plan(
         u=out["u_horizon"][..., 0, :], k=out["k_horizon"][..., 0],
         log_q_k=out["log_q_k_horizon"][..., 0, :], efe=steps.sum(axis=-1), efe_steps=steps,
@@ -311,7 +312,7 @@ def _updates(mean, cov, desired, var) -> dict:
     """Per-call factor parameters: the belief, the desired positions, the CKM tables."""
     T = desired.shape[-2]
     # Σ̂^ckm(k) = diag(σ_x², σ_y²): the observation factors take the diagonals, (..., |K|, 2)
-    # per step (views into the CKM's answer: the fused program gathers them in one copy)
+    # per step (views into the CKM's answer, copied once into the fused program's block)
     tables = np.moveaxis(var, -3, 0) if var.ndim > 3 else var
     desired_t = np.moveaxis(desired, -2, 0) if desired.ndim > 2 else desired
     updates = {"belief": {"mean": mean, "cov": cov}}
@@ -319,12 +320,6 @@ def _updates(mean, cov, desired, var) -> dict:
         updates[f"observation{j}"] = {"covariance": tables[j - 1]}
         updates[f"prior_y{j}"] = {"mean": desired_t[j - 1]}
     return updates
-
-
-def _broadcast(a: np.ndarray, batch: tuple, core: int) -> np.ndarray:
-    """``a (..., *core)`` broadcast to ``(*batch, *core)`` (itself where it has that shape)."""
-    shape = (*batch, *a.shape[a.ndim - core:])
-    return a if a.shape == shape else np.broadcast_to(a, shape)
 
 
 def _batch(mean: np.ndarray, var: np.ndarray) -> tuple[int, ...]:

@@ -106,9 +106,10 @@ def test_one_pass_readout_equals_the_separate_passes(batch, changes, shared):
         assert fast[name].shape == slow[name].shape, name
         assert np.array_equal(fast[name], slow[name]), name
     assert steps.shape == (*batch, T) and np.array_equal(steps, slow_steps)
-    # and plan takes this path: its EFE is the sum of these steps
-    assert np.array_equal(plan(mean, cov, desired, CountingCkm(scale=2.0), cfg).efe_steps,
-                          steps) or changes.get("ckm_at") == "predicted"
+    if changes.get("ckm_at") != "predicted":  # (which re-plans at the predicted positions)
+        # plan takes this path: its EFE steps are these
+        assert np.array_equal(plan(mean, cov, desired, CountingCkm(scale=2.0), cfg).efe_steps,
+                              steps)
 
 
 def test_one_pass_readout_applies_to_fused_runs_of_many_agents_only(monkeypatch):
@@ -154,7 +155,7 @@ def test_each_kernel_is_compiled_once():
                     ("_obs_lift2", "_obs_lift2_4", "_obs_lift2_4d", "_obs_evidence2",
                      "_obs_evidence2_4", "_obs_evidence2_4d")]
     dispatchers += [efe_kernels.efe_kernel, efe_kernels.readout_kernel,
-                    efe_kernels.normalise_efe_kernel, efe_kernels.row_sums, inference._spd_passes,
+                    efe_kernels.normalise_efe_kernel, inference._spd_passes,
                     plan_readout._shifted_rows, plan_readout._row_sum,
                     plan_readout._normalise_rows]
     for d in dispatchers:
