@@ -6,7 +6,12 @@ same run.
 Targets (issue 3): one plan (T = 10, |K| = 8, one agent) <= 0.5 ms; 1000 agents in one call
 <= 5 us per agent-plan. Prints every figure and the ratios.
 
-    python3 benchmarks/bench_plan.py [--repeats N] [--agents N] [--seed S]
+    python3 benchmarks/bench_plan.py [--repeats N] [--agents N] [--seed S] [--default-allocator]
+
+As an application, the benchmark keeps freed memory in the process
+(:func:`fgraph.allocator.keep_freed_memory`, as the ``isac`` console script does);
+``--default-allocator`` leaves glibc's defaults, which trim the freed heap after every batched
+call so that the next one page-faults on fresh pages (the faults per call are printed).
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ import time
 import numpy as np
 from machine import cpu_model  # benchmarks/machine.py (run as a script)
 
-from fgraph import kernels
+from fgraph import allocator, kernels
 from models.isac import IsacConfig, plan
 from models.isac import reference as ref
 from models.isac.efe import efe_unchecked
@@ -149,11 +154,16 @@ def main(argv=None) -> None:
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--agents", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--default-allocator", action="store_true",
+                        help="leave glibc's malloc settings (see the module)")
     args = parser.parse_args(argv)
+    kept = False if args.default_allocator else allocator.keep_freed_memory()
     rng = np.random.default_rng(args.seed)
     cfg = IsacConfig()
     print(f"machine: {cpu_model()}, {os.cpu_count()} CPUs, load average "
           f"{os.getloadavg()[0]:.1f} (run with OMP_NUM_THREADS=1 on a quiet machine)")
+    print("allocator: " + ("freed memory kept (fgraph.allocator.keep_freed_memory)" if kept
+                           else "the C library's defaults"))
     print(f"T = {cfg.horizon}, |K| = {len(cfg.subcarriers)}; median CPU time of {args.repeats} "
           "runs, the functions compared interleaved")
 
@@ -201,6 +211,10 @@ def main(argv=None) -> None:
     print(f"  schedule run alone: engine {many['engine_run'] / n * 1e6:.2f} us, fused program "
           f"{many['fused_run'] / n * 1e6:.2f} us")
     print(f"  batched speed-up over one-agent plan {t_plan * n / t_b:7.1f}x")
+    faults = allocator.minor_faults()
+    for _ in range(5):
+        own()
+    print(f"  page faults per call (own paths)    {(allocator.minor_faults() - faults) / 5:8.0f}")
     print_breakdown(breakdown(mean, cov, desired, cfg, reps), 1e6 / n, "us per agent")
 
 

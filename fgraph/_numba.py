@@ -7,12 +7,15 @@ import contextlib
 import threading
 from collections.abc import Iterator
 
+import struct
+
 try:
-    from numba import njit
+    from numba import njit, types
+    from numba.extending import intrinsic
 except ImportError:  # pragma: no cover - numba is a dependency; the numpy paths remain
     njit = None
 
-__all__ = ["AVAILABLE", "inline", "jit", "slp_vectorization"]
+__all__ = ["AVAILABLE", "bits_float", "float_bits", "inline", "jit", "slp_vectorization"]
 
 #: whether numba is importable
 AVAILABLE = njit is not None
@@ -29,6 +32,40 @@ def inline(fn):
     """A kernel body, inlined into entry points that fix its dimension d: with d a
     compile-time constant the small loops unroll (about twice as fast as a generic d)."""
     return njit(inline="always", error_model="numpy")(fn) if AVAILABLE else fn
+
+
+if AVAILABLE:
+    @intrinsic
+    def _float_bits(typingctx, x):  # pragma: no cover - compiled
+        def codegen(context, builder, signature, args):
+            return builder.bitcast(args[0], context.get_value_type(types.int64))
+        return types.int64(types.float64), codegen
+
+    @intrinsic
+    def _bits_float(typingctx, i):  # pragma: no cover - compiled
+        def codegen(context, builder, signature, args):
+            return builder.bitcast(args[0], context.get_value_type(types.float64))
+        return types.float64(types.int64), codegen
+
+    @njit(inline="always")
+    def float_bits(x):  # pragma: no cover - compiled
+        """The IEEE 754 bits of the float64 ``x`` as an int64 (a bit cast: one register move,
+        which LLVM vectorizes with its neighbours)."""
+        return _float_bits(x)
+
+    @njit(inline="always")
+    def bits_float(i):  # pragma: no cover - compiled
+        """The float64 whose IEEE 754 bits are the int64 ``i`` (the inverse of
+        :func:`float_bits`)."""
+        return _bits_float(i)
+else:  # pragma: no cover - without numba
+    def float_bits(x: float) -> int:
+        """The IEEE 754 bits of the float ``x`` as a signed 64-bit integer."""
+        return struct.unpack("<q", struct.pack("<d", x))[0]
+
+    def bits_float(i: int) -> float:
+        """The float whose IEEE 754 bits are the signed 64-bit integer ``i``."""
+        return struct.unpack("<d", struct.pack("<q", i))[0]
 
 
 _SLP_LOCK = threading.Lock()

@@ -291,7 +291,7 @@ import math
 
 import numpy as np
 
-from fgraph._numba import inline, jit
+from fgraph._numba import bits_float, float_bits, inline, jit
 
 #: batch elements per lane block
 LANES = {lanes}

@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from fgraph._numba import inline, jit
+from fgraph._numba import bits_float, float_bits, inline, jit
 
 __all__ = ["OPS", "SCRATCH", "WIDTH", "run"]
 
@@ -64,6 +64,14 @@ OPS = {
 # fgraph.kernels_linear.
 
 _LOG_2PI = math.log(2.0 * math.pi)
+
+# fdlibm's e_log.c (Sun Microsystems, 1993): ln 2 in two parts and the minimax coefficients of
+# its kernel R(z) ≈ log((1 + s)/(1 − s))/s − 2, z = s²
+_LN2_HI, _LN2_LO = 6.93147180369123816490e-01, 1.90821492927058770002e-10
+_LG1, _LG2, _LG3 = 6.666666666666735130e-01, 3.999999999940941908e-01, 2.857142874366239149e-01
+_LG4, _LG5 = 2.222219843214978396e-01, 1.818357216161805012e-01
+_LG6, _LG7 = 1.531383769920937332e-01, 1.479819860511658591e-01
+_TWO54, _MIN_NORMAL = 1.80143985094819840000e16, 2.2250738585072014e-308
 
 # scratch offsets of the temporaries
 _S, _B, _AP, _M, _X, _V, _COL, _W, _WA = 0, 16, 20, 36, 52, 68, 72, 76, 92  # up to 108
@@ -106,6 +114,34 @@ def _inv4(w, m, x):  # pragma: no cover - compiled
     w[x + 13] = (a00 * c3 - a01 * c1 + a02 * c0) * r
     w[x + 14] = (a31 * s1 - a30 * s3 - a32 * s0) * r
     w[x + 15] = (a20 * s3 - a21 * s1 + a22 * s0) * r
+
+
+@inline
+def log_positive(x):  # pragma: no cover - compiled
+    """log x for a positive finite float64 x, without branches (so that LLVM vectorizes the
+    lane form's copies; libm's ``log`` is a call per lane). fdlibm's algorithm (e_log.c): x =
+    2ᵏ (1 + f) with √2/2 ≤ 1 + f < √2, s = f/(2 + f), log(1 + f) = f − (f²/2 − s (f²/2 + R))
+    with R its degree-14 minimax kernel, plus k ln 2 in two parts; subnormal x scaled by 2⁵⁴
+    first. Where fdlibm picks between two roundings of the same expression by f, this keeps
+    the first; within 1 ulp of ``math.log`` (tested on random and edge values)."""
+    tiny = x < _MIN_NORMAL
+    y = x * _TWO54 if tiny else x
+    bits = float_bits(y)
+    hx = bits >> 32
+    k = (hx >> 20) - (1077 if tiny else 1023)
+    hx = hx & 0x000FFFFF
+    i = (hx + 0x95F64) & 0x100000
+    y = bits_float((bits & 0xFFFFFFFF) | ((hx | (i ^ 0x3FF00000)) << 32))  # 1 + f
+    k = k + (i >> 20)
+    f = y - 1.0
+    hfsq = 0.5 * f * f
+    s = f / (2.0 + f)
+    dk = float(k)
+    z = s * s
+    z2 = z * z
+    t1 = z2 * (_LG2 + z2 * (_LG4 + z2 * _LG6))
+    t2 = z * (_LG1 + z2 * (_LG3 + z2 * (_LG5 + z2 * _LG7)))
+    return dk * _LN2_HI - ((hfsq - (s * (hfsq + (t2 + t1)) + dk * _LN2_LO)) - f)
 
 
 @inline
@@ -433,7 +469,7 @@ def evidence(w, out, x, y, table, C, K, dx):  # pragma: no cover - compiled
         if not (0.0 < a < np.inf and 0.0 < det < np.inf):
             return False
         quad = (dd * xx - b * xy + a * yy) / det
-        w[out + j] = -0.5 * (quad + math.log(det)) - _LOG_2PI
+        w[out + j] = -0.5 * (quad + log_positive(det)) - _LOG_2PI
     return True
 
 

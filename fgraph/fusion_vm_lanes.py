@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from fgraph._numba import inline, jit
+from fgraph._numba import bits_float, float_bits, inline, jit
 
 #: batch elements per lane block
 LANES = 4
@@ -22,6 +22,11 @@ LANES = 4
 _u = np.uint64  # workspace indices (see fgraph.fusion_lanes)
 
 _LOG_2PI = math.log(2.0 * math.pi)
+_LN2_HI, _LN2_LO = (0.6931471803691238, 1.9082149292705877e-10)
+_LG1, _LG2, _LG3 = (0.6666666666666735, 0.3999999999940942, 0.2857142874366239)
+_LG4, _LG5 = (0.22222198432149784, 0.1818357216161805)
+_LG6, _LG7 = (0.15313837699209373, 0.14798198605116586)
+_TWO54, _MIN_NORMAL = (1.8014398509481984e+16, 2.2250738585072014e-308)
 _S, _B, _AP, _M, _X, _V, _COL, _W, _WA = (0, 16, 20, 36, 52, 68, 72, 76, 92)
 _L, _Z = (108, 124)
 
@@ -389,6 +394,29 @@ def _inv4(w, m, x):
     w[_u((x + 15) * 4 + 1)] = _v44__1
     w[_u((x + 15) * 4 + 2)] = _v44__2
     w[_u((x + 15) * 4 + 3)] = _v44__3
+
+
+@inline
+def log_positive(x):
+    """Lane form of :func:`fgraph.fusion_vm.log_positive` (generated)."""
+    tiny = x < _MIN_NORMAL
+    y = x * _TWO54 if tiny else x
+    bits = float_bits(y)
+    hx = bits >> 32
+    k = (hx >> 20) - (1077 if tiny else 1023)
+    hx = hx & 1048575
+    i = hx + 614244 & 1048576
+    y = bits_float(bits & 4294967295 | (hx | i ^ 1072693248) << 32)
+    k = k + (i >> 20)
+    f = y - 1.0
+    hfsq = 0.5 * f * f
+    s = f / (2.0 + f)
+    dk = float(k)
+    z = s * s
+    z2 = z * z
+    t1 = z2 * (_LG2 + z2 * (_LG4 + z2 * _LG6))
+    t2 = z * (_LG1 + z2 * (_LG3 + z2 * (_LG5 + z2 * _LG7)))
+    return dk * _LN2_HI - (hfsq - (s * (hfsq + (t2 + t1)) + dk * _LN2_LO) - f)
 
 
 @inline
@@ -1812,10 +1840,10 @@ def evidence(w, out, x, y, table, C, K, dx):
         quad__1 = _v23__1
         quad__2 = _v23__2
         quad__3 = _v23__3
-        _v24__0 = -0.5 * (quad__0 + math.log(det__0)) - _LOG_2PI
-        _v24__1 = -0.5 * (quad__1 + math.log(det__1)) - _LOG_2PI
-        _v24__2 = -0.5 * (quad__2 + math.log(det__2)) - _LOG_2PI
-        _v24__3 = -0.5 * (quad__3 + math.log(det__3)) - _LOG_2PI
+        _v24__0 = -0.5 * (quad__0 + log_positive(det__0)) - _LOG_2PI
+        _v24__1 = -0.5 * (quad__1 + log_positive(det__1)) - _LOG_2PI
+        _v24__2 = -0.5 * (quad__2 + log_positive(det__2)) - _LOG_2PI
+        _v24__3 = -0.5 * (quad__3 + log_positive(det__3)) - _LOG_2PI
         w[_u((out + j) * 4 + 0)] = _v24__0
         w[_u((out + j) * 4 + 1)] = _v24__1
         w[_u((out + j) * 4 + 2)] = _v24__2
