@@ -4,10 +4,9 @@
 from __future__ import annotations
 
 import contextlib
+import struct
 import threading
 from collections.abc import Iterator
-
-import struct
 
 try:
     from numba import njit, types
