@@ -8,6 +8,11 @@ Each group of subcommands lives in its own module, which exposes ``register(subp
 - ``models.isac.cli_pipeline``: ``reproduce``, ``sweep`` (end-to-end pipeline, Dask).
 
 Each registered subcommand sets ``func`` (``args -> int``) with ``set_defaults``.
+
+As an application, the script keeps freed memory in its process for reuse
+(:func:`fgraph.allocator.keep_freed_memory`: batched plans and closed-loop steps then stop
+page-faulting on fresh pages); ``isac --default-allocator COMMAND …`` leaves the C library's
+settings. Results do not depend on it.
 """
 
 from __future__ import annotations
@@ -16,6 +21,8 @@ import argparse
 import importlib
 import sys
 from collections.abc import Sequence
+
+from fgraph import allocator
 
 COMMAND_MODULES = (
     "models.isac.cli_sim",
@@ -31,6 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="isac",
         description="Active-inference closed-loop ISAC: experiments, data, training, reports.",
     )
+    parser.add_argument("--default-allocator", action="store_true",
+                        help="leave the C library's malloc settings (by default freed memory "
+                             "is kept for reuse: fgraph.allocator.keep_freed_memory)")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for module_name in COMMAND_MODULES:
         try:
@@ -50,6 +60,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    if not args.default_allocator:
+        allocator.keep_freed_memory()
     return int(args.func(args) or 0)
 
 

@@ -114,3 +114,15 @@ def test_table_with_raytraced_sensing_and_learned_models(tmp_path):
     for costs in table["methods"].values():
         assert all(np.isfinite(costs[key]["mean"]) for key in (*COST_KEYS, "efe"))
 
+
+
+@pytest.mark.parametrize("flag, kept", [([], True), (["--default-allocator"], False)])
+def test_the_script_keeps_freed_memory_unless_told_not_to(tmp_path, monkeypatch, flag, kept):
+    from fgraph import allocator
+
+    calls = []
+    monkeypatch.setattr(allocator, "keep_freed_memory", lambda: calls.append(1) or True)
+    out = tmp_path / "planning.svg"
+    assert main([*flag, "render", "--stage", "planning", "--horizon", "1", "--out",
+                 str(out)]) == 0
+    assert calls == ([1] if kept else [])
