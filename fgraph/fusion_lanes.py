@@ -324,24 +324,45 @@ def run(once, each, template, shared, shared_loads, batched, batched_loads, keep
         if not ok:
             return 0, t
     for first in range(0, n, {lanes}):
-        for lane in range({lanes}):
-            i = min(first + lane, n - 1)
-            for t in range(batched_loads.shape[0]):
-                src, dst, m = batched_loads[t, 0], batched_loads[t, 1], batched_loads[t, 2]
-                for j in range(m):
-                    w[(dst + j) * {lanes} + lane] = batched[i, src + j]
+{rows}
+        for t in range(batched_loads.shape[0]):
+            src, dst, m = batched_loads[t, 0], batched_loads[t, 1], batched_loads[t, 2]
+            for j in range(m):
+                at = _u((dst + j) * {lanes})
+                col = _u(src + j)
+{load}
         for t in range(each.shape[0]):
 {each}
             if not ok:
                 return first, once.shape[0] + t
-        for lane in range(min({lanes}, n - first)):
-            i = first + lane
+        if first + {lanes} <= n:  # a full block: every lane's element, written out per lane
             for t in range(keep.shape[0]):
                 src, dst, m = keep[t, 0], keep[t, 1], keep[t, 2]
                 for j in range(m):
-                    out[i, dst + j] = w[(src + j) * {lanes} + lane]
+                    at = _u((src + j) * {lanes})
+                    col = _u(dst + j)
+{keep}
+        else:
+            for lane in range(n - first):
+                i = first + lane
+                for t in range(keep.shape[0]):
+                    src, dst, m = keep[t, 0], keep[t, 1], keep[t, 2]
+                    for j in range(m):
+                        out[i, dst + j] = w[(src + j) * {lanes} + lane]
     return -1, -1
 '''
+
+
+def _copies(lanes: int) -> dict[str, str]:
+    """The lane interpreter's per-element copies written out once per lane (no loop over the
+    lanes, unsigned indices): each element's row of the batched parameters into its lane of
+    the workspace, and the kept rows of a full block back to the elements' rows of ``out``."""
+    rows = [f"        i{lane} = _u(min(first + {lane}, n - 1))" for lane in range(lanes)]
+    load = [f"                v{lane} = batched[i{lane}, col]" for lane in range(lanes)]
+    load += [f"                w[at + {lane}] = v{lane}" for lane in range(lanes)]
+    keep = [f"                    v{lane} = w[at + {lane}]" for lane in range(lanes)]
+    keep += [f"                    out[i{lane}, col] = v{lane}" for lane in range(lanes)]
+    return {"rows": "\n".join(rows), "load": "\n".join(load), "keep": "\n".join(keep)}
 
 
 def generate(lanes: int = LANES) -> str:
@@ -369,7 +390,7 @@ def generate(lanes: int = LANES) -> str:
     if dispatch is None:
         raise ValueError("fusion_vm: no @inline _dispatch")
     parts.append(_RUN.format(lanes=lanes, once=_inline_dispatch(dispatch, "once", 8),
-                             each=_inline_dispatch(dispatch, "each", 12)))
+                             each=_inline_dispatch(dispatch, "each", 12), **_copies(lanes)))
     return "".join(parts)
 
 

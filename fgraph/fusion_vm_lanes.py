@@ -2062,12 +2062,23 @@ def run(once, each, template, shared, shared_loads, batched, batched_loads, keep
         if not ok:
             return 0, t
     for first in range(0, n, 4):
-        for lane in range(4):
-            i = min(first + lane, n - 1)
-            for t in range(batched_loads.shape[0]):
-                src, dst, m = batched_loads[t, 0], batched_loads[t, 1], batched_loads[t, 2]
-                for j in range(m):
-                    w[(dst + j) * 4 + lane] = batched[i, src + j]
+        i0 = _u(min(first + 0, n - 1))
+        i1 = _u(min(first + 1, n - 1))
+        i2 = _u(min(first + 2, n - 1))
+        i3 = _u(min(first + 3, n - 1))
+        for t in range(batched_loads.shape[0]):
+            src, dst, m = batched_loads[t, 0], batched_loads[t, 1], batched_loads[t, 2]
+            for j in range(m):
+                at = _u((dst + j) * 4)
+                col = _u(src + j)
+                v0 = batched[i0, col]
+                v1 = batched[i1, col]
+                v2 = batched[i2, col]
+                v3 = batched[i3, col]
+                w[at + 0] = v0
+                w[at + 1] = v1
+                w[at + 2] = v2
+                w[at + 3] = v3
         for t in range(each.shape[0]):
             code, out_, a, b, c, d, e, f = (each[t, 0], each[t, 1], each[t, 2], each[t, 3], each[t, 4], each[t, 5], each[t, 6], each[t, 7])
             ok = True
@@ -2171,10 +2182,25 @@ def run(once, each, template, shared, shared_loads, batched, batched_loads, keep
                 ok = _op15(w, out_, a, b, c, d, e, f)
             if not ok:
                 return first, once.shape[0] + t
-        for lane in range(min(4, n - first)):
-            i = first + lane
+        if first + 4 <= n:  # a full block: every lane's element, written out per lane
             for t in range(keep.shape[0]):
                 src, dst, m = keep[t, 0], keep[t, 1], keep[t, 2]
                 for j in range(m):
-                    out[i, dst + j] = w[(src + j) * 4 + lane]
+                    at = _u((src + j) * 4)
+                    col = _u(dst + j)
+                    v0 = w[at + 0]
+                    v1 = w[at + 1]
+                    v2 = w[at + 2]
+                    v3 = w[at + 3]
+                    out[i0, col] = v0
+                    out[i1, col] = v1
+                    out[i2, col] = v2
+                    out[i3, col] = v3
+        else:
+            for lane in range(n - first):
+                i = first + lane
+                for t in range(keep.shape[0]):
+                    src, dst, m = keep[t, 0], keep[t, 1], keep[t, 2]
+                    for j in range(m):
+                        out[i, dst + j] = w[(src + j) * 4 + lane]
     return -1, -1
