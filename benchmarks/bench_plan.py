@@ -131,22 +131,38 @@ def numpy_path(fn):
     return run
 
 
-def interleaved(fns: dict, repeats: int) -> dict:
-    """Median CPU time (s) of each ``fn()``, the functions run in turn ``repeats`` times.
+#: calls per function and round in :func:`interleaved` (the first one not counted)
+BLOCK = 3
+#: the medians of the first call of each block of the last :func:`interleaved`
+COLD: dict = {}
 
-    Process CPU time rather than wall time: on a shared machine (load ≫ cores) wall time
-    mostly measures the other processes; interleaving exposes every function to the same
-    machine state. Everything here is single-threaded numpy.
+
+def interleaved(fns: dict, repeats: int, block: int = BLOCK) -> dict:
+    """Median CPU time (s) of each ``fn()``: ``repeats`` rounds, in each of which every function
+    runs ``block`` times back to back, the functions in turn.
+
+    The first call of each block runs right after the other functions (a transcription's
+    100 ms of numpy, say): on this machine that call is up to a third slower, for every
+    function (caches and predictors warm up again; a 5 ms sleep before a batched plan makes
+    it twice as slow). The median of the other calls is the steady state of calling the
+    function repeatedly, and is what the benchmark reports; :data:`COLD` collects the medians
+    of the first calls, printed beside it. Process CPU time rather than wall time: on a shared
+    machine (load ≫ cores) wall time mostly measures the other processes; interleaving the
+    blocks exposes every function to the same machine state. Everything here is
+    single-threaded numpy.
     """
     for fn in fns.values():
         fn()  # warm-up (compiles the schedule, fills caches)
-    times = {name: [] for name in fns}
+    warm = {name: [] for name in fns}
+    cold = {name: [] for name in fns}
     for _ in range(repeats):
         for name, fn in fns.items():
-            t0 = time.process_time()
-            fn()
-            times[name].append(time.process_time() - t0)
-    return {name: float(np.median(t)) for name, t in times.items()}
+            for call in range(block):
+                t0 = time.process_time()
+                fn()
+                (cold if call == 0 else warm)[name].append(time.process_time() - t0)
+    COLD.update({name: float(np.median(t)) for name, t in cold.items()})
+    return {name: float(np.median(t or cold[name])) for name, t in warm.items()}
 
 
 def main(argv=None) -> None:
@@ -164,8 +180,9 @@ def main(argv=None) -> None:
           f"{os.getloadavg()[0]:.1f} (run with OMP_NUM_THREADS=1 on a quiet machine)")
     print("allocator: " + ("freed memory kept (fgraph.allocator.keep_freed_memory)" if kept
                            else "the C library's defaults"))
-    print(f"T = {cfg.horizon}, |K| = {len(cfg.subcarriers)}; median CPU time of {args.repeats} "
-          "runs, the functions compared interleaved")
+    print(f"T = {cfg.horizon}, |K| = {len(cfg.subcarriers)}; median CPU time over {args.repeats} "
+          f"rounds, in each every function called {BLOCK} times back to back (the first call, "
+          "right after the other functions, not counted: printed as 'first call')")
 
     mean, cov = random_belief(rng)
     desired = random_desired(rng, start=mean[:2])
@@ -174,7 +191,8 @@ def main(argv=None) -> None:
                        "ref": lambda: ref.plan_looped(mean, cov, desired, ckm, cfg)}, args.repeats)
     t_plan, t_ref = one["plan"], one["ref"]
     print(f"one agent (compiled kernels: {'on' if kernels.ENABLED else 'off'}):")
-    print(f"  fgraph plan (fused schedule)        {t_plan * 1e3:8.3f} ms   (target <= 0.5 ms)")
+    print(f"  fgraph plan (fused schedule)        {t_plan * 1e3:8.3f} ms   (target <= 0.5 ms; "
+          f"first call {COLD['plan'] * 1e3:.3f} ms)")
     print(f"  the same, rules on numpy paths      {one['numpy'] * 1e3:8.3f} ms")
     print(f"  numpy transcription (reference)     {t_ref * 1e3:8.3f} ms")
     print(f"  ratio plan / transcription          {t_plan / t_ref:8.2f}")
@@ -197,12 +215,15 @@ def main(argv=None) -> None:
                         "engine_run": lambda: program.run(updates, check=False),
                         "ckm": lambda: query_ckm(ckm, desired, cfg)}, reps)
     t_b, t_bs, t_bref = many["own"], many["shared"], many["ref"]
+    cold = dict(COLD)
     print(f"{n} agents in one call (per agent-plan):")
-    print(f"  fgraph plan, own desired paths      {t_b / n * 1e6:8.2f} us   (target <= 5 us)")
+    print(f"  fgraph plan, own desired paths      {t_b / n * 1e6:8.2f} us   (target <= 5 us; "
+          f"first call {cold['own'] / n * 1e6:.2f} us)")
     print(f"  the same, rules on numpy paths      {many['numpy'] / n * 1e6:8.2f} us")
     print(f"  fgraph plan, one shared window      {t_bs / n * 1e6:8.2f} us   (the closed loop's "
           "case: backward pass once)")
-    print(f"  naively batched numpy transcription {t_bref / n * 1e6:8.2f} us")
+    print(f"  naively batched numpy transcription {t_bref / n * 1e6:8.2f} us   (first call "
+          f"{cold['ref'] / n * 1e6:.2f} us)")
     print(f"  ratio plan / batched transcription  {t_b / t_bref:8.2f}")
     fused_path = FUSED_MAX_BATCH is None or n <= FUSED_MAX_BATCH
     print(f"  of the plan: the CKM query (the callback) {many['ckm'] / n * 1e6:.2f} us; the "
