@@ -21,7 +21,9 @@ parameters do not fit the lowered layout (another form or size), or whose ops me
 is not positive definite, returns ``None``; the caller re-runs the engine, which computes the
 result or raises the rules' named errors.
 
-Only the messages named in ``keep`` (and the decisions) are copied out of the workspace; a
+Only the messages named in ``keep`` (and the decisions) are copied out of the workspace, and
+the ops whose results none of them needs are dropped (:func:`live_ops`: a matrix that is not
+positive definite in a message nobody reads then goes unreported); a
 :class:`FusedResult` answers :meth:`~FusedResult.message` for those and for parameter-only
 messages (priors, evidence), and :meth:`~FusedResult.clamp` for the decisions.
 """
@@ -150,6 +152,7 @@ class FusedProgram:
             self._columns[s] = (col, lay)
             col += lay.size
         self._keep = np.array(rows, dtype=np.int64).reshape(-1, 3)
+        self.ops = live_ops(self.ops, {row for row, _, _ in rows})
         self._width = col
         self._gathers: dict[tuple, Any] = {}
 
@@ -279,6 +282,20 @@ class FusedProgram:
 #: (:mod:`fgraph.fusion_vm_lanes`, :data:`~fgraph.fusion_vm_lanes.LANES` elements per pass);
 #: smaller batches run the scalar one (:mod:`fgraph.fusion_vm`)
 LANES_MIN_BATCH = vm_lanes.LANES
+
+
+def live_ops(ops: np.ndarray, kept: set[int]) -> np.ndarray:
+    """``ops`` without the ops whose result nothing needs: neither kept (``kept``, the first
+    rows of the kept messages) nor read by a later op that is needed. Every operand of an op is
+    the first row of a value or a count, and every op writes fresh rows (see
+    :meth:`FusedProgram._split`), so the kept messages are unchanged; a schedule's last
+    messages that the caller does not keep are not computed."""
+    live, needed = set(kept), []
+    for op in ops[::-1]:
+        if int(op[1]) in live:
+            needed.append(op)
+            live.update(int(x) for x in op[2:])
+    return np.array(needed[::-1], dtype=np.int64).reshape(-1, vm.WIDTH)
 
 
 def _clamp_message(p: Any) -> Any:

@@ -28,7 +28,8 @@ from fgraph import (
     kernels,
 )
 from fgraph import compile as compile_schedule
-from fgraph.fusion import FusedProgram, FusionError
+from fgraph import fusion_vm as vm
+from fgraph.fusion import FusedProgram, FusionError, live_ops
 from models import hmm
 
 pytestmark = pytest.mark.skipif(not kernels.ENABLED, reason="numba kernels disabled")
@@ -276,3 +277,28 @@ def test_an_iterated_schedule_is_refused():
     program = compile_schedule(graph, flooding_schedule(graph, max_iter=2))
     with pytest.raises(FusionError, match="iterated schedule"):
         FusedProgram(program)
+
+
+def test_ops_whose_results_nothing_needs_are_dropped():
+    # a hand-made table: op 1 reads op 0's output; op 2's output is neither read nor kept
+    s = vm.SCRATCH
+    ops = np.array([[vm.OPS["add"], s + 10, s, s + 2, 2, 0, 0, 0],
+                    [vm.OPS["add"], s + 20, s + 10, s + 2, 2, 0, 0, 0],
+                    [vm.OPS["add"], s + 30, s, s + 2, 2, 0, 0, 0]], dtype=np.int64)
+    np.testing.assert_array_equal(live_ops(ops, {s + 20}), ops[:2])
+    np.testing.assert_array_equal(live_ops(ops, {s + 30}), ops[2:])
+    assert live_ops(ops, set()).shape == (0, vm.WIDTH)
+
+
+def test_a_program_keeping_fewer_messages_runs_fewer_ops():
+    program = compile_schedule(_graph(1e3), _schedule())
+    rng = np.random.default_rng(12)
+    upd = _updates(rng, (5,))
+    every = FusedProgram(program, upd, keep_messages=KEEP)
+    fewer = FusedProgram(program, upd, keep_messages=KEEP[:1], keep_clamps=[])
+    assert len(fewer.ops) < len(every.ops)
+    _assert_same(every.run(upd), program.run(upd))
+    a, b = fewer.run(upd).message(*KEEP[0]), program.run(upd).message(*KEEP[0])
+    for (name, x), (_, y) in zip(_fields(a), _fields(b), strict=True):
+        np.testing.assert_allclose(x, np.broadcast_to(y, x.shape), rtol=0, atol=1e-12,
+                                   err_msg=name)
