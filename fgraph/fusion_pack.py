@@ -37,8 +37,11 @@ def pack_batched(batched: list, batch: tuple | None, n: int
         src += width
     out = np.empty((n, src))  # each parameter copied in once, in the batch's element order
     for (a, _, core), (start, _, width) in zip(batched, loads, strict=True):
-        core_shape = a.shape[a.ndim - core:]
-        dst = out[:, start:start + width].reshape(*batch, *core_shape)
+        lead = a.shape[:a.ndim - core]
+        if lead == batch:  # the whole batch: one 2-D copy (a reshape of ``a``, a view if it can)
+            out[:, start:start + width] = a.reshape(n, width)
+            continue
+        dst = out[:, start:start + width].reshape(*batch, *a.shape[a.ndim - core:])
         assert np.may_share_memory(dst, out)  # a view (the batch axes only split axis 0)
-        dst[...] = a
+        dst[...] = a  # broadcast over the batch axes it lacks
     return out, loads
