@@ -96,7 +96,11 @@ class FusedProgram:
         if program.schedule.iterative:
             raise FusionError(f"graph '{program.graph.name}': an iterated schedule is not fused")
         self.program = program
-        msgs, outs, prep = _trace(program, example)
+        msgs, outs, prep = _trace(program, example)  # validated (check=True)
+        # the template from the prepared parameters as later runs prepare them (check=False:
+        # the same values; factors then reuse their own static arrays, which runs recognise)
+        template_prep = program.prepared(example, check=False)
+        template_prep.append(None)
         low = Lowering(program)
         self._static: dict[int, tuple[int, Callable]] = {}  # slot -> (factor, rule) of consts
         for s, m in program._consts:
@@ -130,7 +134,7 @@ class FusedProgram:
                                   ) from None
         self.size = low.rows
         self.ops = np.array(low.ops, dtype=np.int64).reshape(-1, vm.WIDTH)
-        self._build_template(low.params, prep)
+        self._build_template(low.params, template_prep)
         keep = []
         for f, v in keep_messages:
             if (f, v) not in program.slot_of:
@@ -235,13 +239,15 @@ class FusedProgram:
         prep.append(None)
         shared, batched, values, batch = [], [], [], None
         tprep, tarr = self._template_prep, self._template_arrays
+        given = _given(updates)
         for fi, params in self._groups:
             if fi is not None and prep[fi] is tprep[fi]:
                 continue  # the same prepared parameters as in the template
             for get, core, size, row, value, p in params:
                 a = get(prep)
-                if a is tarr[p]:
-                    continue
+                if a is tarr[p] and id(a) not in given:
+                    continue  # a factor's own array, in the template (a caller's array may
+                    # be the template's object with new values written into it)
                 if a is None:
                     return None
                 nd = a.ndim - core
@@ -282,6 +288,11 @@ class FusedProgram:
 #: (:mod:`fgraph.fusion_vm_lanes`, :data:`~fgraph.fusion_vm_lanes.LANES` elements per pass);
 #: smaller batches run the scalar one (:mod:`fgraph.fusion_vm`)
 LANES_MIN_BATCH = vm_lanes.LANES
+
+
+def _given(updates: Mapping | None) -> set[int]:
+    """The ids of the values the caller passed in ``updates``."""
+    return {id(v) for upd in updates.values() for v in upd.values()} if updates else set()
 
 
 def live_ops(ops: np.ndarray, kept: set[int]) -> np.ndarray:

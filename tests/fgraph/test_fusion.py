@@ -302,3 +302,19 @@ def test_a_program_keeping_fewer_messages_runs_fewer_ops():
     for (name, x), (_, y) in zip(_fields(a), _fields(b), strict=True):
         np.testing.assert_allclose(x, np.broadcast_to(y, x.shape), rtol=0, atol=1e-12,
                                    err_msg=name)
+
+
+@pytest.mark.parametrize("batch", [(), (5,)], ids=["one", "batch5"])
+def test_a_callers_array_rewritten_in_place_is_read_again(batch):
+    # the first run's arrays are the template's; a later run passes the same array objects
+    # with new values written into them: the run must read the new values
+    program = compile_schedule(_graph(1e3), _schedule())
+    rng = np.random.default_rng(13)
+    upd = _updates(rng, batch)
+    fused = FusedProgram(program, upd, keep_messages=KEEP)
+    _assert_same(fused.run(upd), program.run(upd))
+    new = _updates(rng, batch)
+    for name, params in upd.items():
+        for key, value in params.items():
+            value[...] = new[name][key]
+    _assert_same(fused.run(upd), program.run(upd))

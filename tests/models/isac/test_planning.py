@@ -322,3 +322,26 @@ def test_a_plan_is_not_changed_by_the_next_one(batch):
     for name in names:
         np.testing.assert_array_equal(getattr(first, name), before[name], err_msg=name)
     assert np.all(np.isfinite(first.forward_mean))  # the lazy inspection quantities still work
+
+
+@pytest.mark.parametrize("batch", [(), (70,)])
+def test_arrays_rewritten_in_place_plan_as_fresh_ones(batch):
+    """A caller that keeps its belief and desired arrays and writes each step's values into
+    them (a closed loop's buffers) gets the plan of the new values: the fused program never
+    takes a caller's array for one it has already loaded because it is the same object."""
+    from models.isac import planning
+
+    rng = np.random.default_rng(43)
+    cfg = IsacConfig(sigma2=2e3)  # a config of its own: its fused program is built here
+    planning._FUSED.pop((cfg, cfg.horizon), None)
+    mean, cov = random_belief(rng, batch)
+    desired = random_desired(rng, batch)
+    plan(mean, cov, desired, CountingCkm(), cfg)
+    for _ in range(2):
+        new_mean, new_cov = random_belief(rng, batch)
+        mean[...], cov[...], desired[...] = new_mean, new_cov, random_desired(rng, batch)
+        reused = plan(mean, cov, desired, CountingCkm(), cfg)
+        fresh = plan(mean.copy(), cov.copy(), desired.copy(), CountingCkm(), cfg)
+        for name in ("u", "k", "log_q_k", "efe", "u_horizon", "u_cov", "k_horizon"):
+            np.testing.assert_array_equal(getattr(reused, name), getattr(fresh, name),
+                                          err_msg=name)
