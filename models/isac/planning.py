@@ -313,12 +313,10 @@ def _updates(mean, cov, desired, var) -> dict:
     T = desired.shape[-2]
     # Σ̂^ckm(k) = diag(σ_x², σ_y²): the observation factors take the diagonals, (..., |K|, 2)
     # per step (views into the CKM's answer, copied once into the fused program's block)
-    tables = np.moveaxis(var, -3, 0) if var.ndim > 3 else var
-    desired_t = np.moveaxis(desired, -2, 0) if desired.ndim > 2 else desired
     updates = {"belief": {"mean": mean, "cov": cov}}
     for j in range(1, T + 1):
-        updates[f"observation{j}"] = {"covariance": tables[j - 1]}
-        updates[f"prior_y{j}"] = {"mean": desired_t[j - 1]}
+        updates[f"observation{j}"] = {"covariance": var[..., j - 1, :, :]}
+        updates[f"prior_y{j}"] = {"mean": desired[..., j - 1, :]}
     return updates
 
 
