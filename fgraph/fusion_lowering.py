@@ -60,6 +60,11 @@ def _form(msg: Any) -> tuple[str, int, Any]:
     raise FusionError(f"a {cls.__name__} message has no fused layout")
 
 
+#: the attributes of :func:`_fields` by kind, where they are the message's own arrays
+_FIELD_NAMES = {"moment": ("mean", "cov"), "canonical": ("eta", "prec"), "point": ("mean",),
+                "categorical": ("log_p",)}
+
+
 def _fields(kind: str, msg: Any) -> tuple[tuple[np.ndarray, int], ...]:
     """A message's arrays in layout order, with their core ndims."""
     if kind == "moment":
@@ -143,22 +148,42 @@ def const(low: Lowering, fi: int, fn: Callable, out: int, msg: Any) -> None:
     row = lay.row
     for j, (arr, core) in enumerate(_fields(kind, msg)):
         size = int(np.prod(arr.shape[arr.ndim - core:], dtype=int))
-
-        def get(prep, fi=fi, fn=fn, j=j, kind=kind, cls=msg.__class__):
-            m = fn(prep[fi])
-            return _fields(kind, m)[j][0] if m.__class__ is cls else None  # None: another form
+        name = _FIELD_NAMES.get(kind, (None, None))[j]
+        if name is not None:  # an attribute of the message, read directly
+            def get(prep, fi=fi, fn=fn, name=name, cls=msg.__class__):
+                m = fn(prep[fi])
+                return getattr(m, name) if m.__class__ is cls else None  # None: another form
+        else:
+            def get(prep, fi=fi, fn=fn, j=j, kind=kind, cls=msg.__class__):
+                m = fn(prep[fi])
+                return _fields(kind, m)[j][0] if m.__class__ is cls else None
         get.factor = fi if fi >= 0 else None
         low.params.append((get, core, size, row, lay.row))
         row += size
 
 
 def _field(fi: int, *path: Any) -> Callable[[list[Any]], np.ndarray]:
-    """A getter of ``prep[fi].<path>`` (attribute names; ints index tuples)."""
-    def get(prep):
-        v = prep[fi]
-        for p in path:
-            v = v[p] if isinstance(p, int) else getattr(v, p)
-        return v
+    """A getter of ``prep[fi].<path>`` (attribute names; ints index tuples); the common
+    paths (one or two attributes, an attribute and an index) without a loop."""
+    if len(path) == 1 and isinstance(path[0], str):
+        name = path[0]
+
+        def get(prep):
+            return getattr(prep[fi], name)
+    elif len(path) == 2 and isinstance(path[0], str):
+        first, second = path
+        if isinstance(second, int):
+            def get(prep):
+                return getattr(prep[fi], first)[second]
+        else:
+            def get(prep):
+                return getattr(getattr(prep[fi], first), second)
+    else:
+        def get(prep):
+            v = prep[fi]
+            for p in path:
+                v = v[p] if isinstance(p, int) else getattr(v, p)
+            return v
     get.factor = fi
     return get
 
