@@ -107,7 +107,7 @@ def breakdown(mean, cov, desired, cfg: IsacConfig, repeats: int) -> dict:
                                            out["log_q_k_horizon"], desired, var, cfg, q_k)
     fns["engine"] = lambda: program.run(updates, check=False)
     fns["plan"] = lambda: plan(mean, cov, desired, ckm, cfg)
-    return interleaved(fns, repeats)
+    return interleaved(fns, repeats)[0]
 
 
 def print_breakdown(parts: dict, per: float, unit: str) -> None:
@@ -133,23 +133,22 @@ def numpy_path(fn):
 
 #: calls per function and round in :func:`interleaved` (the first one not counted)
 BLOCK = 3
-#: the medians of the first call of each block of the last :func:`interleaved`
-COLD: dict = {}
 
 
-def interleaved(fns: dict, repeats: int, block: int = BLOCK) -> dict:
+def interleaved(fns: dict, repeats: int, block: int = BLOCK) -> tuple[dict, dict]:
     """Median CPU time (s) of each ``fn()``: ``repeats`` rounds, in each of which every function
     runs ``block`` times back to back, the functions in turn.
 
     The first call of each block runs right after the other functions (a transcription's
-    100 ms of numpy, say): on this machine that call is up to a third slower, for every
-    function (caches and predictors warm up again; a 5 ms sleep before a batched plan makes
-    it twice as slow). The median of the other calls is the steady state of calling the
-    function repeatedly, and is what the benchmark reports; :data:`COLD` collects the medians
-    of the first calls, printed beside it. Process CPU time rather than wall time: on a shared
-    machine (load ≫ cores) wall time mostly measures the other processes; interleaving the
-    blocks exposes every function to the same machine state. Everything here is
-    single-threaded numpy.
+    100 ms of numpy, say). On this machine that call is slower, for every function: a
+    one-agent plan took about 1.5× as long on 2026-12-15 (caches and predictors warm up
+    again; a 5 ms sleep before a batched plan made it twice as slow). The median of the other
+    calls is the steady state of calling the function repeatedly, and is what the benchmark
+    reports; it is returned with the medians of the first calls, printed beside it.
+
+    Process CPU time rather than wall time: on a shared machine (load ≫ cores) wall time
+    mostly measures the other processes; interleaving the blocks exposes every function to the
+    same machine state. Everything here is single-threaded numpy.
     """
     for fn in fns.values():
         fn()  # warm-up (compiles the schedule, fills caches)
@@ -161,8 +160,8 @@ def interleaved(fns: dict, repeats: int, block: int = BLOCK) -> dict:
                 t0 = time.process_time()
                 fn()
                 (cold if call == 0 else warm)[name].append(time.process_time() - t0)
-    COLD.update({name: float(np.median(t)) for name, t in cold.items()})
-    return {name: float(np.median(t or cold[name])) for name, t in warm.items()}
+    steady = {name: float(np.median(t or cold[name])) for name, t in warm.items()}
+    return steady, {name: float(np.median(t)) for name, t in cold.items()}
 
 
 def main(argv=None) -> None:
@@ -187,12 +186,12 @@ def main(argv=None) -> None:
     mean, cov = random_belief(rng)
     desired = random_desired(rng, start=mean[:2])
     one_plan = lambda: plan(mean, cov, desired, ckm, cfg)  # noqa: E731
-    one = interleaved({"plan": one_plan, "numpy": numpy_path(one_plan),
+    one, one_first = interleaved({"plan": one_plan, "numpy": numpy_path(one_plan),
                        "ref": lambda: ref.plan_looped(mean, cov, desired, ckm, cfg)}, args.repeats)
     t_plan, t_ref = one["plan"], one["ref"]
     print(f"one agent (compiled kernels: {'on' if kernels.ENABLED else 'off'}):")
     print(f"  fgraph plan (fused schedule)        {t_plan * 1e3:8.3f} ms   (target <= 0.5 ms; "
-          f"first call {COLD['plan'] * 1e3:.3f} ms)")
+          f"first call {one_first['plan'] * 1e3:.3f} ms)")
     print(f"  the same, rules on numpy paths      {one['numpy'] * 1e3:8.3f} ms")
     print(f"  numpy transcription (reference)     {t_ref * 1e3:8.3f} ms")
     print(f"  ratio plan / transcription          {t_plan / t_ref:8.2f}")
@@ -208,14 +207,13 @@ def main(argv=None) -> None:
     updates = _updates(mean, cov, desired, var)
     fused = fused_program(cfg, desired.shape[-2], updates)
     program = planning_program(cfg, desired.shape[-2])
-    many = interleaved({"own": own, "numpy": numpy_path(own),
+    many, cold = interleaved({"own": own, "numpy": numpy_path(own),
                         "shared": lambda: plan(mean, cov, window, ckm, cfg),
                         "ref": lambda: ref.plan_batched(mean, cov, desired, ckm, cfg),
                         "fused_run": lambda: fused.run(updates),
                         "engine_run": lambda: program.run(updates, check=False),
                         "ckm": lambda: query_ckm(ckm, desired, cfg)}, reps)
     t_b, t_bs, t_bref = many["own"], many["shared"], many["ref"]
-    cold = dict(COLD)
     print(f"{n} agents in one call (per agent-plan):")
     print(f"  fgraph plan, own desired paths      {t_b / n * 1e6:8.2f} us   (target <= 5 us; "
           f"first call {cold['own'] / n * 1e6:.2f} us)")
