@@ -3,9 +3,8 @@
 A batched plan or closed-loop step allocates and frees arrays of a few hundred kB to a few MB
 (the CKM's queries, the fused program's parameter block, the plan's outputs). glibc serves
 those from fresh ``mmap`` pages or trims them off its heap when they are freed, so the next
-call touches new pages again: a page fault per 4 kB. A loop of ISAC plans of 1000 agents
-(T = 10, |K| = 8) takes about a thousand per call; ``docs/isac/model.md`` has what they cost
-in ``benchmarks/bench_plan.py``. :func:`keep_freed_memory` sets two of glibc's ``mallopt``
+call touches new pages again: a page fault per 4 kB (``docs/isac/model.md`` has what they
+cost in ``benchmarks/bench_plan.py``). :func:`keep_freed_memory` sets two of glibc's ``mallopt``
 parameters so that the freed memory stays in the process and is reused:
 
 - ``M_TRIM_THRESHOLD``: free memory at the top of the heap kept before it is returned;
