@@ -141,8 +141,8 @@ def interleaved(fns: dict, repeats: int, block: int = BLOCK) -> tuple[dict, dict
 
     The first call of each block runs right after the other functions (a transcription's
     100 ms of numpy, say). On this machine that call is slower, for every function: a
-    one-agent plan took about 1.5× as long on 2026-12-15 (caches and predictors warm up
-    again). The median of the other
+    one-agent plan took about 1.5× as long on 2026-12-15 (probably caches and predictors
+    warming up again). The median of the other
     calls is the steady state of calling the function repeatedly, and is what the benchmark
     reports; it is returned with the medians of the first calls, printed beside it.
 
