@@ -21,11 +21,11 @@ import warnings
 
 import numpy as np
 
-from models.isac.ckm import AnalyticCkm
-from models.isac.closed_loop import simulate
-from models.isac.config import IsacConfig
-from models.isac.experiments import table_runs
-from models.isac.policies import METHODS
+from models.isac.model.ckm import AnalyticCkm
+from models.isac.model.closed_loop import simulate
+from models.isac.model.config import IsacConfig
+from models.isac.experiments.paper import table_runs
+from models.isac.model.policies import METHODS
 from models.isac.sensors.analytic import AnalyticSensor
 
 TARGET_S = 60.0

@@ -24,7 +24,7 @@ import numpy as np
 from machine import cpu_model  # benchmarks/machine.py (run as a script)
 
 from models.isac import IsacConfig, infer, plan
-from models.isac.ckm import make_ckm
+from models.isac.model.ckm import make_ckm
 from models.isac.sensors import make_sensor
 
 

@@ -18,8 +18,8 @@ import glob
 import numpy as np
 
 from models.isac import IsacConfig
-from models.isac.closed_loop import RunSpec, simulate
-from models.isac.learned import load_ckm
+from models.isac.model.closed_loop import RunSpec, simulate
+from models.isac.learning.callbacks import load_ckm
 from models.isac.sensors import make_sensor
 
 

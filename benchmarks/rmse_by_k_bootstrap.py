@@ -18,8 +18,8 @@ import itertools
 import numpy as np
 import torch
 
-from models.isac.learn_data import add_noise, load_split, noise_variance
-from models.isac.learned import load_localizer
+from models.isac.learning.data import add_noise, load_split, noise_variance
+from models.isac.learning.callbacks import load_localizer
 
 
 def main(argv=None) -> None:

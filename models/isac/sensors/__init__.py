@@ -147,7 +147,7 @@ class RowStreams:
 
 
 def _make_analytic(**kw: Any) -> Sensor:
-    from .analytic import AnalyticSensor
+    from models.isac.sensors.analytic import AnalyticSensor
 
     return AnalyticSensor(**kw)
 

@@ -29,7 +29,7 @@ numbers are in ``docs/isac/analytic-sensor.md``):
 
 The sensor samples ``y ~ N(true position, Σ)``. By default ``Σ`` is the diagonal of ``Σ_xy``
 (the paper's localization model outputs ``diag(σ_x², σ_y²)``, eq. ``loc_model``), so the
-sensor and the analytic CKM (:mod:`models.isac.ckm`) are exactly the same map.
+sensor and the analytic CKM (:mod:`models.isac.model.ckm`) are exactly the same map.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from . import RowStreams, check_measure_input
+from models.isac.sensors import RowStreams, check_measure_input
 
 __all__ = [
     "SIMPLE_STREET_CANYON_BUILDINGS",

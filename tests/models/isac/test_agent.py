@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from models.isac import IsacConfig, infer, plan
-from models.isac.agent import AifAgent, planning_message_numbers
+from models.isac.model.agent import AifAgent, planning_message_numbers
 from tests.models.isac.helpers import CountingCkm
 
 CFG = IsacConfig(horizon=4)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from models.isac.ckm import AnalyticCkm, check_ckm_output, make_ckm
+from models.isac.model.ckm import AnalyticCkm, check_ckm_output, make_ckm
 from models.isac.sensors.analytic import AnalyticSensor
 
 
@@ -50,6 +50,6 @@ def test_make_ckm():
 
 
 def test_make_learned_reaches_the_learned_loader(tmp_path):
-    pytest.importorskip("models.isac.learned")
+    pytest.importorskip("models.isac.learning.callbacks")
     with pytest.raises(ValueError, match="missing"):  # the message names the folder
         make_ckm("learned", models_dir=tmp_path / "missing")

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from models.isac.executors import (
+from models.isac.experiments.executors import (
     DaskExecutor,
     LocalExecutor,
     Shard,

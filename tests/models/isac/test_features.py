@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from models.isac.features import (
+from models.isac.radio.features import (
     FeatureConfig,
     band_mask,
     band_slice,

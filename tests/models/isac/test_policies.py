@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from models.isac.config import IsacConfig
-from models.isac.policies import (
+from models.isac.model.config import IsacConfig
+from models.isac.model.policies import (
     METHODS,
     PlanRows,
     greedy_control,

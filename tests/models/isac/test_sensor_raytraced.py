@@ -9,8 +9,8 @@ import pytest
 
 pytest.importorskip("sionna.rt")
 
-from models.isac.channels import NoiseModel, band
-from models.isac.scene import SceneConfig, StreetCanyon
+from models.isac.radio.channels import NoiseModel, band
+from models.isac.radio.scene import SceneConfig, StreetCanyon
 from models.isac.sensors import RowStreams, Sensor, make_sensor
 from models.isac.sensors.raytraced import RaytracedSensor
 
@@ -121,7 +121,7 @@ def test_registry_builds_the_sensor_with_a_trained_localizer(tmp_path):
     """Ray tracing → noise → a trained F_loc (the learned-model tests' tiny models, shared and
     built once per test process) → (y, Σ), through ``make_sensor("raytraced", models_dir=…)``."""
     pytest.importorskip("torch")
-    from models.isac.dataset import make_tiny_dataset
+    from models.isac.radio.dataset import make_tiny_dataset
     from tests.models.isac.learned_fixtures import tiny_models
 
     models = tiny_models()

@@ -4,7 +4,7 @@ import numpy as np
 from scipy.linalg import solve_discrete_are
 
 from models.isac import IsacConfig, infer
-from models.isac import reference as ref
+from models.isac.model import reference as ref
 
 CFG = IsacConfig()
 N_STEPS = 100_000

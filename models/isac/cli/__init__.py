@@ -1,0 +1,1 @@
+"""The ``isac`` console script, one module per group of subcommands."""

@@ -1,0 +1,69 @@
+"""The ``isac`` console script.
+
+Each group of subcommands lives in its own module, which exposes ``register(subparsers)``:
+
+- ``models.isac.cli.sim``: ``table``, ``horizon``, ``trajectory``, ``render`` (closed loop);
+- ``models.isac.cli.data``: ``dataset`` (Sionna RT channels);
+- ``models.isac.cli.learn``: ``train``, ``evaluate`` (localization network and CKM);
+- ``models.isac.cli.pipeline``: ``reproduce``, ``sweep`` (end-to-end pipeline, Dask).
+
+Each registered subcommand sets ``func`` (``args -> int``) with ``set_defaults``.
+
+As an application, the script keeps freed memory in its process for reuse
+(:func:`fgraph.allocator.keep_freed_memory`: batched plans and closed-loop steps then stop
+page-faulting on fresh pages); ``isac --default-allocator COMMAND …`` leaves the C library's
+settings. Results do not depend on it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from fgraph import allocator
+
+COMMAND_MODULES = (
+    "models.isac.cli.sim",
+    "models.isac.cli.data",
+    "models.isac.cli.learn",
+    "models.isac.cli.pipeline",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every available subcommand group registered."""
+    parser = argparse.ArgumentParser(
+        prog="isac",
+        description="Active-inference closed-loop ISAC: experiments, data, training, reports.",
+    )
+    parser.add_argument("--default-allocator", action="store_true",
+                        help="leave the C library's malloc settings (by default freed memory "
+                             "is kept for reuse: fgraph.allocator.keep_freed_memory)")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for module_name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as err:
+            if err.name == module_name:  # the group is not part of this installation
+                continue
+            raise
+        module.register(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``isac`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    if not args.default_allocator:
+        allocator.keep_freed_memory()
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,140 @@
+"""Figures of the paper's experiments: Fig. 2 (trajectory over the variance map), Fig. 4.
+
+Both write a PNG and a PDF next to each other (``<stem>.png``, ``<stem>.pdf``), atomically.
+Matplotlib runs on the non-interactive Agg backend.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.colors import BoundaryNorm, LogNorm
+from matplotlib.patches import Rectangle
+
+from models.isac.experiments.paper import _FILE_MODE, PAPER_FIG4
+
+__all__ = ["METHOD_LABELS", "plot_horizon", "plot_trajectory", "save_figure"]
+
+METHOD_LABELS = {
+    "aif": "AIF (proposed)",
+    "prior_k_aif_u": "Prior-k + AIF-u",
+    "aif_k_greedy_u": "AIF-k + Greedy-u",
+    "fixed_k_50": "Fixed k = 50 + AIF-u",
+    "fixed_k_400": "Fixed k = 400 + AIF-u",
+}
+_STYLES = {
+    "aif": dict(color="tab:red", marker="^"),
+    "prior_k_aif_u": dict(color="tab:blue", marker="o"),
+    "aif_k_greedy_u": dict(color="black", marker="*"),
+    "fixed_k_50": dict(color="tab:green", marker="s"),
+    "fixed_k_400": dict(color="tab:purple", marker="D"),
+}
+
+
+def save_figure(fig: Any, stem: str | os.PathLike) -> list[Path]:
+    """Save ``fig`` as ``stem.png`` and ``stem.pdf`` (temp file + ``os.replace``); close it."""
+    stem = Path(stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for ext in ("png", "pdf"):
+        target = stem.with_name(f"{stem.name}.{ext}")
+        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=f".{ext}")
+        os.close(fd)
+        try:
+            fig.savefig(tmp, format=ext, dpi=150, bbox_inches="tight")
+            os.chmod(tmp, _FILE_MODE)
+            os.replace(tmp, target)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+        paths.append(target)
+    plt.close(fig)
+    return paths
+
+
+def plot_horizon(horizon: dict[str, Any], stem: str | os.PathLike,
+                 paper: bool = True) -> list[Path]:
+    """Fig. 4: average cost J/N (mean ± std over seeds) versus planning horizon, per method.
+
+    ``horizon`` is the dict of :func:`models.isac.experiments.paper.run_horizon`. With ``paper`` the
+    paper's three curves are drawn thin and dashed for comparison.
+    """
+    hs = np.array(horizon["horizons"])
+    fig, ax = plt.subplots(figsize=(6.0, 3.2))
+    for m, vals in horizon["methods"].items():
+        mean = np.array([v["mean"] for v in vals["avg_cost"]])
+        std = np.array([v["std"] for v in vals["avg_cost"]])
+        style = _STYLES.get(m, {})
+        ax.errorbar(hs, mean, yerr=std, capsize=3, lw=1.5, label=METHOD_LABELS.get(m, m), **style)
+        if paper and m in PAPER_FIG4:
+            ax.plot(PAPER_FIG4["horizons"], PAPER_FIG4[m], ls="--", lw=0.8, alpha=0.6,
+                    color=style.get("color", "gray"), label=f"{METHOD_LABELS.get(m, m)} (paper)")
+    ax.set_xticks(hs)
+    ax.set_xlabel("Planning horizon length T")
+    ax.set_ylabel("Average AIF cost J / N")
+    ax.set_yscale("log")
+    ax.grid(True, which="both", ls=":", alpha=0.5)
+    ax.legend(fontsize=7, ncol=2)
+    return save_figure(fig, stem)
+
+
+def plot_trajectory(
+    states: np.ndarray, k: np.ndarray, variance_map: Callable | Any, config: Any,
+    stem: str | os.PathLike, map_k: int = 200, scene: Any = None,
+    extent: tuple[float, float, float, float] = (-60.0, 60.0, -12.0, 14.0),
+    resolution: float = 0.5,
+) -> list[Path]:
+    """Fig. 2: the true trajectory coloured by the selected k over the variance map at ``map_k``.
+
+    ``states (N+1, 4)`` are s_0 … s_N and ``k (N,)`` the counts k_1 … k_N used at s_1 … s_N.
+    ``variance_map`` is a CKM ``(positions (n, 2), k (n,)) -> (n, 2)`` or an object with such a
+    ``variances`` method (e.g. the analytic sensor); the map shows ½(σ_x² + σ_y²) on a log
+    colour scale. ``scene`` supplies the buildings, drawn grey, and the BS (a triangle); by
+    default the ``model`` of ``variance_map`` if it has one, else the analytic street canyon.
+    """
+    from models.isac.sensors.analytic import AnalyticSensorModel
+
+    if scene is None:
+        scene = getattr(variance_map, "model", None) or AnalyticSensorModel()
+    if hasattr(variance_map, "variances"):
+        variance_map = variance_map.variances
+    x0, x1, y0, y1 = extent
+    xs = np.arange(x0, x1 + resolution / 2, resolution)
+    ys = np.arange(y0, y1 + resolution / 2, resolution)
+    ys = ys[np.abs(ys - scene.bs_position[1]) >= scene.min_array_offset]  # off the array line
+    X, Y = np.meshgrid(xs, ys)
+    pts = np.column_stack([X.ravel(), Y.ravel()])
+    var = np.asarray(variance_map(pts, np.full(len(pts), int(map_k))))
+    var = var.mean(axis=1).reshape(X.shape)
+
+    fig, ax = plt.subplots(figsize=(10.0, 3.8))
+    mesh = ax.pcolormesh(X, Y, var, shading="auto", cmap="viridis",
+                         norm=LogNorm(vmin=var.min(), vmax=var.max()), rasterized=True)
+    fig.colorbar(mesh, ax=ax, pad=0.01, fraction=0.03).set_label(
+        f"½(σx² + σy²) at k = {map_k} [m²]", fontsize=8)
+    for bx0, by0, bx1, by1, _h in scene.buildings:
+        ax.add_patch(Rectangle((bx0, by0), bx1 - bx0, by1 - by0, color="0.75", zorder=2))
+    ax.plot(*scene.bs_position[:2], "w^", ms=9, mec="k", zorder=4, label="BS")
+    support = np.asarray(config.subcarriers)
+    bounds = np.concatenate([[support[0] - 25], (support[:-1] + support[1:]) / 2,
+                             [support[-1] + 25]])
+    norm = BoundaryNorm(bounds, plt.get_cmap("plasma").N)
+    sc = ax.scatter(states[1:, 0], states[1:, 1], c=k, cmap="plasma", norm=norm, s=4, zorder=3)
+    fig.colorbar(sc, ax=ax, orientation="horizontal", pad=0.18, fraction=0.06, aspect=60,
+                 ticks=support).set_label("selected k", fontsize=8)
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(loc="upper right", fontsize=7)
+    return save_figure(fig, stem)

@@ -1,0 +1,234 @@
+"""Pipeline configurations: the ``tiny``, ``quick`` and ``paper`` presets and ``CONFIG.toml`` files.
+
+A pipeline configuration is a nested mapping with one section per concern:
+
+``seed``
+    The master seed. Every stage derives its own seeds from it (documented per stage).
+``sensor``
+    ``"raytraced"`` (Sionna RT channels, the learned F_loc and F_ckm; the paper) or
+    ``"analytic"`` (the CRLB sensor and analytic CKM of issue 3; dataset, training and
+    evaluation are then skipped).
+``isac``
+    Overrides of :class:`models.isac.IsacConfig` fields (``alpha``, ``q_goal``, ``sigma_w`` ...).
+``dataset`` ``training`` ``evaluation`` ``table`` ``horizon`` ``trajectory``
+    The options of each stage (see ``docs/reproduce.md``).
+
+``tiny`` is CI's end-to-end case (tens of ray-traced positions, one epoch, a few closed-loop
+steps); ``quick`` is README's first command (about 15 minutes on a 2-core CPU); ``paper`` is the
+paper's configuration (Sec. V: 20,000 positions, ResNet-34, 200 epochs, N = 1000, 10 seeds).
+
+A ``CONFIG.toml`` names the preset it starts from (``preset = "quick"``, default ``quick``) and
+overrides any field::
+
+    preset = "quick"
+    seed = 7
+    [isac]
+    alpha = 1e-5
+    [table]
+    seeds = 5
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+METHODS = ("aif", "prior_k_aif_u", "aif_k_greedy_u", "fixed_k_50", "fixed_k_400")
+PAPER_METHODS = ("aif", "prior_k_aif_u", "aif_k_greedy_u")
+SECTIONS = ("isac", "dataset", "training", "evaluation", "table", "horizon", "trajectory")
+TOP_LEVEL = ("name", "seed", "sensor", *SECTIONS)
+SENSORS = ("raytraced", "analytic")
+
+_PAPER: dict[str, Any] = {
+    "name": "paper",
+    "seed": 0,
+    "sensor": "raytraced",
+    "isac": {"n_steps": 1000, "horizon": 10},
+    # models.isac.radio.dataset_presets (split sizes, chunk size, rays) + overrides; threads=None: all
+    "dataset": {"preset": "paper", "positions": None, "samples_per_src": None,
+                "chunk_size": None, "threads": None, "scene": {}},
+    # models.isac.learning.training.TrainConfig.preset(...) + TrainConfig field overrides
+    "training": {"preset": "paper"},
+    "evaluation": {"seed": 1234, "map_ks": [50, 200, 400]},
+    "table": {"seeds": 10, "methods": list(METHODS), "shard_runs": 10},
+    "horizon": {"horizons": [1, 5, 10, 15, 20], "seeds": 10, "methods": list(PAPER_METHODS),
+                "n_steps": 1000, "shard_runs": 10},
+    # n_steps None: the run length of the ``isac`` section
+    "trajectory": {"seed": 0, "method": "aif", "map_k": 200, "n_steps": None},
+}
+
+_QUICK: dict[str, Any] = copy.deepcopy(_PAPER)
+_QUICK.update(
+    name="quick",
+    isac={"n_steps": 200, "horizon": 10},
+    # the dataset module's quick preset: 6000 positions (4000 / 1500 / 500), 1e5 rays; one LLVM
+    # thread per worker process (bitwise reproducible tracing, all cores busy): the dataset's
+    # chunks and the closed loop's ray-traced sensor run on the executor's workers
+    dataset={**_PAPER["dataset"], "preset": "quick", "threads": 1},
+    # the training module's quick preset: ResNet-18 at width 16, 60 cosine Stage-1 epochs
+    training={"preset": "quick"},
+    table={"seeds": 3, "methods": list(METHODS), "shard_runs": 8},
+    # 300 steps: the cost of a short horizon builds up over the run (at 100 steps T = 1 and
+    # T = 10 are hard to tell apart; the analytic sensor shows the same), ~3 min ray-traced
+    horizon={"horizons": [1, 5, 10, 15, 20], "seeds": 2, "methods": list(PAPER_METHODS),
+             "n_steps": 300, "shard_runs": 15},
+    # Fig. 2 over the whole reference line (N = 1000, one run: ~2 min ray-traced)
+    trajectory={"seed": 0, "method": "aif", "map_k": 200, "n_steps": 1000},
+)
+
+_TINY: dict[str, Any] = copy.deepcopy(_PAPER)
+_TINY.update(
+    name="tiny",
+    isac={"n_steps": 4, "horizon": 3},
+    dataset={**_PAPER["dataset"], "preset": "tiny", "threads": 1},
+    training={"preset": "tiny"},
+    evaluation={"seed": 1234, "map_ks": [50, 400]},
+    table={"seeds": 2, "methods": list(METHODS), "shard_runs": 5},
+    horizon={"horizons": [1, 3], "seeds": 2, "methods": list(PAPER_METHODS), "n_steps": 4,
+             "shard_runs": 6},
+)
+
+PRESETS: dict[str, dict[str, Any]] = {"tiny": _TINY, "quick": _QUICK, "paper": _PAPER}
+
+
+def preset(name: str) -> dict[str, Any]:
+    """A fresh copy of the named preset (``tiny``, ``quick`` or ``paper``).
+
+    Raises:
+        ValueError: an unknown preset name.
+    """
+    if name not in PRESETS:
+        raise ValueError(f"preset {name!r} is unknown; choose one of {sorted(PRESETS)}")
+    return copy.deepcopy(PRESETS[name])
+
+
+def merge(base: Mapping[str, Any], overrides: Mapping[str, Any], *,
+          source: str = "overrides") -> dict[str, Any]:
+    """``base`` with ``overrides`` applied section by section, validated.
+
+    Top-level keys must be known (:data:`TOP_LEVEL`); keys inside the stage sections must exist
+    in the ``paper`` preset (the full schema), and ``isac`` keys must be
+    :class:`models.isac.IsacConfig` fields when that class is importable.
+
+    Raises:
+        ValueError: an unknown section or key, naming it and ``source``.
+    """
+    out = copy.deepcopy(dict(base))
+    for key, value in overrides.items():
+        if key == "preset":
+            continue
+        if key not in TOP_LEVEL:
+            raise ValueError(f"{source}: unknown top-level key {key!r}; known: {list(TOP_LEVEL)}")
+        if key in SECTIONS:
+            if not isinstance(value, Mapping):
+                raise ValueError(f"{source}: [{key}] must be a table of options")
+            allowed = _allowed_keys(key)
+            for option in value:
+                if allowed is not None and option not in allowed:
+                    raise ValueError(f"{source}: unknown option {key}.{option}; "
+                                     f"known: {sorted(allowed)}")
+            current = out.get(key, {})
+            if key in ("dataset", "training") and value.get("preset", current.get("preset")) \
+                    != current.get("preset"):  # another base preset: drop the old overrides
+                current = {k: (value["preset"] if k == "preset" else None)
+                           for k in _PAPER[key]}
+            out[key] = {**current, **copy.deepcopy(dict(value))}
+        else:
+            out[key] = value
+    validate(out, source=source)
+    return out
+
+
+def _allowed_keys(section: str) -> set[str] | None:
+    import dataclasses
+
+    if section == "isac":
+        try:
+            from models.isac.model.config import IsacConfig
+        except ImportError:
+            return None
+        return {f.name for f in dataclasses.fields(IsacConfig)}
+    if section == "training":
+        try:
+            from models.isac.learning.training import TrainConfig
+        except ImportError:
+            return None
+        return {"preset"} | {f.name for f in dataclasses.fields(TrainConfig)}
+    return set(_PAPER[section])
+
+
+def _known_method(key: Any) -> bool:
+    if key in METHODS:
+        return True
+    try:
+        from models.isac.model.policies import make_policy
+    except ImportError:
+        return False
+    try:
+        make_policy(key)
+    except (ValueError, TypeError):
+        return False
+    return True
+
+
+def validate(config: Mapping[str, Any], *, source: str = "config") -> None:
+    """Checks the values every stage relies on.
+
+    Raises:
+        ValueError: naming the offending field and ``source``.
+    """
+    if not isinstance(config.get("seed"), int) or config["seed"] < 0:
+        raise ValueError(f"{source}: seed must be a non-negative integer, "
+                         f"got {config.get('seed')!r}")
+    if config.get("sensor") not in SENSORS:
+        raise ValueError(f"{source}: sensor must be one of {SENSORS}, got {config.get('sensor')!r}")
+    for section in ("table", "horizon"):
+        methods = config[section].get("methods", [])
+        bad = [m for m in methods if not _known_method(m)]
+        if bad or not methods:
+            raise ValueError(f"{source}: {section}.methods {methods!r} must be a non-empty list of "
+                             f"policy keys such as {list(METHODS)}")
+        seeds = config[section].get("seeds")
+        if not isinstance(seeds, int) or seeds < 1:
+            raise ValueError(f"{source}: {section}.seeds must be a positive integer, got {seeds!r}")
+    horizons = config["horizon"].get("horizons", [])
+    if not horizons or any(not isinstance(h, int) or h < 1 for h in horizons):
+        raise ValueError(f"{source}: horizon.horizons must be positive integers, got {horizons!r}")
+    for section in ("dataset", "training"):
+        if config[section].get("preset") not in PRESETS:
+            raise ValueError(f"{source}: {section}.preset must be one of {sorted(PRESETS)}, "
+                             f"got {config[section].get('preset')!r}")
+
+
+def load(spec: str | Path) -> dict[str, Any]:
+    """The configuration named by ``spec``: a preset name or the path of a ``CONFIG.toml``.
+
+    Raises:
+        ValueError: an unknown preset, a missing or malformed file, or an invalid field.
+    """
+    spec_str = str(spec)
+    if spec_str in PRESETS:
+        return preset(spec_str)
+    path = Path(spec_str)
+    if path.suffix != ".toml":
+        raise ValueError(f"--preset {spec_str!r} is neither a preset ({sorted(PRESETS)}) "
+                         "nor a .toml file")
+    if not path.is_file():
+        raise ValueError(f"configuration file {path} does not exist")
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib  # type: ignore[no-redef]
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"configuration file {path} is not valid TOML: {err}") from err
+    base = data.get("preset", "quick")
+    if base not in PRESETS:
+        raise ValueError(f"{path}: preset {base!r} is unknown; choose one of {sorted(PRESETS)}")
+    config = merge(preset(base), data, source=str(path))
+    if "name" not in data:
+        config["name"] = f"{base}+{path.stem}"
+    return config

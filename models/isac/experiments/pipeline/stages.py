@@ -1,0 +1,313 @@
+"""The stages of ``isac reproduce``: dataset → training → evaluation → table → horizon →
+trajectory → report.
+
+Each stage wraps the code of its own module (``models.isac.radio.dataset``, ``training``,
+``evaluation``, ``experiments``) and writes fixed file names into its work folder; the runner
+(:mod:`models.isac.experiments.pipeline.runner`) keys, skips, resumes and publishes them. Resumption inside a
+stage comes from the wrapped code (the dataset's committed chunks, the trainer's checkpoints)
+or from the executor's shard store (closed-loop batches by seeds × methods × horizons).
+
+With ``sensor = "analytic"`` the dataset, training and evaluation stages are disabled and the
+closed loop uses the analytic CRLB sensor and CKM of issue 3.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from models.isac.experiments.executors import atomic_write_json
+from models.isac.experiments.pipeline.dataset_stage import DATASET_STAGE, dataset_settings
+from models.isac.experiments.pipeline.runner import Stage, StageContext, read_manifest
+
+#: Files the run folder holds under fixed names once the pipeline has finished.
+PUBLISHED = ("table.json", "horizon.json", "evaluation.json", "trajectory.png", "report.md",
+             "report.html", "report_horizon.png", "report_trajectory.png")
+
+
+def raytraced(config: Mapping[str, Any]) -> bool:
+    """Whether the configuration uses ray-traced sensing (enables dataset/training/evaluation)."""
+    return config.get("sensor") == "raytraced"
+
+
+def _require(module: str, what: str) -> Any:
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ModuleNotFoundError as err:
+        if err.name == module:
+            raise ValueError(f"stage {what!r} needs {module}, which this installation lacks") \
+                from err
+        raise
+
+
+# --------------------------------------------------------------------------- settings
+
+
+def isac_config(config: Mapping[str, Any], **changes: Any) -> Any:
+    """The :class:`~models.isac.IsacConfig` of the ``isac`` section (with ``changes``)."""
+    from models.isac.model.config import IsacConfig
+    from models.isac.experiments.sweep import _tuples
+
+    fields = {k: _tuples(v) for k, v in config["isac"].items()}
+    return IsacConfig(**{**fields, **changes})
+
+
+def _isac_settings(config: Mapping[str, Any]) -> dict[str, Any]:
+    from models.isac.experiments.paper import config_dict
+
+    return config_dict(isac_config(config))
+
+
+def train_config(config: Mapping[str, Any]) -> Any:
+    """The :class:`~models.isac.learning.training.TrainConfig` of the ``training`` section.
+
+    Its ``seed`` is the pipeline's master seed unless the section sets one, and its K is the
+    ``isac`` section's.
+    """
+    from models.isac.learning.training import TrainConfig
+
+    section = dict(config["training"])
+    name = section.pop("preset")
+    section.setdefault("seed", config["seed"])
+    section.setdefault("k_values", tuple(isac_config(config).subcarriers))
+    return TrainConfig.preset(name, **section)
+
+
+def _training_settings(config: Mapping[str, Any]) -> dict[str, Any]:
+    import dataclasses
+
+    return dataclasses.asdict(train_config(config))
+
+
+# --------------------------------------------------------------------------- training
+
+
+def run_training(ctx: StageContext) -> dict[str, Any]:
+    """Trains F_loc and F_ckm (``models.isac.learning.training.train``), resuming from checkpoints."""
+    from models.isac.learning.training import train
+
+    config = train_config(ctx.config)
+    train(ctx.inputs["dataset"], ctx.work_dir / "models", config)
+    ctx.progress(1, 1)
+    return {"seeds": {"initialisation, batches and noise": config.seed}}
+
+
+TRAINING_STAGE = Stage(
+    name="training", run=run_training, depends=("dataset",), sections=("seed", "isac",
+                                                                       "training"),
+    resolve=_training_settings,
+    outputs=("models/config.json", "models/ckm.safetensors"), weight=4.0, enabled=raytraced)
+
+
+# --------------------------------------------------------------------------- evaluation
+
+
+def run_evaluation(ctx: StageContext) -> dict[str, Any]:
+    """Held-out evaluation of F_loc and F_ckm (``models.isac.learning.evaluation.evaluate``)."""
+    from models.isac.learning.evaluation import evaluate
+
+    section = ctx.config["evaluation"]
+    evaluate(ctx.inputs["dataset"], ctx.inputs["training"] / "models",
+             ctx.work_dir, seed=int(section["seed"]), map_ks=section["map_ks"],
+             k_values=isac_config(ctx.config).subcarriers)
+    ctx.progress(1, 1)
+    return {"seeds": {"test noise draw": int(section["seed"])}}
+
+
+EVALUATION_STAGE = Stage(
+    name="evaluation", run=run_evaluation, depends=("dataset", "training"),
+    sections=("isac", "evaluation"), outputs=("evaluation.json", "evaluation.md"),
+    publish=("evaluation.json",), weight=0.5, enabled=raytraced)
+
+
+# --------------------------------------------------------------------------- closed loop
+
+
+def observation_models(ctx: StageContext) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The (sensor, CKM) specs of :func:`models.isac.experiments.sweep.closed_loop_shard` for this run."""
+    subcarriers = list(isac_config(ctx.config).subcarriers)
+    if not raytraced(ctx.config):
+        return ({"name": "analytic", "kw": {"subcarriers": subcarriers}},
+                {"name": "analytic", "kw": {"subcarriers": subcarriers}})
+    models = str(ctx.inputs["training"] / "models")
+    threads = dataset_settings(ctx.config)["threads"]
+    # data_dir: trace with the scene and solver settings the training data was traced with
+    return ({"name": "raytraced", "kw": {"models_dir": models, "k_values": subcarriers,
+                                         "data_dir": str(ctx.inputs["dataset"]),
+                                         "threads": threads}},
+            {"factory": "models.isac.learning.callbacks:load_ckm",
+             "kw": {"models_dir": models, "k_values": subcarriers}})
+
+
+def _closed_loop(ctx: StageContext, runs: list[list[Any]], n_steps: int,
+                 shard_runs: int) -> list[dict[str, Any]]:
+    from models.isac.experiments.executors import Shard
+    from models.isac.experiments.pipeline.hashing import config_hash
+    from models.isac.experiments.sweep import closed_loop_shard
+
+    sensor, ckm = observation_models(ctx)
+    shards = []
+    for c in range(0, len(runs), shard_runs):
+        kwargs = {"isac": ctx.config["isac"], "runs": runs[c:c + shard_runs],
+                  "n_steps": n_steps, "sensor": sensor, "ckm": ckm}
+        shards.append(Shard(f"runs{c:05d}-{config_hash(kwargs, 12)}", closed_loop_shard,
+                            kwargs))
+    results = ctx.run_shards(shards)
+    return [record for shard in shards for record in results[shard.key]["records"]]
+
+
+def run_table(ctx: StageContext) -> dict[str, Any]:
+    """Table I: every method × seed at the configured horizon (``table.json``, ``table.md``)."""
+    from models.isac.experiments.paper import (
+        config_dict,
+        summarize_table,
+        table_markdown,
+        write_text_atomic,
+    )
+
+    section, config = ctx.config["table"], isac_config(ctx.config)
+    seeds = list(range(section["seeds"]))
+    runs = [[s, m, config.horizon] for s in seeds for m in section["methods"]]
+    records = _closed_loop(ctx, runs, config.n_steps, section["shard_runs"])
+    sensor, _ = observation_models(ctx)
+    table = summarize_table(records, section["methods"],
+                            config_dict(config, seeds=seeds, sensor=sensor["name"]))
+    write_summary(ctx, "table.json", table)
+    write_text_atomic(ctx.work_dir / "table.md", table_markdown(table))
+    return {"seeds": {"closed-loop run seeds": seeds}}
+
+
+def run_horizon(ctx: StageContext) -> dict[str, Any]:
+    """Fig. 4: average cost J/N per method and horizon (``horizon.json``, ``horizon.png``)."""
+    from models.isac.experiments.paper import config_dict, summarize_horizon
+    from models.isac.experiments.figures import plot_horizon
+
+    section = ctx.config["horizon"]
+    config = isac_config(ctx.config, n_steps=section["n_steps"])
+    seeds = list(range(section["seeds"]))
+    runs = [[s, m, h] for h in section["horizons"] for s in seeds for m in section["methods"]]
+    records = _closed_loop(ctx, runs, config.n_steps, section["shard_runs"])
+    sensor, _ = observation_models(ctx)
+    result = summarize_horizon(records, section["methods"], section["horizons"],
+                               config_dict(config, seeds=seeds, sensor=sensor["name"]))
+    write_summary(ctx, "horizon.json", result)
+    plot_horizon(result, ctx.work_dir / "horizon")
+    return {"seeds": {"closed-loop run seeds": seeds}}
+
+
+def trajectory_shard(isac: Mapping[str, Any], seed: int, method: str,
+                     sensor: Mapping[str, Any], ckm: Mapping[str, Any]) -> dict[str, Any]:
+    """Shard function: one recorded closed-loop run (true states and selected k)."""
+    from models.isac.model.config import IsacConfig
+    from models.isac.experiments.paper import run_trajectory as record_run
+    from models.isac.experiments.pipeline.hashing import canonical_json
+    from models.isac.experiments.sweep import _component, _tuples
+
+    config = IsacConfig(**{k: _tuples(v) for k, v in isac.items()})
+    result = record_run(config, _component("sensor", canonical_json(sensor)),
+                        _component("ckm", canonical_json(ckm)), seed=int(seed), method=method)
+    return {"states": result.states[0], "k": result.k[0], "n_steps": result.n_steps,
+            **{key: float(v[0]) for key, v in result.costs.items()}}
+
+
+def run_trajectory(ctx: StageContext) -> dict[str, Any]:
+    """Fig. 2: one recorded AIF run over the variance map at ``map_k`` (``trajectory.png``).
+
+    The map is the sensor's own variance map where it has one (analytic), else the CKM's.
+    """
+    import numpy as np
+
+    from models.isac.experiments.executors import Shard
+    from models.isac.experiments.figures import plot_trajectory
+    from models.isac.experiments.pipeline.hashing import canonical_json
+    from models.isac.experiments.sweep import _component
+
+    section, config = ctx.config["trajectory"], isac_config(ctx.config)
+    sensor_spec, ckm_spec = observation_models(ctx)
+    isac = dict(ctx.config["isac"])
+    if section.get("n_steps") is not None:  # Fig. 2 may cover a longer run than the table
+        isac["n_steps"] = int(section["n_steps"])
+        config = config.replace(n_steps=isac["n_steps"])
+    shard = Shard("trajectory", trajectory_shard,
+                  {"isac": isac, "seed": int(section["seed"]),
+                   "method": section["method"], "sensor": sensor_spec, "ckm": ckm_spec})
+    result = ctx.run_shards([shard])["trajectory"]
+    states, k = result["states"], result["k"]
+    if sensor_spec.get("name") == "analytic":
+        the_map = _component("sensor", canonical_json(sensor_spec)).variances
+        what = "sensor variances"
+    else:  # the learned CKM, a callable (positions, k) -> variances
+        the_map, what = _component("ckm", canonical_json(ckm_spec)), "CKM variances"
+    plot_trajectory(states, k, the_map, config, ctx.work_dir / "trajectory",
+                    map_k=int(section["map_k"]))
+    counts = {int(v): int((k == v).sum()) for v in config.subcarriers}
+    write_summary(ctx, "trajectory.json", {
+        "seed": int(section["seed"]), "method": section["method"],
+        "n_steps": int(result["n_steps"]), "k_counts": counts,
+        **{key: result[key] for key in ("J_est", "J_ctrl", "J_sens", "J", "efe")}, "map": what})
+    np.savez(ctx.work_dir / "trajectory.npz", states=states, k=k)
+    ctx.progress(1, 1)
+    return {"seeds": {"trajectory run seed": int(section["seed"])}}
+
+
+_LOOP_SECTIONS = ("seed", "sensor", "isac")
+TABLE_STAGE = Stage(
+    name="table", run=run_table, depends=("dataset", "training"),
+    sections=(*_LOOP_SECTIONS, "table"), outputs=("table.json", "table.md"),
+    publish=("table.json",), weight=2.0)
+HORIZON_STAGE = Stage(
+    name="horizon", run=run_horizon, depends=("dataset", "training"),
+    sections=(*_LOOP_SECTIONS, "horizon"), outputs=("horizon.json", "horizon.png"),
+    publish=("horizon.json",), weight=2.0)
+TRAJECTORY_STAGE = Stage(
+    name="trajectory", run=run_trajectory, depends=("dataset", "training"),
+    sections=(*_LOOP_SECTIONS, "trajectory"),
+    outputs=("trajectory.png", "trajectory.json"), publish=("trajectory.png",), weight=0.5)
+
+
+# --------------------------------------------------------------------------- report
+
+
+def run_report(ctx: StageContext) -> dict[str, Any]:
+    """Builds ``report.md`` / ``report.html`` from the upstream stages' files and manifests."""
+    from models.isac.experiments.report import build_report
+
+    manifests = {name: read_manifest(path) for name, path in ctx.inputs.items()}
+    evaluation = ctx.inputs.get("evaluation")
+    md, html = build_report(
+        ctx.work_dir,
+        table_path=ctx.inputs["table"] / "table.json",
+        horizon_path=ctx.inputs["horizon"] / "horizon.json",
+        trajectory_png=ctx.inputs["trajectory"] / "trajectory.png",
+        evaluation_path=evaluation / "evaluation.json" if evaluation else None,
+        config=ctx.config, stages=manifests)
+    ctx.progress(1, 1)
+    return {"report_md": md.name, "report_html": html.name,
+            "total_wall_s_upstream": sum(float(m["wall_s"]) for m in manifests.values())}
+
+
+REPORT_STAGE = Stage(
+    name="report", run=run_report,
+    depends=("dataset", "training", "evaluation", "table", "horizon", "trajectory"),
+    sections=("name", "seed", "sensor"),
+    outputs=("report.md", "report.html", "report_horizon.png", "report_trajectory.png"),
+    publish=("report.md", "report.html", "report_horizon.png", "report_trajectory.png"),
+    weight=0.2)
+
+
+def write_summary(ctx: StageContext, name: str, obj: Mapping[str, Any]) -> None:
+    """Writes a stage's JSON output atomically into its work folder."""
+    atomic_write_json(ctx.work_dir / name, obj)
+
+
+def load_json(path: Path) -> Any:
+    return json.loads(Path(path).read_text())
+
+
+#: The stages of ``isac reproduce``, in order.
+STAGES = (DATASET_STAGE, TRAINING_STAGE, EVALUATION_STAGE, TABLE_STAGE, HORIZON_STAGE,
+          TRAJECTORY_STAGE, REPORT_STAGE)

@@ -1,0 +1,365 @@
+"""``isac sweep``: closed-loop experiments over a grid of configuration fields, scaled out.
+
+A sweep is the Cartesian product of values of any :class:`~models.isac.IsacConfig` fields
+(``alpha``, ``q_goal``, ``horizon``, ``sigma_w`` …) and of sensor-model fields
+(``sensor.implementation_loss_db``, ``sensor.noise_psd_dbm_hz`` … for the analytic sensor, which
+change its CKM alike), times methods and seeds. Each grid point's runs are split into shards of
+at most ``shard_runs`` runs (seeds × methods × horizons) that step together in one batched
+closed loop (:func:`models.isac.model.closed_loop.simulate`). A run's numbers depend only on its own
+seed, method, horizon and grid point, never on the shard it lands in, so any executor and any
+shard size give identical results.
+
+Outputs in ``OUT/``: ``sweep.csv`` and ``sweep.parquet`` (one row per run: the grid fields,
+``seed``, ``method``, ``horizon``, ``n_steps`` and the cost terms ``J_est``, ``J_ctrl``,
+``J_sens``, ``J``, ``efe``), ``summary.csv`` (mean and std over seeds) and, when ``alpha`` is
+swept, ``tradeoff.png``: sensing cost against estimation cost as α varies, one curve per method.
+Completed shards are kept in ``OUT/shards/`` so an interrupted sweep resumes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import itertools
+import json
+import sys
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from models.isac.experiments.executors import Executor, Shard, ShardStore, atomic_write_bytes
+from models.isac.experiments.pipeline.hashing import canonical_json, config_hash
+
+COSTS = ("J_est", "J_ctrl", "J_sens", "J", "efe")
+SENSOR_PREFIX = "sensor."
+
+
+# --------------------------------------------------------------------------- shard function
+
+
+@functools.lru_cache(maxsize=8)
+def _component(kind: str, spec_json: str) -> Any:
+    """A sensor or CKM built once per worker process for each spec."""
+    spec = json.loads(spec_json)
+    if "factory" in spec:  # "package.module:function", called with the keyword options
+        import importlib
+
+        module, _, name = spec["factory"].partition(":")
+        return getattr(importlib.import_module(module), name)(**spec.get("kw", {}))
+    if kind == "sensor":
+        from models.isac.sensors import make_sensor
+
+        return make_sensor(spec["name"], **spec.get("kw", {}))
+    from models.isac.model.ckm import make_ckm
+
+    return make_ckm(spec["name"], **spec.get("kw", {}))
+
+
+def _tuples(value: Any) -> Any:
+    return tuple(_tuples(v) for v in value) if isinstance(value, list) else value
+
+
+def closed_loop_shard(isac: Mapping[str, Any], runs: Sequence[Sequence[Any]], n_steps: int,
+                      sensor: Mapping[str, Any], ckm: Mapping[str, Any]) -> dict[str, Any]:
+    """Simulates ``runs`` ((seed, method, horizon) triples) together; one record per run.
+
+    Args:
+        isac: :class:`~models.isac.IsacConfig` field overrides (JSON values).
+        n_steps: closed-loop steps N.
+        sensor, ckm: ``{"name": registry name, "kw": keyword options}`` for
+            :func:`~models.isac.sensors.make_sensor` and :func:`~models.isac.model.ckm.make_ckm`, or
+            ``{"factory": "package.module:function", "kw": …}`` for any other constructor.
+    """
+    from models.isac.model.closed_loop import RunSpec, simulate
+    from models.isac.model.config import IsacConfig
+
+    config = IsacConfig(**{k: _tuples(v) for k, v in isac.items()})
+    specs = [RunSpec(int(s), str(m), int(h)) for s, m, h in runs]
+    result = simulate(specs, config, _component("sensor", canonical_json(sensor)),
+                      _component("ckm", canonical_json(ckm)), n_steps=int(n_steps))
+    return {"records": result.records()}
+
+
+# --------------------------------------------------------------------------- grid
+
+
+def isac_fields() -> list[str]:
+    from models.isac.model.config import IsacConfig
+
+    return [f.name for f in dataclasses.fields(IsacConfig)]
+
+
+def parse_grid(items: Sequence[str]) -> dict[str, list[Any]]:
+    """``FIELD=v1,v2,…`` (or ``FIELD=[v1, v2, …]`` as JSON, for list values) as a dict.
+
+    Raises:
+        ValueError: a malformed item, an empty value list, an unknown or repeated field.
+    """
+    fields = set(isac_fields())
+    grid: dict[str, list[Any]] = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--grid {item!r} must look like FIELD=v1,v2,...")
+        name, text = (s.strip() for s in item.split("=", 1))
+        if name in grid:
+            raise ValueError(f"--grid field {name!r} is given twice")
+        if name not in fields and not name.startswith(SENSOR_PREFIX):
+            raise ValueError(f"--grid field {name!r} is neither an IsacConfig field "
+                             f"({', '.join(sorted(fields))}) nor sensor.FIELD")
+        if text.startswith("["):
+            try:
+                values = json.loads(text)
+            except json.JSONDecodeError as err:
+                raise ValueError(f"--grid {name}: {text!r} is not a JSON list: {err}") from err
+        else:
+            values = [_number(v.strip()) for v in text.split(",") if v.strip()]
+        if not isinstance(values, list) or not values:
+            raise ValueError(f"--grid {name} has no values")
+        grid[name] = values
+    return grid
+
+
+def _number(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSpec:
+    """A sweep: grid × methods × seeds, on one sensor/CKM, with a base IsacConfig."""
+
+    grid: Mapping[str, Sequence[Any]]
+    methods: Sequence[str]
+    seeds: Sequence[int]
+    n_steps: int
+    base: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    sensor: str = "analytic"
+    sensor_kw: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    ckm: str = "analytic"
+    ckm_kw: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    shard_runs: int = 16
+
+    def points(self) -> list[dict[str, Any]]:
+        names = list(self.grid)
+        return [dict(zip(names, values))
+                for values in itertools.product(*(self.grid[n] for n in names))]
+
+    def shards(self) -> list[Shard]:
+        """The shards, each at most ``shard_runs`` runs of one grid point."""
+        if self.shard_runs < 1:
+            raise ValueError(f"shard_runs must be >= 1, got {self.shard_runs}")
+        out = []
+        for p, point in enumerate(self.points()):
+            isac = {**self.base, **{k: v for k, v in point.items()
+                                    if not k.startswith(SENSOR_PREFIX)}}
+            model = {k[len(SENSOR_PREFIX):]: v for k, v in point.items()
+                     if k.startswith(SENSOR_PREFIX)}
+            horizon = int(isac.pop("horizon", self.base.get("horizon", 10)))
+            runs = [[int(s), m, horizon] for m in self.methods for s in self.seeds]
+            sensor_kw, ckm_kw = dict(self.sensor_kw), dict(self.ckm_kw)
+            if model:
+                if self.sensor != "analytic" or self.ckm != "analytic":
+                    raise ValueError("sensor.FIELD grids need the analytic sensor and CKM")
+                sensor_kw.update(model)
+                ckm_kw.update(model)
+            if "subcarriers" in isac:
+                sensor_kw["subcarriers"] = isac["subcarriers"]
+                ckm_kw["subcarriers"] = isac["subcarriers"]
+            for c in range(0, len(runs), self.shard_runs):
+                kwargs = {"isac": isac, "runs": runs[c:c + self.shard_runs],
+                          "n_steps": self.n_steps,
+                          "sensor": {"name": self.sensor, "kw": sensor_kw},
+                          "ckm": {"name": self.ckm, "kw": ckm_kw}}
+                out.append(Shard(f"p{p:04d}-{config_hash(kwargs, 12)}", closed_loop_shard,
+                                 kwargs))
+        return out
+
+
+def run_sweep(spec: SweepSpec, executor: Executor, out_dir: str | Path | None = None,
+              progress: bool = False) -> Any:
+    """Runs the sweep; returns the tidy ``pandas.DataFrame`` (one row per run).
+
+    With ``out_dir``, completed shards persist in ``out_dir/shards`` (a rerun resumes) and the
+    tables and plot are written there (see the module docstring).
+    """
+    import pandas as pd
+    from tqdm.auto import tqdm
+
+    shards = spec.shards()
+    store = ShardStore(Path(out_dir) / "shards") if out_dir is not None else None
+    bar = tqdm(total=len(shards), unit="shard", desc="sweep", disable=not progress)
+
+    def update(done: int, total: int) -> None:
+        bar.n = done
+        bar.refresh()
+
+    try:
+        results = executor.run(shards, store, progress=update)
+    finally:
+        bar.close()
+    rows = []
+    for p, point in enumerate(spec.points()):
+        prefix = f"p{p:04d}-"
+        for key, result in results.items():
+            if key.startswith(prefix):
+                for record in result["records"]:
+                    rows.append({**{k: _cell(v) for k, v in point.items()}, **record})
+    frame = pd.DataFrame(rows)
+    order = list(dict.fromkeys([*spec.grid, "method", "horizon", "seed"]))
+    frame = frame.sort_values(order, kind="stable", key=_sort_key).reset_index(drop=True)
+    if out_dir is not None:
+        write_outputs(frame, spec, Path(out_dir))
+    return frame
+
+
+def _cell(value: Any) -> Any:
+    return json.dumps(value) if isinstance(value, (list, dict)) else value
+
+
+def _sort_key(column: Any) -> Any:
+    if column.dtype == object:
+        return column.astype(str)
+    return column
+
+
+def summarize(frame: Any, spec: SweepSpec) -> Any:
+    """Mean and std (population, ddof = 0) of every cost over seeds, per grid point and method."""
+    keys = list(dict.fromkeys([*spec.grid, "method", "horizon"]))
+    grouped = frame.groupby(keys, sort=False)[list(COSTS)]
+    summary = grouped.agg(["mean", lambda x: float(np.std(x))])
+    summary.columns = [f"{c}_{'mean' if s == 'mean' else 'std'}" for c, s in summary.columns]
+    return summary.reset_index()
+
+
+def write_outputs(frame: Any, spec: SweepSpec, out: Path) -> None:
+    """``sweep.csv``, ``sweep.parquet`` (when pyarrow is present), ``summary.csv``, the plot."""
+    import io
+
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(out / "sweep.csv", frame.to_csv(index=False).encode())
+    try:
+        buffer = io.BytesIO()
+        frame.to_parquet(buffer, index=False)
+        atomic_write_bytes(out / "sweep.parquet", buffer.getvalue())
+    except ImportError:
+        pass
+    atomic_write_bytes(out / "summary.csv", summarize(frame, spec).to_csv(index=False).encode())
+    if "alpha" in spec.grid and len(spec.grid["alpha"]) > 1:
+        tradeoff_plot(frame, spec, out / "tradeoff.png")
+    atomic_write_bytes(out / "sweep.json", json.dumps(
+        {"grid": spec.grid, "methods": list(spec.methods), "seeds": list(spec.seeds),
+         "n_steps": spec.n_steps, "base": spec.base, "sensor": spec.sensor,
+         "ckm": spec.ckm, "rows": len(frame)}, indent=2).encode())
+
+
+def tradeoff_plot(frame: Any, spec: SweepSpec, path: Path) -> None:
+    """Sensing cost J_sens against estimation cost J_est as α varies (mean ± std over seeds)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from models.isac.experiments.report import METHOD_COLORS, METHOD_LABELS
+
+    summary = summarize(frame, spec)
+    others = [k for k in spec.grid if k != "alpha"]
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=110)
+    for keys, group in summary.groupby(["method", *others], sort=False):
+        keys = keys if isinstance(keys, tuple) else (keys,)
+        method = keys[0]
+        label = METHOD_LABELS.get(method, method)
+        if others:
+            label += " (" + ", ".join(f"{k}={v}" for k, v in zip(others, keys[1:])) + ")"
+        group = group.sort_values("alpha")
+        ax.errorbar(group["J_sens_mean"], group["J_est_mean"], xerr=group["J_sens_std"],
+                    yerr=group["J_est_std"], marker="o", capsize=2, label=label,
+                    color=METHOD_COLORS.get(method))
+        for _, row in group.iterrows():
+            ax.annotate(f"α={row['alpha']:.0e}", (row["J_sens_mean"], row["J_est_mean"]),
+                        fontsize=6, xytext=(3, 3), textcoords="offset points")
+    ax.set_xlabel("Sensing cost J_sens")
+    ax.set_ylabel("Estimation cost J_est")
+    ax.set_title("Sensing vs estimation cost as α varies")
+    ax.grid(True, linestyle=":", alpha=0.6)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    buffer = __import__("io").BytesIO()
+    fig.savefig(buffer, format="png")
+    plt.close(fig)
+    atomic_write_bytes(path, buffer.getvalue())
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def _kw(items: Sequence[str], flag: str) -> dict[str, Any]:
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"{flag} {item!r} must look like key=value")
+        key, value = item.split("=", 1)
+        out[key.strip()] = _number(value.strip())
+    return out
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from models.isac.cli.pipeline import executor_from_args
+    from models.isac.experiments.pipeline.presets import METHODS
+
+    try:
+        methods = [m for m in args.methods.split(",") if m]
+        bad = [m for m in methods if m not in METHODS]
+        if bad or not methods:
+            raise ValueError(f"--methods {args.methods!r}: choose from {list(METHODS)}")
+        if args.seeds < 1:
+            raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
+        spec = SweepSpec(
+            grid=parse_grid(args.grid), methods=methods,
+            seeds=list(range(args.seed_offset, args.seed_offset + args.seeds)),
+            n_steps=args.n_steps, base=_kw(args.set, "--set"), sensor=args.sensor,
+            sensor_kw=_kw(args.sensor_arg, "--sensor-arg"), ckm=args.ckm,
+            ckm_kw=_kw(args.ckm_arg, "--ckm-arg"), shard_runs=args.shard_runs)
+        unknown = [k for k in spec.base if k not in isac_fields()]
+        if unknown:
+            raise ValueError(f"--set fields {unknown} are not IsacConfig fields")
+        spec.shards()
+        executor = executor_from_args(args)
+    except ValueError as err:
+        print(f"isac sweep: error: {err}", file=sys.stderr)
+        return 2
+    with executor:
+        frame = run_sweep(spec, executor, args.out, progress=not args.no_progress)
+    print(f"{len(frame)} runs → {args.out / 'sweep.csv'}")
+    return 0
+
+
+def register_sweep(subparsers: Any) -> None:
+    """Adds ``isac sweep``."""
+    from models.isac.cli.pipeline import add_executor_arguments
+
+    p = subparsers.add_parser(
+        "sweep", help="closed-loop runs over a grid of config fields, seeds and methods",
+        description="Example: isac sweep --grid alpha=1e-7,1e-6,1e-5,1e-4 --seeds 5 "
+                    "--out runs/alpha")
+    p.add_argument("--grid", action="append", default=[], metavar="FIELD=V1,V2,…",
+                   help="an IsacConfig field (or sensor.FIELD) and its values (repeatable)")
+    p.add_argument("--methods", default="aif,prior_k_aif_u,aif_k_greedy_u")
+    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--seed-offset", type=int, default=0, help="first seed (default 0)")
+    p.add_argument("--n-steps", type=int, default=1000, help="closed-loop steps N")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="a fixed IsacConfig field for every grid point")
+    p.add_argument("--sensor", default="analytic", help="sensor registry name")
+    p.add_argument("--sensor-arg", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--ckm", default="analytic", help="CKM registry name")
+    p.add_argument("--ckm-arg", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--shard-runs", type=int, default=16, help="runs per shard")
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--no-progress", action="store_true")
+    add_executor_arguments(p)
+    p.set_defaults(func=cmd_sweep)

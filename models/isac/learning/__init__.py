@@ -1,0 +1,1 @@
+"""The learned observation models: networks, training, checkpoints, evaluation and closed-loop callbacks."""

@@ -1,0 +1,1 @@
+"""The generative model, inference, planning, expected free energy, policies and the closed loop."""

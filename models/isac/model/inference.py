@@ -1,0 +1,185 @@
+"""The inference stage (Sec. IV-A): prediction, then the Kalman update of eqs.
+``kf_update_cov`` / ``kf_update_mean``, batched over leading dimensions.
+
+Also holds the input checks shared by ``plan`` (belief shapes, symmetric PSD covariances).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fgraph import kernels
+from fgraph.gaussian import as_moment
+
+from models.isac.model.config import IsacConfig
+from models.isac.model.graph import inference_program
+
+__all__ = ["check_belief", "check_spd", "infer"]
+
+
+def check_spd(cov: np.ndarray, name: str, *, strict: bool = False, tol: float = 1e-9) -> None:
+    """Raise ``ValueError`` naming ``name`` unless every ``cov[...]`` is symmetric PSD (PD).
+
+    Symmetry is checked to ``tol`` relative to the largest entry; definiteness by a Cholesky
+    factorisation (of ``cov + tol·scale·I`` for PSD). The fast path is one compiled pass
+    (:func:`_spd_passes`; a handful of numpy calls without fgraph's kernels); the slow path
+    (only on failure) words the error.
+    """
+    if (kernels.ENABLED and cov.ndim >= 2 and cov.size and cov.dtype == np.float64
+            and cov.shape[-1] == cov.shape[-2]
+            and _spd_passes(kernels.plain(cov.reshape(-1, *cov.shape[-2:])), tol, strict)):
+        return  # else the numpy path below decides, and words the error
+    scale = np.abs(cov).max()
+    asym = np.abs(cov - cov.swapaxes(-1, -2)).max()
+    if asym <= tol * scale and scale < np.inf:  # False for NaN
+        shift = 0.0 if strict else tol * scale
+        with np.errstate(invalid="ignore"):
+            L = _cholesky_lo(cov + shift * np.eye(cov.shape[-1]) if shift else cov)
+        if np.isfinite(L).all():
+            return
+    if not np.isfinite(cov).all():
+        raise ValueError(f"{name} contains NaN or inf")
+    if not asym <= tol * scale:
+        raise ValueError(f"{name} is not symmetric")
+    worst = float(np.linalg.eigvalsh(cov)[..., 0].min())
+    if not strict and worst >= -tol * scale:  # PSD but singular (e.g. a point mass, cov = 0)
+        return
+    kind = "positive definite" if strict else "positive semi-definite"
+    raise ValueError(f"{name} is not {kind} (smallest eigenvalue {worst:.3g})")
+
+
+@kernels.jit
+def _spd_passes(cov, tol, strict):  # pragma: no cover - compiled
+    """The fast test of :func:`check_spd` in one compiled pass over ``cov (n, d, d)``: every
+    entry finite, symmetric to ``tol`` relative to the largest entry, and the Cholesky
+    factorisation of ``cov + tol·scale·I`` (of ``cov`` if ``strict``) succeeds (every pivot
+    > 0; the lower triangle read, as LAPACK's). ``False`` sends the caller to the slow path,
+    which words the error (or accepts a singular PSD matrix)."""
+    n, d = cov.shape[0], cov.shape[1]
+    scale = 0.0
+    asym = 0.0
+    for i in range(n):
+        for r in range(d):
+            for c in range(d):
+                v = abs(cov[i, r, c])
+                if not v < np.inf:  # NaN or inf
+                    return False
+                scale = max(scale, v)
+                asym = max(asym, abs(cov[i, r, c] - cov[i, c, r]))
+    if not asym <= tol * scale:
+        return False
+    shift = 0.0 if strict else tol * scale
+    L = np.empty((d, d))
+    for i in range(n):
+        for c in range(d):
+            s = cov[i, c, c] + shift
+            for q in range(c):
+                s -= L[c, q] * L[c, q]
+            if not s > 0.0:
+                return False
+            L[c, c] = np.sqrt(s)
+            for r in range(c + 1, d):
+                t = cov[i, r, c]
+                for q in range(c):
+                    t -= L[r, q] * L[c, q]
+                L[r, c] = t / L[c, c]
+    return True
+
+
+try:  # the gufunc behind numpy.linalg.cholesky, without its Python wrapper (NaN on failure)
+    from numpy.linalg import _umath_linalg as _gufuncs
+
+    def _cholesky_lo(M: np.ndarray) -> np.ndarray:
+        return _gufuncs.cholesky_lo(M, signature="d->d")
+except (ImportError, AttributeError):  # pragma: no cover - other numpy builds
+    def _cholesky_lo(M: np.ndarray) -> np.ndarray:
+        try:
+            return np.linalg.cholesky(M)
+        except np.linalg.LinAlgError:
+            return np.full(M.shape, np.nan)
+
+
+def check_belief(mean, cov, *, name: str = "belief") -> tuple[np.ndarray, np.ndarray]:
+    """Validate a belief q(s) = N(mean (..., 4), cov (..., 4, 4)); returns float arrays."""
+    mean = np.asarray(mean, dtype=float)
+    cov = np.asarray(cov, dtype=float)
+    if mean.ndim < 1 or mean.shape[-1] != 4:
+        raise ValueError(f"{name} mean must have shape (..., 4), got {mean.shape}")
+    if cov.shape != (*mean.shape, 4):
+        raise ValueError(f"{name} cov must have shape {(*mean.shape, 4)} to match the mean "
+                         f"{mean.shape}, got {cov.shape}")
+    if not np.isfinite(mean.sum()):
+        raise ValueError(f"{name} mean contains NaN or inf")
+    check_spd(cov, f"{name} cov")
+    return mean, cov
+
+
+def _batched_vector(value, batch: tuple, dim: int, name: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim < 1 or arr.shape[-1] != dim:
+        raise ValueError(f"{name} must have shape (..., {dim}), got {arr.shape}")
+    if arr.shape[:-1] != batch:
+        try:
+            arr = np.broadcast_to(arr, (*batch, dim))
+        except ValueError:
+            raise ValueError(f"{name} shape {arr.shape} does not broadcast to the belief's "
+                             f"batch {batch}") from None
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} contains NaN or inf")
+    return arr
+
+
+def infer(mean, cov, u, y, obs_cov, config: IsacConfig) -> tuple[np.ndarray, np.ndarray]:
+    """One inference step: predict with ``u`` (eq. ``state_transition``), update with ``y``.
+
+    Parameters
+    ----------
+    mean, cov:
+        The belief q(s_{t-1}) = N(m̂_{t-1}, P̂_{t-1}), shapes ``(..., 4)`` and ``(..., 4, 4)``.
+    u:
+        The executed control u_{t-1}, ``(..., 2)`` (broadcast against the batch).
+    y, obs_cov:
+        The observation y_t ``(..., 2)`` and its covariance Σ̂^loc_t ``(..., 2, 2)``
+        (eq. ``loc_model``), symmetric positive definite.
+    config:
+        The model (A, B, Q, C).
+
+    Returns
+    -------
+    mean, cov:
+        The posterior q(s_t): eq. ``kf_update_mean`` and eq. ``kf_update_cov``.
+
+    Notes
+    -----
+    Runs the inference schedule of :func:`models.isac.model.graph.inference_schedule` (compiled once
+    per config): the transition's message to s_t is the prediction N(A m + B u, A P Aᵀ + Q),
+    the observation's message is Cᵀ Σ⁻¹ (y, C) in canonical form, and their product (fgraph's
+    ``multiply``) is the update in the algebraically identical form
+    P̂ = (I + P⁻ Λ)⁻¹ P⁻, symmetrised, which equals eq. ``kf_update_cov`` without forming
+    (P⁻)⁻¹. The covariance stays symmetric positive definite with no drift over 100,000 steps
+    (tested).
+    """
+    mean, cov = check_belief(mean, cov)
+    batch = mean.shape[:-1]
+    u = _batched_vector(u, batch, 2, "u")
+    y = _batched_vector(y, batch, 2, "y")
+    obs_cov = np.asarray(obs_cov, dtype=float)
+    if obs_cov.shape[-2:] != (2, 2):
+        raise ValueError(f"obs_cov must have shape (..., 2, 2), got {obs_cov.shape}")
+    try:
+        np.broadcast_shapes(obs_cov.shape[:-2], batch)
+    except ValueError:
+        raise ValueError(f"obs_cov shape {obs_cov.shape} does not broadcast to the belief's "
+                         f"batch {batch}") from None
+    check_spd(obs_cov, "obs_cov", strict=True)
+    result = inference_program(config).run({
+        "belief": {"mean": mean, "cov": cov}, "control": {"value": u},
+        "measurement": {"value": y}, "observation": {"noise_cov": obs_cov},
+    }, check=False)  # validated above, with errors that name the argument
+    posterior = as_moment(result.belief("s"), name="posterior q(s_t)")
+    m_new, P_new = posterior.mean, posterior.cov
+    if m_new.shape[:-1] != batch:
+        m_new = np.broadcast_to(m_new, (*batch, 4)).copy()
+    if P_new.shape[:-2] != batch:
+        P_new = np.broadcast_to(P_new, (*batch, 4, 4)).copy()
+    return m_new, P_new

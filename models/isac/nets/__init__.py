@@ -1,7 +1,0 @@
-"""Neural networks of the ISAC observation models: ``F_loc`` and ``F_ckm`` (Sec. IV-C)."""
-
-from models.isac.nets.ckm import LocalizationCkm
-from models.isac.nets.localizer import Localizer, two_layer_head
-from models.isac.nets.resnet import BasicBlock, ResNet
-
-__all__ = ["BasicBlock", "LocalizationCkm", "Localizer", "ResNet", "two_layer_head"]
