@@ -21,12 +21,12 @@ import warnings
 
 import numpy as np
 
-from models.isac.model.ckm import AnalyticCkm
-from models.isac.model.closed_loop import simulate
-from models.isac.model.config import IsacConfig
-from models.isac.experiments.paper import table_runs
-from models.isac.model.policies import METHODS
-from models.isac.sensors.analytic import AnalyticSensor
+from fgraph_models.isac.model.ckm import AnalyticCkm
+from fgraph_models.isac.model.closed_loop import simulate
+from fgraph_models.isac.model.config import IsacConfig
+from fgraph_models.isac.experiments.paper import table_runs
+from fgraph_models.isac.model.policies import METHODS
+from fgraph_models.isac.sensors.analytic import AnalyticSensor
 
 TARGET_S = 60.0
 

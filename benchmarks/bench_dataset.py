@@ -22,9 +22,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from models.isac.radio.channels import subcarrier_offsets
-from models.isac.radio.dataset import generate_dataset
-from models.isac.radio.scene import (
+from fgraph_models.isac.radio.channels import subcarrier_offsets
+from fgraph_models.isac.radio.dataset import generate_dataset
+from fgraph_models.isac.radio.scene import (
     SceneConfig,
     StreetCanyon,
     rt_variant,
@@ -90,7 +90,7 @@ def main() -> int:
           f"dataset / raw (solver only) = {rate * t_solve / n:.1%}   target >= 80%")
     if args.sensor_runs > 0:
         # the closed loop's sensing step: n runs along the reference line, one solver call
-        from models.isac.radio.channels import trace_cfr
+        from fgraph_models.isac.radio.channels import trace_cfr
 
         line = np.column_stack([np.linspace(-50, 50, args.sensor_runs),
                                 np.zeros(args.sensor_runs)])
@@ -107,8 +107,8 @@ def main() -> int:
 
 def convergence(n: int, seed: int) -> int:
     """NMSE and path-gain error of 1e5 / 1e6 rays (and a second solver seed) vs 3e6 rays."""
-    from models.isac.radio.channels import trace_cfr
-    from models.isac.radio.scene import default_footprints
+    from fgraph_models.isac.radio.channels import trace_cfr
+    from fgraph_models.isac.radio.scene import default_footprints
 
     pos = sample_outdoor_positions(n, np.random.default_rng(seed), default_footprints())
     runs = [(100_000, 42), (100_000, 7), (1_000_000, 42), (1_000_000, 7), (3_000_000, 42)]

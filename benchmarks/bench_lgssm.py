@@ -2,7 +2,7 @@
 
 Prints, on this machine, measured in the same run:
 
-1. the generic graph + schedule smoother (``models.lgssm.smooth``, compiled program cached)
+1. the generic graph + schedule smoother (``fgraph_models.lgssm.smooth``, compiled program cached)
    against a hand-written numpy Kalman filter + RTS smoother (target: at most 1.5x);
 2. the same figure against RxInfer's published 91 ms (Julia, Apple M4 Max);
 3. the throughput of batched smoothing of 1000 independent chains against the looped
@@ -28,7 +28,7 @@ from fgraph import FactorGraph, Schedule, compile
 from fgraph.factors import Factor, Rule
 from fgraph.schedule import Message
 from fgraph.variables import GaussianVariable
-from models import lgssm, point_mass
+from fgraph_models import lgssm, point_mass
 
 RXINFER_MS = 91.0
 

@@ -1,6 +1,6 @@
-"""Benchmark of the ISAC planning stage: ``models.isac.plan`` (the compiled planning schedule on
+"""Benchmark of the ISAC planning stage: ``fgraph_models.isac.plan`` (the compiled planning schedule on
 the declared graph, run as one fused compiled pass for small batches and by fgraph's engine for
-large ones) against the numpy transcriptions of ``models.isac.model.reference``, measured in the
+large ones) against the numpy transcriptions of ``fgraph_models.isac.model.reference``, measured in the
 same run.
 
 Targets (issue 3): one plan (T = 10, |K| = 8, one agent) <= 0.5 ms; 1000 agents in one call
@@ -24,12 +24,12 @@ import numpy as np
 from machine import cpu_model  # benchmarks/machine.py (run as a script)
 
 from fgraph import allocator, kernels
-from models.isac import IsacConfig, plan
-from models.isac.model import reference as ref
-from models.isac.model.efe import efe_unchecked
-from models.isac.model.inference import check_belief
-from models.isac.model.plan_readout import extract_actions, extract_actions_with_efe
-from models.isac.model.planning import (
+from fgraph_models.isac import IsacConfig, plan
+from fgraph_models.isac.model import reference as ref
+from fgraph_models.isac.model.efe import efe_unchecked
+from fgraph_models.isac.model.inference import check_belief
+from fgraph_models.isac.model.plan_readout import extract_actions, extract_actions_with_efe
+from fgraph_models.isac.model.planning import (
     FUSED_MAX_BATCH,
     _check_desired,
     _updates,

@@ -3,9 +3,9 @@
 For ``--runs`` runs (default 30) spread along the reference line, one step is:
 
 1. the ray-traced sensor: one PathSolver call at every run's true position, fresh noise,
-   ``F_loc`` on each run's band (``models.isac.sensors.raytraced``);
-2. the Kalman update ``models.isac.infer`` for all runs at once;
-3. planning ``models.isac.plan`` for all runs at once, with the learned CKM.
+   ``F_loc`` on each run's band (``fgraph_models.isac.sensors.raytraced``);
+2. the Kalman update ``fgraph_models.isac.infer`` for all runs at once;
+3. planning ``fgraph_models.isac.plan`` for all runs at once, with the learned CKM.
 
 The baseline measured in the same run is the raw tracing call alone (the floor that the step
 cannot go below). Prints the breakdown; the target is at most 2 s per step for 30 runs.
@@ -23,9 +23,9 @@ import time
 import numpy as np
 from machine import cpu_model  # benchmarks/machine.py (run as a script)
 
-from models.isac import IsacConfig, infer, plan
-from models.isac.model.ckm import make_ckm
-from models.isac.sensors import make_sensor
+from fgraph_models.isac import IsacConfig, infer, plan
+from fgraph_models.isac.model.ckm import make_ckm
+from fgraph_models.isac.sensors import make_sensor
 
 
 def main() -> None:

@@ -24,8 +24,8 @@ import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from models.isac.experiments.executors import DaskExecutor, LocalExecutor, Shard, ShardStore
-from models.isac.experiments.sweep import SweepSpec, closed_loop_shard, run_sweep
+from fgraph_models.isac.experiments.executors import DaskExecutor, LocalExecutor, Shard, ShardStore
+from fgraph_models.isac.experiments.sweep import SweepSpec, closed_loop_shard, run_sweep
 
 METHODS = ["aif", "prior_k_aif_u", "aif_k_greedy_u"]
 

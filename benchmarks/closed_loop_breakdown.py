@@ -17,10 +17,10 @@ import glob
 
 import numpy as np
 
-from models.isac import IsacConfig
-from models.isac.model.closed_loop import RunSpec, simulate
-from models.isac.learning.callbacks import load_ckm
-from models.isac.sensors import make_sensor
+from fgraph_models.isac import IsacConfig
+from fgraph_models.isac.model.closed_loop import RunSpec, simulate
+from fgraph_models.isac.learning.callbacks import load_ckm
+from fgraph_models.isac.sensors import make_sensor
 
 
 def _one(pattern: str) -> str:

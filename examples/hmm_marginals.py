@@ -9,7 +9,7 @@ import argparse
 
 import numpy as np
 
-from models import hmm
+from fgraph_models import hmm
 
 STATES = ("calm", "busy", "storm")
 

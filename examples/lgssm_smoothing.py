@@ -9,7 +9,7 @@ import argparse
 
 import numpy as np
 
-from models import lgssm
+from fgraph_models import lgssm
 
 
 def main() -> None:

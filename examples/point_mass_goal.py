@@ -10,7 +10,7 @@ import argparse
 
 import numpy as np
 
-from models import point_mass
+from fgraph_models import point_mass
 
 
 def main() -> None:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from fgraph import forward_backward_schedule
 from fgraph.render import render
-from models import hmm, lgssm, point_mass
+from fgraph_models import hmm, lgssm, point_mass
 
 
 def main() -> None:

@@ -30,7 +30,7 @@ from fgraph import (
 from fgraph import compile as compile_schedule
 from fgraph import fusion_vm as vm
 from fgraph.fusion import FusedProgram, FusionError, live_ops
-from models import hmm
+from fgraph_models import hmm
 
 pytestmark = pytest.mark.skipif(not kernels.ENABLED, reason="numba kernels disabled")
 

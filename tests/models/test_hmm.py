@@ -7,7 +7,7 @@ import itertools
 import numpy as np
 import pytest
 
-from models import hmm
+from fgraph_models import hmm
 
 
 def _random_hmm(rng, S, N):

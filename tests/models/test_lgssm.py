@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from models import lgssm
+from fgraph_models import lgssm
 from tests.fgraph.strategies import random_spd
 
 

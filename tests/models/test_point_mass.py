@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from fgraph import GaussianPrior, LinearGaussian
-from models import point_mass as pm
+from fgraph_models import point_mass as pm
 
 
 def dense_joint(graph, overrides):

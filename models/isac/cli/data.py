@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 
-from models.isac.radio.dataset_presets import PRESETS, get_preset
+from fgraph_models.isac.radio.dataset_presets import PRESETS, get_preset
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -32,8 +32,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``isac dataset``; returns the exit code."""
-    from models.isac.radio.dataset import generate_dataset
-    from models.isac.radio.scene import SceneConfig
+    from fgraph_models.isac.radio.dataset import generate_dataset
+    from fgraph_models.isac.radio.scene import SceneConfig
 
     preset = get_preset(args.preset)
     sizes = preset.sizes if args.positions is None else preset.scaled(args.positions)

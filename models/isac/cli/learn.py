@@ -65,7 +65,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run_train(args: argparse.Namespace) -> int:
     """Run ``isac train``; returns the exit code."""
-    from models.isac.learning.training import TrainConfig, train, with_overrides
+    from fgraph_models.isac.learning.training import TrainConfig, train, with_overrides
 
     config = with_overrides(
         TrainConfig.preset(args.preset), epochs=args.epochs, stage2_epochs=args.stage2_epochs,
@@ -84,7 +84,7 @@ def run_train(args: argparse.Namespace) -> int:
 
 def run_evaluate(args: argparse.Namespace) -> int:
     """Run ``isac evaluate``; returns the exit code."""
-    from models.isac.learning.evaluation import evaluate, summary_markdown
+    from fgraph_models.isac.learning.evaluation import evaluate, summary_markdown
 
     result = evaluate(args.data, args.models, args.out, seed=args.seed, map_ks=args.map_k)
     n = sum(1 for _ in result["per_k"])

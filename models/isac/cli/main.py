@@ -2,10 +2,10 @@
 
 Each group of subcommands lives in its own module, which exposes ``register(subparsers)``:
 
-- ``models.isac.cli.sim``: ``table``, ``horizon``, ``trajectory``, ``render`` (closed loop);
-- ``models.isac.cli.data``: ``dataset`` (Sionna RT channels);
-- ``models.isac.cli.learn``: ``train``, ``evaluate`` (localization network and CKM);
-- ``models.isac.cli.pipeline``: ``reproduce``, ``sweep`` (end-to-end pipeline, Dask).
+- ``fgraph_models.isac.cli.sim``: ``table``, ``horizon``, ``trajectory``, ``render`` (closed loop);
+- ``fgraph_models.isac.cli.data``: ``dataset`` (Sionna RT channels);
+- ``fgraph_models.isac.cli.learn``: ``train``, ``evaluate`` (localization network and CKM);
+- ``fgraph_models.isac.cli.pipeline``: ``reproduce``, ``sweep`` (end-to-end pipeline, Dask).
 
 Each registered subcommand sets ``func`` (``args -> int``) with ``set_defaults``.
 
@@ -25,10 +25,10 @@ from collections.abc import Sequence
 from fgraph import allocator
 
 COMMAND_MODULES = (
-    "models.isac.cli.sim",
-    "models.isac.cli.data",
-    "models.isac.cli.learn",
-    "models.isac.cli.pipeline",
+    "fgraph_models.isac.cli.sim",
+    "fgraph_models.isac.cli.data",
+    "fgraph_models.isac.cli.learn",
+    "fgraph_models.isac.cli.pipeline",
 )
 
 

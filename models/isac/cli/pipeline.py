@@ -29,7 +29,7 @@ def add_executor_arguments(parser: argparse.ArgumentParser) -> None:
 
 def executor_from_args(args: argparse.Namespace) -> Any:
     """The executor the arguments ask for (ValueError on inconsistent options)."""
-    from models.isac.experiments.executors import make_executor, tls_security
+    from fgraph_models.isac.experiments.executors import make_executor, tls_security
 
     security = None
     tls = (args.tls_ca_file, args.tls_cert, args.tls_key)
@@ -74,7 +74,7 @@ def parse_set(items: list[str]) -> dict[str, Any]:
 def load_stages(spec: str | None) -> list[Any]:
     """The default stages, or ``MODULE:ATTR`` naming another list (extending the pipeline)."""
     if spec is None:
-        from models.isac.experiments.pipeline.stages import STAGES
+        from fgraph_models.isac.experiments.pipeline.stages import STAGES
 
         return list(STAGES)
     module_name, _, attr = spec.partition(":")
@@ -87,8 +87,8 @@ def load_stages(spec: str | None) -> list[Any]:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from models.isac.experiments.pipeline import presets
-    from models.isac.experiments.pipeline.runner import run_pipeline
+    from fgraph_models.isac.experiments.pipeline import presets
+    from fgraph_models.isac.experiments.pipeline.runner import run_pipeline
 
     try:
         config = presets.load(args.preset)
@@ -133,9 +133,9 @@ def register(subparsers: Any) -> None:
     add_executor_arguments(p)
     p.set_defaults(func=cmd_reproduce)
     try:
-        from models.isac.experiments.sweep import register_sweep
+        from fgraph_models.isac.experiments.sweep import register_sweep
     except ModuleNotFoundError as err:
-        if err.name != "models.isac.experiments.sweep":
+        if err.name != "fgraph_models.isac.experiments.sweep":
             raise
     else:
         register_sweep(subparsers)

@@ -126,7 +126,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def build_config(args: argparse.Namespace):
     """``IsacConfig`` with the paper's defaults, changed by ``--steps`` and ``--horizon``."""
-    from models.isac.model.config import IsacConfig
+    from fgraph_models.isac.model.config import IsacConfig
 
     changes = {}
     if getattr(args, "steps", None) is not None:
@@ -138,8 +138,8 @@ def build_config(args: argparse.Namespace):
 
 def build_models(args: argparse.Namespace, config) -> tuple[Any, Any, dict[str, Any]]:
     """The sensor and the CKM named on the command line, and a description for the JSON."""
-    from models.isac.model.ckm import AnalyticCkm, make_ckm
-    from models.isac.sensors import make_sensor
+    from fgraph_models.isac.model.ckm import AnalyticCkm, make_ckm
+    from fgraph_models.isac.sensors import make_sensor
 
     sensor_opts = _key_values(args.sensor_opt, "--sensor-opt")
     ckm_opts = _key_values(args.ckm_opt, "--ckm-opt")
@@ -170,7 +170,7 @@ def _jsonable(obj: dict[str, Any]) -> dict[str, Any]:
 
 
 def _seeds_methods(args: argparse.Namespace) -> tuple[list[int], list[str]]:
-    from models.isac.model.policies import METHODS
+    from fgraph_models.isac.model.policies import METHODS
 
     if args.seeds < 1:
         raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
@@ -184,7 +184,7 @@ def _seeds_methods(args: argparse.Namespace) -> tuple[list[int], list[str]]:
 
 def run_table_cmd(args: argparse.Namespace) -> int:
     """``isac table``: writes OUT/table.json and OUT/table.md."""
-    from models.isac.experiments.paper import (
+    from fgraph_models.isac.experiments.paper import (
         config_dict,
         run_sharded,
         summarize_table,
@@ -212,14 +212,14 @@ def run_table_cmd(args: argparse.Namespace) -> int:
 
 def run_horizon_cmd(args: argparse.Namespace) -> int:
     """``isac horizon``: writes OUT/horizon.json and the Fig. 4 plot (PNG, PDF)."""
-    from models.isac.experiments.paper import (
+    from fgraph_models.isac.experiments.paper import (
         config_dict,
         horizon_runs,
         run_sharded,
         summarize_horizon,
         write_json_atomic,
     )
-    from models.isac.experiments.figures import plot_horizon
+    from fgraph_models.isac.experiments.figures import plot_horizon
 
     config = build_config(args)
     sensor, ckm, info = build_models(args, config)
@@ -245,8 +245,8 @@ def run_trajectory_cmd(args: argparse.Namespace) -> int:
     """``isac trajectory``: one recorded run drawn over the variance map (Fig. 2)."""
     import numpy as np
 
-    from models.isac.experiments.paper import run_trajectory, write_json_atomic
-    from models.isac.experiments.figures import plot_trajectory
+    from fgraph_models.isac.experiments.paper import run_trajectory, write_json_atomic
+    from fgraph_models.isac.experiments.figures import plot_trajectory
 
     config = build_config(args)
     sensor, ckm, info = build_models(args, config)
@@ -275,10 +275,10 @@ def run_trajectory_cmd(args: argparse.Namespace) -> int:
 
 def run_render_cmd(args: argparse.Namespace) -> int:
     """``isac render``: the planning or inference graph with the paper's message numbering."""
-    from models.isac.model.agent import AifAgent
-    from models.isac.model.ckm import AnalyticCkm
-    from models.isac.model.config import IsacConfig
-    from models.isac.experiments.paper import write_text_atomic
+    from fgraph_models.isac.model.agent import AifAgent
+    from fgraph_models.isac.model.ckm import AnalyticCkm
+    from fgraph_models.isac.model.config import IsacConfig
+    from fgraph_models.isac.experiments.paper import write_text_atomic
 
     if args.horizon < 1:
         raise ValueError(f"--horizon must be >= 1, got {args.horizon}")

@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 # Re-exported: shards, their store and the atomic writes are part of this module's API.
-from models.isac.experiments.shards import (  # noqa: F401
+from fgraph_models.isac.experiments.shards import (  # noqa: F401
     Result,
     Shard,
     ShardStore,

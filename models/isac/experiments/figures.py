@@ -20,7 +20,7 @@ import numpy as np
 from matplotlib.colors import BoundaryNorm, LogNorm
 from matplotlib.patches import Rectangle
 
-from models.isac.experiments.paper import _FILE_MODE, PAPER_FIG4
+from fgraph_models.isac.experiments.paper import _FILE_MODE, PAPER_FIG4
 
 __all__ = ["METHOD_LABELS", "plot_horizon", "plot_trajectory", "save_figure"]
 
@@ -65,7 +65,7 @@ def plot_horizon(horizon: dict[str, Any], stem: str | os.PathLike,
                  paper: bool = True) -> list[Path]:
     """Fig. 4: average cost J/N (mean ± std over seeds) versus planning horizon, per method.
 
-    ``horizon`` is the dict of :func:`models.isac.experiments.paper.run_horizon`. With ``paper`` the
+    ``horizon`` is the dict of :func:`fgraph_models.isac.experiments.paper.run_horizon`. With ``paper`` the
     paper's three curves are drawn thin and dashed for comparison.
     """
     hs = np.array(horizon["horizons"])
@@ -101,7 +101,7 @@ def plot_trajectory(
     colour scale. ``scene`` supplies the buildings, drawn grey, and the BS (a triangle); by
     default the ``model`` of ``variance_map`` if it has one, else the analytic street canyon.
     """
-    from models.isac.sensors.analytic import AnalyticSensorModel
+    from fgraph_models.isac.sensors.analytic import AnalyticSensorModel
 
     if scene is None:
         scene = getattr(variance_map, "model", None) or AnalyticSensorModel()

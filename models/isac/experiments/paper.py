@@ -1,7 +1,7 @@
 """The paper's experiments as pure functions of (config, sensor, CKM, seeds): Table I, Fig. 4.
 
 Every experiment is a set of runs ``RunSpec(seed, method, horizon)`` simulated together
-(:func:`models.isac.model.closed_loop.simulate`) and summarised as mean and std over seeds. A run's
+(:func:`fgraph_models.isac.model.closed_loop.simulate`) and summarised as mean and std over seeds. A run's
 result depends only on its own spec (see ``closed_loop``), so any partition of the runs into
 shards (:func:`run_shard`) merges exactly (:func:`summarize_table`, :func:`summarize_horizon`).
 
@@ -26,11 +26,11 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from models.isac.model.closed_loop import RunSpec, SimulationResult, simulate
-from models.isac.model.config import IsacConfig
-from models.isac.model.costs import COST_KEYS, mean_std
-from models.isac.model.policies import METHODS, make_policy
-from models.isac.sensors import Sensor
+from fgraph_models.isac.model.closed_loop import RunSpec, SimulationResult, simulate
+from fgraph_models.isac.model.config import IsacConfig
+from fgraph_models.isac.model.costs import COST_KEYS, mean_std
+from fgraph_models.isac.model.policies import METHODS, make_policy
+from fgraph_models.isac.sensors import Sensor
 
 __all__ = [
     "PAPER_FIG4",

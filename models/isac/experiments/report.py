@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from models.isac.experiments.executors import atomic_write_bytes, atomic_write_text
+from fgraph_models.isac.experiments.executors import atomic_write_bytes, atomic_write_text
 
 METHOD_LABELS = {
     "aif": "AIF (proposed)",

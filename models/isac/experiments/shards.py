@@ -3,7 +3,7 @@
 A shard is a top-level (picklable) function with keyword arguments and a unique key; its result
 is a dict of numpy arrays and JSON values. The store persists each completed shard atomically
 (temporary file + ``os.replace``), so an interrupted run resumes with nothing lost and nothing
-done twice. The executors that run shards are in :mod:`models.isac.experiments.executors`.
+done twice. The executors that run shards are in :mod:`fgraph_models.isac.experiments.executors`.
 """
 
 from __future__ import annotations

@@ -1,11 +1,11 @@
 """``isac sweep``: closed-loop experiments over a grid of configuration fields, scaled out.
 
-A sweep is the Cartesian product of values of any :class:`~models.isac.IsacConfig` fields
+A sweep is the Cartesian product of values of any :class:`~fgraph_models.isac.IsacConfig` fields
 (``alpha``, ``q_goal``, ``horizon``, ``sigma_w`` …) and of sensor-model fields
 (``sensor.implementation_loss_db``, ``sensor.noise_psd_dbm_hz`` … for the analytic sensor, which
 change its CKM alike), times methods and seeds. Each grid point's runs are split into shards of
 at most ``shard_runs`` runs (seeds × methods × horizons) that step together in one batched
-closed loop (:func:`models.isac.model.closed_loop.simulate`). A run's numbers depend only on its own
+closed loop (:func:`fgraph_models.isac.model.closed_loop.simulate`). A run's numbers depend only on its own
 seed, method, horizon and grid point, never on the shard it lands in, so any executor and any
 shard size give identical results.
 
@@ -30,8 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from models.isac.experiments.executors import Executor, Shard, ShardStore, atomic_write_bytes
-from models.isac.experiments.pipeline.hashing import canonical_json, config_hash
+from fgraph_models.isac.experiments.executors import Executor, Shard, ShardStore, atomic_write_bytes
+from fgraph_models.isac.experiments.pipeline.hashing import canonical_json, config_hash
 
 COSTS = ("J_est", "J_ctrl", "J_sens", "J", "efe")
 SENSOR_PREFIX = "sensor."
@@ -50,10 +50,10 @@ def _component(kind: str, spec_json: str) -> Any:
         module, _, name = spec["factory"].partition(":")
         return getattr(importlib.import_module(module), name)(**spec.get("kw", {}))
     if kind == "sensor":
-        from models.isac.sensors import make_sensor
+        from fgraph_models.isac.sensors import make_sensor
 
         return make_sensor(spec["name"], **spec.get("kw", {}))
-    from models.isac.model.ckm import make_ckm
+    from fgraph_models.isac.model.ckm import make_ckm
 
     return make_ckm(spec["name"], **spec.get("kw", {}))
 
@@ -67,14 +67,14 @@ def closed_loop_shard(isac: Mapping[str, Any], runs: Sequence[Sequence[Any]], n_
     """Simulates ``runs`` ((seed, method, horizon) triples) together; one record per run.
 
     Args:
-        isac: :class:`~models.isac.IsacConfig` field overrides (JSON values).
+        isac: :class:`~fgraph_models.isac.IsacConfig` field overrides (JSON values).
         n_steps: closed-loop steps N.
         sensor, ckm: ``{"name": registry name, "kw": keyword options}`` for
-            :func:`~models.isac.sensors.make_sensor` and :func:`~models.isac.model.ckm.make_ckm`, or
+            :func:`~fgraph_models.isac.sensors.make_sensor` and :func:`~fgraph_models.isac.model.ckm.make_ckm`, or
             ``{"factory": "package.module:function", "kw": …}`` for any other constructor.
     """
-    from models.isac.model.closed_loop import RunSpec, simulate
-    from models.isac.model.config import IsacConfig
+    from fgraph_models.isac.model.closed_loop import RunSpec, simulate
+    from fgraph_models.isac.model.config import IsacConfig
 
     config = IsacConfig(**{k: _tuples(v) for k, v in isac.items()})
     specs = [RunSpec(int(s), str(m), int(h)) for s, m, h in runs]
@@ -87,7 +87,7 @@ def closed_loop_shard(isac: Mapping[str, Any], runs: Sequence[Sequence[Any]], n_
 
 
 def isac_fields() -> list[str]:
-    from models.isac.model.config import IsacConfig
+    from fgraph_models.isac.model.config import IsacConfig
 
     return [f.name for f in dataclasses.fields(IsacConfig)]
 
@@ -264,7 +264,7 @@ def tradeoff_plot(frame: Any, spec: SweepSpec, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from models.isac.experiments.report import METHOD_COLORS, METHOD_LABELS
+    from fgraph_models.isac.experiments.report import METHOD_COLORS, METHOD_LABELS
 
     summary = summarize(frame, spec)
     others = [k for k in spec.grid if k != "alpha"]
@@ -308,8 +308,8 @@ def _kw(items: Sequence[str], flag: str) -> dict[str, Any]:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from models.isac.cli.pipeline import executor_from_args
-    from models.isac.experiments.pipeline.presets import METHODS
+    from fgraph_models.isac.cli.pipeline import executor_from_args
+    from fgraph_models.isac.experiments.pipeline.presets import METHODS
 
     try:
         methods = [m for m in args.methods.split(",") if m]
@@ -340,7 +340,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def register_sweep(subparsers: Any) -> None:
     """Adds ``isac sweep``."""
-    from models.isac.cli.pipeline import add_executor_arguments
+    from fgraph_models.isac.cli.pipeline import add_executor_arguments
 
     p = subparsers.add_parser(
         "sweep", help="closed-loop runs over a grid of config fields, seeds and methods",

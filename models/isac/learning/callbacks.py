@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from models.isac.learning.checkpoints import load_json
-from models.isac.radio.features import FeatureConfig, check_cfr, make_features
+from fgraph_models.isac.learning.checkpoints import load_json
+from fgraph_models.isac.radio.features import FeatureConfig, check_cfr, make_features
 
 
 def _config(models_dir: Path, k_values: Sequence[int] | None) -> dict:
@@ -72,8 +72,8 @@ class LearnedLocalizer:
                  device: str = "cpu", batch_size: int = 256) -> None:
         import torch
 
-        from models.isac.learning.checkpoints import load_state
-        from models.isac.learning.training import TrainConfig, build_localizer
+        from fgraph_models.isac.learning.checkpoints import load_state
+        from fgraph_models.isac.learning.training import TrainConfig, build_localizer
 
         self.models_dir = Path(models_dir)
         meta = _config(self.models_dir, k_values)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from models.isac.radio.features import check_cfr
+from fgraph_models.isac.radio.features import check_cfr
 
 SPLITS = ("stage1", "stage2", "test")
 #: Root attributes that may hold the noise variance per subcarrier, relative to the CFR's units.

@@ -25,9 +25,9 @@ from typing import Any
 
 import numpy as np
 
-from models.isac.learning.checkpoints import atomic_write_bytes, save_json
-from models.isac.learning.data import add_noise, load_split, noise_variance
-from models.isac.learning.callbacks import load_ckm, load_localizer
+from fgraph_models.isac.learning.checkpoints import atomic_write_bytes, save_json
+from fgraph_models.isac.learning.data import add_noise, load_split, noise_variance
+from fgraph_models.isac.learning.callbacks import load_ckm, load_localizer
 
 METRICS = ("rmse", "nll", "z2_x", "z2_y", "coverage_1sigma", "coverage_2sigma")
 

@@ -1,8 +1,8 @@
 """`AifAgent`: the paper's agent for the closed loop (Sec. III–IV), batched over runs.
 
 At each slot t the agent (i) receives the measurement (y_t, Σ̂_t) taken with k_t, (ii) updates
-its belief q(s_t) with the executed u_{t−1} (:func:`models.isac.infer`, the inference
-schedule), (iii) plans (:func:`models.isac.plan`, the planning schedule), and (iv) returns the
+its belief q(s_t) with the executed u_{t−1} (:func:`fgraph_models.isac.infer`, the inference
+schedule), (iii) plans (:func:`fgraph_models.isac.plan`, the planning schedule), and (iv) returns the
 plan whose ``u`` (u*_t) is sent to the ME and whose ``k`` (k*_{t+1}) configures the next
 measurement. It keeps no hidden randomness: the belief and the time index are its only state.
 """
@@ -13,9 +13,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from models.isac.model.config import IsacConfig
-from models.isac.model.inference import check_belief, infer
-from models.isac.model.planning import Plan, plan
+from fgraph_models.isac.model.config import IsacConfig
+from fgraph_models.isac.model.inference import check_belief, infer
+from fgraph_models.isac.model.planning import Plan, plan
 
 __all__ = ["CIRCLED", "AifAgent", "planning_message_numbers", "render_stage"]
 
@@ -113,7 +113,7 @@ def render_stage(config: IsacConfig, stage: str = "planning", horizon: int = 3, 
 
     from fgraph.render import to_dot
 
-    from models.isac.model.graph import inference_graph, inference_schedule, planning_graph
+    from fgraph_models.isac.model.graph import inference_graph, inference_schedule, planning_graph
 
     if stage == "planning":
         if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:

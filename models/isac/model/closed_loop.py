@@ -4,7 +4,7 @@ Many runs, each a ``RunSpec(seed, method, horizon)``, step together. At each t =
 
 1. **plan** — one ``plan`` call per horizon group, on the beliefs q(s_t) of all its runs, with
    the desired window y^des_{t+1 … t+T} (Sec. IV-B);
-2. **act** — each method's policy (``models.isac.model.policies``) turns its rows of the plan into
+2. **act** — each method's policy (``fgraph_models.isac.model.policies``) turns its rows of the plan into
    (u_t, k_{t+1});
 3. **move** — the true state s_{t+1} = A s_t + B u_t + w_t, w_t ~ N(0, Q) (eq.
    ``state_transition``);
@@ -12,12 +12,12 @@ Many runs, each a ``RunSpec(seed, method, horizon)``, step together. At each t =
    k_{t+1} (eq. ``loc_model``);
 5. **infer** — the Kalman update q(s_{t+1}) (eqs. ``kf_update_cov``, ``kf_update_mean``);
 6. **book** — J^ctrl_t, J^est_{t+1} (on the *measured* y_{t+1}), J^sens_{t+1} and the EFE of
-   the executed actions (``models.isac.model.costs``).
+   the executed actions (``fgraph_models.isac.model.costs``).
 
 The loop starts from ``config.initial_state`` (true) and ``config.initial_belief()`` (q(s_0),
 no measurement at t = 0). Randomness is per run: three ``numpy`` streams seeded by
 ``(seed, 0)`` (process noise), ``(seed, 1)`` (sensor, passed as
-:class:`~models.isac.sensors.RowStreams`) and ``(seed, 2)`` (policy draws). A run's numbers
+:class:`~fgraph_models.isac.sensors.RowStreams`) and ``(seed, 2)`` (policy draws). A run's numbers
 therefore depend only on its own spec, the config, the sensor and the CKM: the same seed gives
 the same numbers, methods with the same seed share their random streams, and a run gives the
 same result in any batch (shards merge exactly).
@@ -32,12 +32,12 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from models.isac.model.config import IsacConfig
-from models.isac.model.costs import CostLedger
-from models.isac.model.efe import efe_steps
-from models.isac.model.inference import infer
-from models.isac.model.policies import PlanRows, make_policy
-from models.isac.sensors import RowStreams, Sensor
+from fgraph_models.isac.model.config import IsacConfig
+from fgraph_models.isac.model.costs import CostLedger
+from fgraph_models.isac.model.efe import efe_steps
+from fgraph_models.isac.model.inference import infer
+from fgraph_models.isac.model.policies import PlanRows, make_policy
+from fgraph_models.isac.sensors import RowStreams, Sensor
 
 __all__ = ["RunSpec", "SimulationResult", "run_streams", "simulate"]
 
@@ -98,7 +98,7 @@ def _check_runs(runs: Sequence[RunSpec]) -> list[RunSpec]:
 
 
 def _default_planner() -> Callable[..., Any]:
-    from models.isac.model.planning import plan
+    from fgraph_models.isac.model.planning import plan
 
     return plan
 
@@ -116,7 +116,7 @@ def simulate(
 ) -> SimulationResult:
     """Run all ``runs`` together for ``n_steps`` (default ``config.n_steps``) closed-loop steps.
 
-    ``planner`` defaults to ``models.isac.plan``; ``record`` keeps the trajectories;
+    ``planner`` defaults to ``fgraph_models.isac.plan``; ``record`` keeps the trajectories;
     ``progress`` shows a tqdm bar (a string is its description).
     """
     runs = _check_runs(runs)

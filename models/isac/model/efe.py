@@ -24,8 +24,8 @@ import numpy as np
 from fgraph import kernels
 from fgraph.linalg import matvec, sandwich
 
-from models.isac.model.config import IsacConfig
-from models.isac.model.efe_kernels import efe_kernel, log_det_arg
+from fgraph_models.isac.model.config import IsacConfig
+from fgraph_models.isac.model.efe_kernels import efe_kernel, log_det_arg
 
 __all__ = ["efe_steps", "k_index"]
 
@@ -194,7 +194,7 @@ def _efe_numpy(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
 def _efe_compiled(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
                   config: IsacConfig, q_k: np.ndarray | None = None) -> np.ndarray:
     """:func:`efe_steps` by one compiled pass over the batch
-    (:func:`models.isac.model.efe_kernels.efe_kernel`); inputs that are shared by the batch (a
+    (:func:`fgraph_models.isac.model.efe_kernels.efe_kernel`); inputs that are shared by the batch (a
     shared desired window and its CKM tables) stay shared."""
     c = _constants(config)
     items = ((mean, 1), (cov, 2), (u_mean, 2), (u_cov, 3), (log_q_k, 2), (desired, 2),

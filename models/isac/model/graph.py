@@ -19,7 +19,7 @@ terminal backward belief ``terminal`` = N(0, σ₀² I) (zero precision when ``s
 (clamped), ``s`` through the transition, and the measured ``y`` (clamped) through
 ``observation`` = N(y; C s, Σ̂^loc).
 
-The schedules are built here; :mod:`models.isac.model.planning` and :mod:`models.isac.model.inference`
+The schedules are built here; :mod:`fgraph_models.isac.model.planning` and :mod:`fgraph_models.isac.model.inference`
 compile them once per (config, T) and run them with fgraph's engine.
 """
 
@@ -44,7 +44,7 @@ from fgraph import (
 )
 from fgraph import compile as compile_schedule
 
-from models.isac.model.config import IsacConfig
+from fgraph_models.isac.model.config import IsacConfig
 
 __all__ = [
     "backward_steps",
@@ -68,7 +68,7 @@ def planning_graph(config: IsacConfig, horizon: int | None = None) -> FactorGrap
     """The planning-stage factor graph over s_t … s_{t+T} (Fig. 3), parameters as placeholders.
 
     The per-call parameters (the belief, the desired positions, the CKM tables) are supplied
-    as engine updates by :func:`models.isac.model.planning.plan`.
+    as engine updates by :func:`fgraph_models.isac.model.planning.plan`.
     """
     T = config.horizon if horizon is None else int(horizon)
     A, B, Q, C = config.A(), config.B(), config.Q(), config.C()

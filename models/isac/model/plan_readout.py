@@ -1,6 +1,6 @@
 """Reading a plan out of the engine's run (Sec. IV-B): the decisions and the action posteriors
 q(u_τ), q(k_{τ+1}) stacked over the horizon, and, lazily, the forward, fused and backward
-messages that :class:`models.isac.model.planning.Plan` exposes for inspection.
+messages that :class:`fgraph_models.isac.model.planning.Plan` exposes for inspection.
 
 Everything here reads messages that the planning schedule's sum-product rules computed; the
 small compiled passes (2 × 2 inverses of q(u), the normalisation of log q(k) over |K|) only
@@ -18,9 +18,9 @@ from fgraph import kernels, multiply
 from fgraph.fusion import FusedResult
 from fgraph.gaussian import as_canonical, as_moment
 
-from models.isac.model.config import IsacConfig
-from models.isac.model.efe import _constants, _open_loop
-from models.isac.model.efe_kernels import normalise_efe_kernel, readout_kernel
+from fgraph_models.isac.model.config import IsacConfig
+from fgraph_models.isac.model.efe import _constants, _open_loop
+from fgraph_models.isac.model.efe_kernels import normalise_efe_kernel, readout_kernel
 
 __all__ = ["backward_totals", "extract_actions", "extract_actions_with_efe", "extract_states",
            "predicted_positions"]
@@ -61,7 +61,7 @@ def extract_actions(result, T: int, batch: tuple) -> dict:
 def extract_actions_with_efe(result, T: int, batch: tuple, mean: np.ndarray, cov: np.ndarray,
                              desired: np.ndarray, var: np.ndarray, config: IsacConfig
                              ) -> tuple[dict, np.ndarray] | None:
-    """:func:`extract_actions` and the EFE of the actions (:func:`models.isac.model.efe.efe_steps`)
+    """:func:`extract_actions` and the EFE of the actions (:func:`fgraph_models.isac.model.efe.efe_steps`)
     in one compiled pass over the kept columns of a fused run (:meth:`FusedResult.columns`),
     the same numbers to the bit: no gathered copies of the messages, no pass per quantity.
 

@@ -18,11 +18,11 @@ import numpy as np
 from fgraph import Result, kernels
 from fgraph.fusion import FusedProgram, FusionError
 
-from models.isac.model.config import IsacConfig
-from models.isac.model.efe import efe_unchecked
-from models.isac.model.graph import planning_program
-from models.isac.model.inference import check_belief
-from models.isac.model.plan_readout import (
+from fgraph_models.isac.model.config import IsacConfig
+from fgraph_models.isac.model.efe import efe_unchecked
+from fgraph_models.isac.model.graph import planning_program
+from fgraph_models.isac.model.inference import check_belief
+from fgraph_models.isac.model.plan_readout import (
     _batched,
     backward_totals,
     extract_actions,
@@ -215,7 +215,7 @@ def plan(mean, cov, desired, ckm, config: IsacConfig) -> Plan:
 
     Notes
     -----
-    Runs :func:`models.isac.model.graph.planning_schedule` (backward pass, then the forward pass with
+    Runs :func:`fgraph_models.isac.model.graph.planning_schedule` (backward pass, then the forward pass with
     ``Decide(u_τ)`` and ``Decide(k_{τ+1})``) on the planning graph, compiled once per
     (config, T) and run by fgraph's engine with this call's belief, desired positions and CKM
     tables as parameters. Every number comes from the factors' sum-product rules.

@@ -3,7 +3,7 @@
 Every policy turns the AIF plan of its runs (one batched ``plan`` call per horizon group) into
 the executed actions ``(u_t, k_{t+1})``, batched over runs. It also states its own variational
 factors for the first planning step, so the closed loop can evaluate the EFE of the actions it
-really executes (``models.isac.model.efe.efe_steps`` with the first step's q(u_t), q(k_{t+1})
+really executes (``fgraph_models.isac.model.efe.efe_steps`` with the first step's q(u_t), q(k_{t+1})
 replaced; the later steps keep the plan's):
 
 =================  ==========================================  ===============================
@@ -35,7 +35,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from models.isac.model.config import IsacConfig
+from fgraph_models.isac.model.config import IsacConfig
 
 __all__ = [
     "METHODS",

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from models.isac.model.config import IsacConfig
+from fgraph_models.isac.model.config import IsacConfig
 
 __all__ = ["infer_looped", "plan_batched", "plan_looped"]
 

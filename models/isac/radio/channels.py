@@ -181,7 +181,7 @@ def trace_cfr(canyon: Any, positions: np.ndarray,
               spacing_hz: float = SUBCARRIER_SPACING_HZ) -> np.ndarray:
     """Noiseless CFR ``(n, 16, N)`` complex64 at ME ``positions (n, 2)``, one solver call.
 
-    ``canyon`` is a :class:`models.isac.radio.scene.StreetCanyon`. Absolute delays are kept
+    ``canyon`` is a :class:`fgraph_models.isac.radio.scene.StreetCanyon`. Absolute delays are kept
     (``normalize_delays=False``) and the frequencies are baseband offsets.
     """
     canyon.place_receivers(positions)

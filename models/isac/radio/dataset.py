@@ -2,7 +2,7 @@
 
 Layout (HDF5, h5py): groups ``stage1``, ``stage2``, ``test``, each with ``positions (n, 2)
 float64`` (ME ground positions, m) and ``cfr (n, 16, 400) complex64``, the noiseless unit-pilot
-CFR of :mod:`models.isac.radio.channels` (antenna × subcarrier, absolute delays). Root attributes carry
+CFR of :mod:`fgraph_models.isac.radio.channels` (antenna × subcarrier, absolute delays). Root attributes carry
 the scene, BS and arrays, frequencies, solver settings, seed, split sizes, power and noise per
 subcarrier, the Sionna variant and the package versions (``metadata_json`` holds all of them).
 
@@ -34,14 +34,14 @@ from typing import Any
 
 import numpy as np
 
-from models.isac.radio.channels import (
+from fgraph_models.isac.radio.channels import (
     NUM_SUBCARRIERS,
     SUBCARRIER_SPACING_HZ,
     NoiseModel,
     subcarrier_offsets,
 )
-from models.isac.radio.dataset_presets import SPLITS
-from models.isac.radio.scene import NUM_BS_ANTENNAS, SceneConfig
+from fgraph_models.isac.radio.dataset_presets import SPLITS
+from fgraph_models.isac.radio.scene import NUM_BS_ANTENNAS, SceneConfig
 
 FILE_NAME = "channels.h5"
 WORK_DIR_NAME = ".channels.partial"
@@ -110,7 +110,7 @@ def start_or_resume(work: Path, plan: dict[str, Any], footprints: Any, region: A
     """The ME positions of the dataset being traced in the work folder ``work``: drawn once
     (outdoors, uniformly over ``region``, seeded by the plan) and saved with the plan;
     a resumed run reloads them after checking that its plan is the folder's (ValueError)."""
-    from models.isac.radio.scene import sample_outdoor_positions
+    from fgraph_models.isac.radio.scene import sample_outdoor_positions
 
     plan_file = work / "plan.json"
     if plan_file.exists():
@@ -144,11 +144,11 @@ def generate_dataset(out_dir: str | os.PathLike, sizes: dict[str, int], seed: in
 
     ``sizes`` maps ``stage1``/``stage2``/``test`` to sample counts. An existing complete file
     made with the same plan is returned as is; one made with another plan is a ValueError.
-    ``threads`` sets the LLVM backend's threads (:func:`models.isac.radio.scene.set_rt_threads`;
+    ``threads`` sets the LLVM backend's threads (:func:`fgraph_models.isac.radio.scene.set_rt_threads`;
     ``1`` makes the channels bitwise reproducible, the default all cores reproduces them to
     float32 accumulation order, ~1e-5 relative).
     """
-    from models.isac.radio.scene import set_rt_threads
+    from fgraph_models.isac.radio.scene import set_rt_threads
 
     _check_sizes(sizes)
     if chunk_size < 1:
@@ -165,8 +165,8 @@ def _generate(out_dir: str | os.PathLike, sizes: dict[str, int], seed: int,
               progress: bool) -> Path:
     from tqdm import tqdm
 
-    from models.isac.radio.channels import trace_cfr
-    from models.isac.radio.scene import StreetCanyon
+    from fgraph_models.isac.radio.channels import trace_cfr
+    from fgraph_models.isac.radio.scene import StreetCanyon
 
     config = config or SceneConfig()
     noise = noise or NoiseModel()
@@ -219,7 +219,7 @@ def _assemble(final: Path, work: Path, positions: np.ndarray, plan: dict[str, An
               config: SceneConfig, noise: NoiseModel, canyon: Any) -> None:
     import h5py
 
-    from models.isac.radio.scene import rt_variant
+    from fgraph_models.isac.radio.scene import rt_variant
 
     sizes, chunk = plan["sizes"], plan["chunk_size"]
     total = positions.shape[0]
@@ -384,7 +384,7 @@ def make_tiny_dataset(out_dir: str | os.PathLike, seed: int = 0,
     """A small real ray-traced dataset for tests (the ``tiny`` preset; seconds on a CPU)."""
     from dataclasses import replace
 
-    from models.isac.radio.dataset_presets import get_preset
+    from fgraph_models.isac.radio.dataset_presets import get_preset
 
     config = replace(SceneConfig(), samples_per_src=int(samples_per_src))
     return generate_dataset(out_dir, sizes or get_preset("tiny").sizes, seed, config=config,
@@ -395,7 +395,7 @@ def scene_config_from_metadata(path: str | os.PathLike) -> SceneConfig:
     """The :class:`SceneConfig` a dataset was traced with (so a sensor can trace the same way)."""
     import dataclasses
 
-    from models.isac.radio.scene import SamplingRegion
+    from fgraph_models.isac.radio.scene import SamplingRegion
 
     meta = read_metadata(path)
     values: dict[str, Any] = {}

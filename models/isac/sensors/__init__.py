@@ -6,8 +6,8 @@ counts to a position observation and its covariance, in one batched call::
     y, cov = sensor.measure(positions (n, 2), k (n,), rng)   # -> (n, 2), (n, 2, 2)
 
 Sensors are created by name through :func:`make_sensor`. The registry is open: another module
-(e.g. ``models.isac.sensors.raytraced``) adds its own with :func:`register_sensor`, or is found
-lazily under ``models.isac.sensors.<name>`` if that module defines ``make(**kw)``.
+(e.g. ``fgraph_models.isac.sensors.raytraced``) adds its own with :func:`register_sensor`, or is found
+lazily under ``fgraph_models.isac.sensors.<name>`` if that module defines ``make(**kw)``.
 """
 
 from __future__ import annotations
@@ -147,7 +147,7 @@ class RowStreams:
 
 
 def _make_analytic(**kw: Any) -> Sensor:
-    from models.isac.sensors.analytic import AnalyticSensor
+    from fgraph_models.isac.sensors.analytic import AnalyticSensor
 
     return AnalyticSensor(**kw)
 

@@ -29,7 +29,7 @@ numbers are in ``docs/isac/analytic-sensor.md``):
 
 The sensor samples ``y ~ N(true position, Σ)``. By default ``Σ`` is the diagonal of ``Σ_xy``
 (the paper's localization model outputs ``diag(σ_x², σ_y²)``, eq. ``loc_model``), so the
-sensor and the analytic CKM (:mod:`models.isac.model.ckm`) are exactly the same map.
+sensor and the analytic CKM (:mod:`fgraph_models.isac.model.ckm`) are exactly the same map.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from models.isac.sensors import RowStreams, check_measure_input
+from fgraph_models.isac.sensors import RowStreams, check_measure_input
 
 __all__ = [
     "SIMPLE_STREET_CANYON_BUILDINGS",
@@ -240,7 +240,7 @@ class AnalyticSensor:
     ) -> tuple[np.ndarray, np.ndarray]:
         """One observation per run: ``y (n, 2) ~ N(positions, Σ)`` and ``Σ (n, 2, 2)``.
 
-        ``rng`` is a ``numpy.random.Generator`` or a :class:`~models.isac.sensors.RowStreams`
+        ``rng`` is a ``numpy.random.Generator`` or a :class:`~fgraph_models.isac.sensors.RowStreams`
         (one stream per run, as the closed loop passes it).
         """
         if not isinstance(rng, (np.random.Generator, RowStreams)):

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from models.isac.model.config import IsacConfig
+from fgraph_models.isac.model.config import IsacConfig
 
 
 def random_spd(rng: np.random.Generator, batch: tuple, dim: int, scale: float = 1.0,
@@ -74,7 +74,7 @@ def small_config(**changes) -> IsacConfig:
 
 def fixed_k_200_factory():
     """A policy factory importable by path (``tests.models.isac.helpers:fixed_k_200_factory``)."""
-    from models.isac.model.policies import FixedKPolicy
+    from fgraph_models.isac.model.policies import FixedKPolicy
 
     return FixedKPolicy(200)
 

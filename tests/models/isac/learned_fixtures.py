@@ -8,7 +8,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from models.isac.learning.training import TrainConfig, train
+from fgraph_models.isac.learning.training import TrainConfig, train
 from tests.models.isac.synthetic_channels import write_dataset
 
 TINY_SIZES = {"stage1": 24, "stage2": 12, "test": 10}

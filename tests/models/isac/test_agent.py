@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from models.isac import IsacConfig, infer, plan
-from models.isac.model.agent import AifAgent, planning_message_numbers
+from fgraph_models.isac import IsacConfig, infer, plan
+from fgraph_models.isac.model.agent import AifAgent, planning_message_numbers
 from tests.models.isac.helpers import CountingCkm
 
 CFG = IsacConfig(horizon=4)

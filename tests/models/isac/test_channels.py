@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from models.isac.radio.channels import (
+from fgraph_models.isac.radio.channels import (
     SUBCARRIER_COUNTS,
     NoiseModel,
     add_noise,
@@ -115,11 +115,11 @@ def test_add_noise_bad_input():
 def test_traced_cfr_shapes_and_absolute_delays():
     """Full tracing (depth 3, diffraction): finite (n, 16, 400), first arrival ≥ LOS delay."""
     pytest.importorskip("sionna.rt")
-    from models.isac.radio.scene import BS_POSITION, SceneConfig, StreetCanyon, sample_outdoor_positions
+    from fgraph_models.isac.radio.scene import BS_POSITION, SceneConfig, StreetCanyon, sample_outdoor_positions
 
     canyon = StreetCanyon(SceneConfig(samples_per_src=10_000))
     pos = sample_outdoor_positions(12, np.random.default_rng(0), canyon.footprints)
-    from models.isac.radio.channels import snr_db, trace_cfr
+    from fgraph_models.isac.radio.channels import snr_db, trace_cfr
 
     h = trace_cfr(canyon, pos)
     assert h.shape == (12, 16, 400) and h.dtype == np.complex64

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from models.isac.model.ckm import AnalyticCkm, check_ckm_output, make_ckm
-from models.isac.sensors.analytic import AnalyticSensor
+from fgraph_models.isac.model.ckm import AnalyticCkm, check_ckm_output, make_ckm
+from fgraph_models.isac.sensors.analytic import AnalyticSensor
 
 
 def test_analytic_ckm_is_the_sensor_map():
@@ -50,6 +50,6 @@ def test_make_ckm():
 
 
 def test_make_learned_reaches_the_learned_loader(tmp_path):
-    pytest.importorskip("models.isac.learning.callbacks")
+    pytest.importorskip("fgraph_models.isac.learning.callbacks")
     with pytest.raises(ValueError, match="missing"):  # the message names the folder
         make_ckm("learned", models_dir=tmp_path / "missing")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from models.isac.cli.main import build_parser, main
+from fgraph_models.isac.cli.main import build_parser, main
 
 
 def test_dataset_subcommand_is_registered():
@@ -22,7 +22,7 @@ def test_dataset_subcommand_is_registered():
 @pytest.mark.slow
 def test_dataset_command_writes_scaled_splits(tmp_path, capsys):
     pytest.importorskip("sionna.rt")
-    from models.isac.radio.dataset import load_split, read_metadata
+    from fgraph_models.isac.radio.dataset import load_split, read_metadata
 
     out = tmp_path / "data"
     rc = main(["dataset", "--out", str(out), "--preset", "tiny", "--positions", "8",

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from models.isac.cli.main import main
+from fgraph_models.isac.cli.main import main
 from tests.models.isac.learned_fixtures import tiny_dataset
 
 

@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from models.isac.cli.main import main
-from models.isac.model.costs import COST_KEYS
-from models.isac.model.policies import METHODS
+from fgraph_models.isac.cli.main import main
+from fgraph_models.isac.model.costs import COST_KEYS
+from fgraph_models.isac.model.policies import METHODS
 
 
 def test_table_command(tmp_path, capsys):
@@ -63,7 +63,7 @@ def test_trajectory_command(tmp_path):
 
 
 def test_render_command(tmp_path):
-    pytest.importorskip("models.isac.model.agent")
+    pytest.importorskip("fgraph_models.isac.model.agent")
     out = tmp_path / "planning.svg"
     assert main(["render", "--stage", "planning", "--horizon", "3", "--out", str(out)]) == 0
     assert "<svg" in out.read_text()
@@ -99,7 +99,7 @@ def test_table_with_raytraced_sensing_and_learned_models(tmp_path):
     trained F_loc as the sensor and the learned CKM in the planner, on two steps."""
     pytest.importorskip("torch")
     pytest.importorskip("sionna.rt")
-    from models.isac.radio.dataset import make_tiny_dataset
+    from fgraph_models.isac.radio.dataset import make_tiny_dataset
     from tests.models.isac.learned_fixtures import tiny_models
 
     models = tiny_models()

@@ -5,10 +5,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from models.isac.model.ckm import AnalyticCkm
-from models.isac.model.closed_loop import RunSpec, run_streams, simulate
-from models.isac.model.config import IsacConfig
-from models.isac.sensors.analytic import AnalyticSensor
+from fgraph_models.isac.model.ckm import AnalyticCkm
+from fgraph_models.isac.model.closed_loop import RunSpec, run_streams, simulate
+from fgraph_models.isac.model.config import IsacConfig
+from fgraph_models.isac.sensors.analytic import AnalyticSensor
 
 
 class OffsetSensor:
@@ -150,8 +150,8 @@ def test_policy_k_outside_support_is_rejected():
 
 
 def test_baseline_efe_is_evaluated_at_the_executed_actions(analytic):
-    from models.isac.model.efe import efe_steps
-    from models.isac.model.planning import plan
+    from fgraph_models.isac.model.efe import efe_steps
+    from fgraph_models.isac.model.planning import plan
 
     cfg, sensor, ckm = analytic
     mean, cov = cfg.initial_belief()
@@ -177,7 +177,7 @@ def test_baseline_efe_is_evaluated_at_the_executed_actions(analytic):
 def test_policies_by_import_path_and_registry_run_like_the_built_in_key(analytic):
     """A policy named ``package.module:factory`` (what worker processes can import) and one
     given to register_policy run exactly like the built-in key they reproduce."""
-    from models.isac.model import policies
+    from fgraph_models.isac.model import policies
 
     cfg, sensor, ckm = analytic
     policies.register_policy("my_fixed_200", lambda: policies.FixedKPolicy(200))
@@ -198,14 +198,14 @@ def test_policies_by_import_path_and_registry_run_like_the_built_in_key(analytic
     ("no_such_method", "unknown method 'no_such_method'"),
 ])
 def test_bad_policy_keys_are_refused_by_name(key, message):
-    from models.isac.model.policies import make_policy
+    from fgraph_models.isac.model.policies import make_policy
 
     with pytest.raises(ValueError, match=message):
         make_policy(key)
 
 
 def test_register_policy_refuses_built_in_and_bad_keys():
-    from models.isac.model.policies import register_policy
+    from fgraph_models.isac.model.policies import register_policy
 
     for key in ("aif", "fixed_k_50", "", "a:b"):
         with pytest.raises(ValueError, match="register_policy"):

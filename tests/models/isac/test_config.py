@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from models.isac import IsacConfig
+from fgraph_models.isac import IsacConfig
 
 
 def test_paper_defaults():

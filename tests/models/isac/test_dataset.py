@@ -18,7 +18,7 @@ import pytest
 pytest.importorskip("sionna.rt")
 h5py = pytest.importorskip("h5py")
 
-from models.isac.radio.dataset import (  # noqa: E402
+from fgraph_models.isac.radio.dataset import (  # noqa: E402
     WORK_DIR_NAME,
     generate_dataset,
     load_split,
@@ -27,8 +27,8 @@ from models.isac.radio.dataset import (  # noqa: E402
     scene_config_from_metadata,
     split_size,
 )
-from models.isac.radio.dataset_presets import PRESETS, SPLITS, get_preset  # noqa: E402
-from models.isac.radio.scene import (  # noqa: E402
+from fgraph_models.isac.radio.dataset_presets import PRESETS, SPLITS, get_preset  # noqa: E402
+from fgraph_models.isac.radio.scene import (  # noqa: E402
     SceneConfig,
     default_footprints,
     sample_outdoor_positions,
@@ -100,7 +100,7 @@ def test_metadata_is_complete(reference):
 
 
 def _kill_after_first_chunk(out: Path) -> None:
-    cmd = [sys.executable, "-m", "models.isac.cli.data", "--out", str(out), "--preset", "tiny",
+    cmd = [sys.executable, "-m", "fgraph_models.isac.cli.data", "--out", str(out), "--preset", "tiny",
            "--positions", str(sum(SIZES.values())), "--seed", str(SEED),
            "--samples-per-src", str(SPP), "--chunk-size", str(CHUNK), "--threads", "1",
            "--no-progress"]

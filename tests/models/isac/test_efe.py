@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from models.isac import IsacConfig, efe_steps, k_index, plan
+from fgraph_models.isac import IsacConfig, efe_steps, k_index, plan
 from tests.models.isac.helpers import CountingCkm, random_belief, random_desired
 
 CFG = IsacConfig()
@@ -109,7 +109,7 @@ def test_efe_bad_shapes_are_named():
 def test_open_loop_functionals_equal_the_recursion(T):
     """C m̄ and tr(Q_goal C P̄ Cᵀ) of the open-loop chain from its linear functionals (the
     compiled kernel's form) equal the recursion m ← A m + B m^u, P ← A P Aᵀ + Q + B P^u Bᵀ."""
-    from models.isac.model.efe import _open_loop
+    from fgraph_models.isac.model.efe import _open_loop
 
     cfg = IsacConfig()
     rng = np.random.default_rng(T)

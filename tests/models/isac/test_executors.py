@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from models.isac.experiments.executors import (
+from fgraph_models.isac.experiments.executors import (
     DaskExecutor,
     LocalExecutor,
     Shard,

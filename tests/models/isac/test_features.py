@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from models.isac.radio.features import (
+from fgraph_models.isac.radio.features import (
     FeatureConfig,
     band_mask,
     band_slice,

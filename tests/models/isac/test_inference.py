@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from models.isac import IsacConfig, infer
-from models.isac.model import reference as ref
+from fgraph_models.isac import IsacConfig, infer
+from fgraph_models.isac.model import reference as ref
 from tests.models.isac.helpers import random_belief, random_spd
 
 CFG = IsacConfig()
@@ -74,7 +74,7 @@ def test_check_spd_kernel_agrees_with_the_numpy_checks(monkeypatch):
     """check_spd's compiled fast test accepts and rejects what its numpy path does, and the
     errors are the numpy path's words."""
     from fgraph import kernels
-    from models.isac.model.inference import check_spd
+    from fgraph_models.isac.model.inference import check_spd
 
     rng = np.random.default_rng(11)
     good = _spd_matrices(rng, 50)

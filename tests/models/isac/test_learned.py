@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import torch
 
-from models.isac.learning.checkpoints import load_state
-from models.isac.learning.data import add_noise, load_split, noise_variance
-from models.isac.learning.callbacks import load_ckm, load_localizer
-from models.isac.learning.nets import LocalizationCkm
-from models.isac.learning.training import ckm_inputs
+from fgraph_models.isac.learning.checkpoints import load_state
+from fgraph_models.isac.learning.data import add_noise, load_split, noise_variance
+from fgraph_models.isac.learning.callbacks import load_ckm, load_localizer
+from fgraph_models.isac.learning.nets import LocalizationCkm
+from fgraph_models.isac.learning.training import ckm_inputs
 from tests.models.isac.learned_fixtures import tiny_dataset, tiny_models
 
 K = (50, 100, 150, 200, 250, 300, 350, 400)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from models.isac.learning.nets import BasicBlock, LocalizationCkm, Localizer, ResNet
+from fgraph_models.isac.learning.nets import BasicBlock, LocalizationCkm, Localizer, ResNet
 
 K = (50, 100, 400)
 

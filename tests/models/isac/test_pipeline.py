@@ -18,10 +18,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from models.isac.experiments.executors import LocalExecutor, Shard
-from models.isac.experiments.pipeline import presets
-from models.isac.experiments.pipeline.runner import Stage, run_pipeline, stage_keys
-from models.isac.experiments.pipeline.stages import REPORT_STAGE, raytraced, write_summary
+from fgraph_models.isac.experiments.executors import LocalExecutor, Shard
+from fgraph_models.isac.experiments.pipeline import presets
+from fgraph_models.isac.experiments.pipeline.runner import Stage, run_pipeline, stage_keys
+from fgraph_models.isac.experiments.pipeline.stages import REPORT_STAGE, raytraced, write_summary
 
 REPO = Path(__file__).resolve().parents[3]
 
@@ -227,7 +227,7 @@ def test_config_toml_overrides_a_preset(tmp_path: Path) -> None:
 
 
 def _cli(out: Path, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "models.isac.cli.main", "reproduce", "--preset", "tiny",
+    return [sys.executable, "-m", "fgraph_models.isac.cli.main", "reproduce", "--preset", "tiny",
             "--stages", "tests.models.isac.test_pipeline:STANDIN_STAGES", "--out", str(out),
             "--workers", "1", "--no-progress", *extra]
 
@@ -269,8 +269,8 @@ def test_killed_mid_stage_resumes_to_the_same_result(tmp_path: Path) -> None:
 def _real_stages_available() -> bool:
     import importlib.util
 
-    needed = ("sionna.rt", "torch", "h5py", "models.isac.sensors.raytraced",
-              "models.isac.learning.evaluation", "models.isac.learning.training", "models.isac.experiments.paper")
+    needed = ("sionna.rt", "torch", "h5py", "fgraph_models.isac.sensors.raytraced",
+              "fgraph_models.isac.learning.evaluation", "fgraph_models.isac.learning.training", "fgraph_models.isac.experiments.paper")
     try:
         return all(importlib.util.find_spec(m) is not None for m in needed)
     except ModuleNotFoundError:
@@ -280,7 +280,7 @@ def _real_stages_available() -> bool:
 def _real_cli(out: Path) -> list[str]:
     # one closed-loop run per table shard: 10 shards on 2 workers, so that a kill sent when the
     # first shard is stored lands inside the stage however fast the shards are
-    return [sys.executable, "-m", "models.isac.cli.main", "reproduce", "--preset", "tiny",
+    return [sys.executable, "-m", "fgraph_models.isac.cli.main", "reproduce", "--preset", "tiny",
             "--out", str(out), "--workers", "2", "--no-progress", "--set", "table.shard_runs=1"]
 
 
@@ -330,7 +330,7 @@ def test_tiny_reproduce_end_to_end(tmp_path: Path) -> None:
         assert method["J_est"]["mean"] > 0  # measured positions are never exact
     # the report is built from these very files
     md = (clean / "report.md").read_text()
-    from models.isac.experiments.report import SECTIONS
+    from fgraph_models.isac.experiments.report import SECTIONS
 
     for section in SECTIONS:
         assert f"## {section}" in md
@@ -381,8 +381,8 @@ def test_tiny_reproduce_end_to_end(tmp_path: Path) -> None:
 def _sharded_dataset_equals_the_serial_one(tmp_path: Path, executor) -> None:
     """The dataset stage on ``executor`` (chunks as shards) against the serial, in-process
     tiny dataset: same positions, byte-identical CFRs."""
-    from models.isac.radio.dataset import load_split, make_tiny_dataset
-    from models.isac.experiments.pipeline.stages import DATASET_STAGE
+    from fgraph_models.isac.radio.dataset import load_split, make_tiny_dataset
+    from fgraph_models.isac.experiments.pipeline.stages import DATASET_STAGE
 
     config = presets.preset("tiny")
     result = run_pipeline(config, tmp_path / executor.name, [DATASET_STAGE], executor=executor,
@@ -402,7 +402,7 @@ def test_single_threaded_dataset_is_traced_on_the_local_pool_and_equals_the_seri
         tmp_path: Path) -> None:
     """With ``threads = 1`` the local executor's workers trace the chunks side by side (all
     cores, bitwise deterministic): the file equals the serial, in-process dataset."""
-    from models.isac.experiments.executors import LocalExecutor
+    from fgraph_models.isac.experiments.executors import LocalExecutor
 
     assert presets.preset("tiny")["dataset"]["threads"] == 1
     with LocalExecutor(workers=2) as executor:
@@ -414,7 +414,7 @@ def test_single_threaded_dataset_is_traced_on_the_local_pool_and_equals_the_seri
 def test_dataset_chunks_on_dask_equal_the_serial_dataset(tmp_path: Path) -> None:
     """Ray tracing sharded by position chunks on a 2-worker cluster gives the same file."""
     pytest.importorskip("distributed")
-    from models.isac.experiments.executors import DaskExecutor
+    from fgraph_models.isac.experiments.executors import DaskExecutor
 
     with DaskExecutor(workers=2) as executor:
         _sharded_dataset_equals_the_serial_one(tmp_path, executor)

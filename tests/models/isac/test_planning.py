@@ -1,12 +1,12 @@
-"""``plan`` against the independent numpy transcription (``models.isac.model.reference``)."""
+"""``plan`` against the independent numpy transcription (``fgraph_models.isac.model.reference``)."""
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from models.isac import IsacConfig, plan
-from models.isac.model import reference as ref
+from fgraph_models.isac import IsacConfig, plan
+from fgraph_models.isac.model import reference as ref
 from tests.models.isac.helpers import CountingCkm, random_belief, random_desired
 
 CFG = IsacConfig()
@@ -216,7 +216,7 @@ def test_controls_are_exact_marginals_of_the_joint_gaussian(seed):
 
 
 def test_schedules_are_compiled_once_per_config_and_horizon():
-    from models.isac.model.graph import planning_program, planning_schedule
+    from fgraph_models.isac.model.graph import planning_program, planning_schedule
 
     a, b = planning_program(CFG, 10), planning_program(CFG.replace(), 10)
     assert a is b and planning_program(CFG, 5) is not a
@@ -296,7 +296,7 @@ def test_large_batches_match_the_looped_reference(n_agents):
 
 @pytest.mark.parametrize("shape", [(0, 2), (1, 2), (37, 2)])
 def test_repeat_rows_equals_numpy_repeat(shape):
-    from models.isac.model.planning import _repeat_rows
+    from fgraph_models.isac.model.planning import _repeat_rows
 
     rows = np.random.default_rng(1).standard_normal(shape)
     for source in (rows, np.asfortranarray(rows), rows[::-1]):
@@ -329,7 +329,7 @@ def test_arrays_rewritten_in_place_plan_as_fresh_ones(batch):
     """A caller that keeps its belief and desired arrays and writes each step's values into
     them (a closed loop's buffers) gets the plan of the new values: the fused program never
     takes a caller's array for one it has already loaded because it is the same object."""
-    from models.isac.model import planning
+    from fgraph_models.isac.model import planning
 
     rng = np.random.default_rng(43)
     cfg = IsacConfig(sigma2=2e3)  # a config of its own: its fused program is built here

@@ -15,8 +15,8 @@ import pytest
 
 from fgraph import kernels
 from fgraph.fusion import FusedProgram
-from models.isac import IsacConfig, plan
-from models.isac.model import planning
+from fgraph_models.isac import IsacConfig, plan
+from fgraph_models.isac.model import planning
 from tests.models.isac.helpers import CountingCkm, random_belief, random_desired
 
 pytestmark = pytest.mark.skipif(not kernels.ENABLED, reason="numba kernels disabled")

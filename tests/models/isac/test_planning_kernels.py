@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from fgraph import kernels
-from models.isac import IsacConfig, plan
-from models.isac.model.efe import _efe_compiled, _efe_numpy
+from fgraph_models.isac import IsacConfig, plan
+from fgraph_models.isac.model.efe import _efe_compiled, _efe_numpy
 from tests.models.isac.helpers import CountingCkm, random_belief, random_desired
 
 pytestmark = pytest.mark.skipif(not kernels.ENABLED, reason="numba kernels disabled")
@@ -84,9 +84,9 @@ def test_one_pass_readout_equals_the_separate_passes(batch, changes, shared):
     """The plan's read-out and EFE in one compiled pass over the fused run's columns give the
     numbers of extract_actions + efe_unchecked (the gathers and passes it replaces) to the
     bit."""
-    from models.isac.model.efe import efe_unchecked
-    from models.isac.model.plan_readout import extract_actions, extract_actions_with_efe
-    from models.isac.model.planning import _run, _updates, planning_program, query_ckm
+    from fgraph_models.isac.model.efe import efe_unchecked
+    from fgraph_models.isac.model.plan_readout import extract_actions, extract_actions_with_efe
+    from fgraph_models.isac.model.planning import _run, _updates, planning_program, query_ckm
 
     cfg = CFG.replace(**changes) if changes else CFG
     rng = np.random.default_rng(31 + len(batch))
@@ -115,9 +115,9 @@ def test_one_pass_readout_equals_the_separate_passes(batch, changes, shared):
 def test_one_pass_readout_applies_to_fused_runs_of_many_agents_only(monkeypatch):
     """A few agents (q(k) normalised by numpy's reductions) and the engine's results keep the
     separate passes (the function answers None)."""
-    from models.isac.model import planning
-    from models.isac.model.plan_readout import extract_actions_with_efe
-    from models.isac.model.planning import _run, _updates, planning_program, query_ckm
+    from fgraph_models.isac.model import planning
+    from fgraph_models.isac.model.plan_readout import extract_actions_with_efe
+    from fgraph_models.isac.model.planning import _run, _updates, planning_program, query_ckm
 
     rng = np.random.default_rng(4)
     for batch, fused in (((3,), True), ((70,), False)):
@@ -136,7 +136,7 @@ def test_each_kernel_is_compiled_once():
     """Whatever the inputs (batched or not, read-only, broadcast), the rules hand the kernels
     one array type, so numba compiles each kernel once (~1 s each), not once per variant."""
     from fgraph import kernels_lanes, kernels_linear, kernels_switching
-    from models.isac.model import efe_kernels, inference, plan_readout
+    from fgraph_models.isac.model import efe_kernels, inference, plan_readout
 
     rng = np.random.default_rng(3)
     ckm = CountingCkm()
@@ -163,7 +163,7 @@ def test_each_kernel_is_compiled_once():
 
 
 def test_log_normalized_kernels_equal_numpy(monkeypatch):
-    from models.isac.model.plan_readout import _log_normalized
+    from fgraph_models.isac.model.plan_readout import _log_normalized
 
     rng = np.random.default_rng(2)
     log_p, prior = rng.normal(0.0, 30.0, (70, 10, 8)), rng.normal(0.0, 3.0, (10, 8))
@@ -180,7 +180,7 @@ def test_log_normalized_kernels_equal_numpy(monkeypatch):
 
 @pytest.mark.parametrize("lead", [(), (70,), (2, 3)])
 def test_control_covariance_kernel_equals_numpy(monkeypatch, lead):
-    from models.isac.model.plan_readout import _control_covariance
+    from fgraph_models.isac.model.plan_readout import _control_covariance
 
     rng = np.random.default_rng(9)
     X = rng.standard_normal((*lead, 10, 2, 2))

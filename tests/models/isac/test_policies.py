@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 
-from models.isac.model.config import IsacConfig
-from models.isac.model.policies import (
+from fgraph_models.isac.model.config import IsacConfig
+from fgraph_models.isac.model.policies import (
     METHODS,
     PlanRows,
     greedy_control,
     make_policy,
 )
-from models.isac.sensors import RowStreams
+from fgraph_models.isac.sensors import RowStreams
 
 CFG = IsacConfig()
 

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from models.isac import IsacConfig
-from models.isac.model import reference as ref
+from fgraph_models.isac import IsacConfig
+from fgraph_models.isac.model import reference as ref
 from tests.models.isac.helpers import CountingCkm, random_belief, random_desired
 from tests.models.isac.test_planning import _joint_gaussian_u
 

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from models.isac.experiments import report
-from models.isac.experiments.executors import atomic_write_json
+from fgraph_models.isac.experiments import report
+from fgraph_models.isac.experiments.executors import atomic_write_json
 
 
 def _fixture(tmp_path: Path) -> dict:

@@ -125,7 +125,7 @@ def check_in_browser(html: Path, screenshot: Path) -> dict:
 @pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (apt-get install chromium)")
 def test_report_renders_in_headless_chromium(tmp_path: Path) -> None:
     pytest.importorskip("websocket")
-    from models.isac.experiments.report import SECTIONS
+    from fgraph_models.isac.experiments.report import SECTIONS
 
     html = _build(tmp_path, _fixture(tmp_path))[1]
     result = check_in_browser(html, tmp_path / "screenshot.png")

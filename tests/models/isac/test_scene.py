@@ -9,8 +9,8 @@ import pytest
 
 pytest.importorskip("sionna.rt")
 
-from models.isac.radio.channels import subcarrier_offsets, trace_cfr
-from models.isac.radio.scene import (
+from fgraph_models.isac.radio.channels import subcarrier_offsets, trace_cfr
+from fgraph_models.isac.radio.scene import (
     BS_POSITION,
     SamplingRegion,
     SceneConfig,

@@ -5,8 +5,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from models.isac.sensors import RowStreams, Sensor, make_sensor
-from models.isac.sensors.analytic import (
+from fgraph_models.isac.sensors import RowStreams, Sensor, make_sensor
+from fgraph_models.isac.sensors.analytic import (
     SPEED_OF_LIGHT,
     AnalyticSensor,
     AnalyticSensorModel,

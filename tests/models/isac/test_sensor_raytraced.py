@@ -9,10 +9,10 @@ import pytest
 
 pytest.importorskip("sionna.rt")
 
-from models.isac.radio.channels import NoiseModel, band
-from models.isac.radio.scene import SceneConfig, StreetCanyon
-from models.isac.sensors import RowStreams, Sensor, make_sensor
-from models.isac.sensors.raytraced import RaytracedSensor
+from fgraph_models.isac.radio.channels import NoiseModel, band
+from fgraph_models.isac.radio.scene import SceneConfig, StreetCanyon
+from fgraph_models.isac.sensors import RowStreams, Sensor, make_sensor
+from fgraph_models.isac.sensors.raytraced import RaytracedSensor
 
 POSITIONS = np.array([[-45.0, 0.0], [-10.0, 3.0], [5.0, -6.0], [25.0, 1.0], [48.0, -2.0]])
 K = np.array([50, 100, 200, 300, 400])
@@ -121,7 +121,7 @@ def test_registry_builds_the_sensor_with_a_trained_localizer(tmp_path):
     """Ray tracing → noise → a trained F_loc (the learned-model tests' tiny models, shared and
     built once per test process) → (y, Σ), through ``make_sensor("raytraced", models_dir=…)``."""
     pytest.importorskip("torch")
-    from models.isac.radio.dataset import make_tiny_dataset
+    from fgraph_models.isac.radio.dataset import make_tiny_dataset
     from tests.models.isac.learned_fixtures import tiny_models
 
     models = tiny_models()

@@ -3,8 +3,8 @@
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from models.isac import IsacConfig, infer
-from models.isac.model import reference as ref
+from fgraph_models.isac import IsacConfig, infer
+from fgraph_models.isac.model import reference as ref
 
 CFG = IsacConfig()
 N_STEPS = 100_000

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 import torch
 
-from models.isac.learning.checkpoints import load_state, save_state
-from models.isac.learning.training import TrainConfig, ckm_loss, gaussian_nll, train
+from fgraph_models.isac.learning.checkpoints import load_state, save_state
+from fgraph_models.isac.learning.training import TrainConfig, ckm_loss, gaussian_nll, train
 from tests.models.isac.learned_fixtures import TINY_SIZES, tiny_config, tiny_dataset, tiny_models
 
 
@@ -86,7 +86,7 @@ def _params(path: Path) -> dict[str, torch.Tensor]:
 
 @pytest.mark.parametrize("k_balanced", [False, True])
 def test_resume_equals_an_uninterrupted_run(tmp_path, monkeypatch, k_balanced):
-    import models.isac.learning.training as training
+    import fgraph_models.isac.learning.training as training
 
     data = tiny_dataset()
     options = {"k_balanced": k_balanced, "cosine_lr": k_balanced}

@@ -1,6 +1,6 @@
 """The dataset stage of ``isac reproduce``: ray tracing, locally or sharded by position chunks.
 
-With the local executor and ``threads`` unset, :func:`models.isac.radio.dataset.generate_dataset`
+With the local executor and ``threads`` unset, :func:`fgraph_models.isac.radio.dataset.generate_dataset`
 traces its chunks itself (one PathSolver call per chunk, all cores). With Dask, or with
 ``threads = 1`` (the ``quick`` and ``tiny`` presets), the chunks become shards traced on the
 executor's workers (the local pool runs one single-threaded worker per core); each finished
@@ -15,7 +15,7 @@ import threading
 from collections.abc import Mapping
 from typing import Any
 
-from models.isac.experiments.pipeline.runner import Stage, StageContext
+from fgraph_models.isac.experiments.pipeline.runner import Stage, StageContext
 
 
 def _raytraced(config: Mapping[str, Any]) -> bool:
@@ -25,15 +25,15 @@ def _raytraced(config: Mapping[str, Any]) -> bool:
 def dataset_settings(config: Mapping[str, Any]) -> dict[str, Any]:
     """Sizes, scene/solver settings, chunk size, seed and threads of the dataset stage.
 
-    ``dataset.scene`` overrides :class:`~models.isac.radio.scene.SceneConfig` fields (another Sionna
+    ``dataset.scene`` overrides :class:`~fgraph_models.isac.radio.scene.SceneConfig` fields (another Sionna
     scene, BS position, array size …); the ray-traced sensor of the closed loop then reads the
     same settings back from the dataset's metadata.
     """
     import dataclasses
     from dataclasses import replace
 
-    from models.isac.radio.dataset_presets import get_preset
-    from models.isac.radio.scene import SceneConfig
+    from fgraph_models.isac.radio.dataset_presets import get_preset
+    from fgraph_models.isac.radio.scene import SceneConfig
 
     section = config["dataset"]
     base = get_preset(section["preset"])
@@ -54,8 +54,8 @@ def dataset_settings(config: Mapping[str, Any]) -> dict[str, Any]:
 
 def run_dataset(ctx: StageContext) -> dict[str, Any]:
     """Traces ``channels.h5`` (see the module docstring)."""
-    from models.isac.radio.dataset import generate_dataset
-    from models.isac.radio.scene import SceneConfig
+    from fgraph_models.isac.radio.dataset import generate_dataset
+    from fgraph_models.isac.radio.scene import SceneConfig
 
     settings = dataset_settings(ctx.config)
     scene = _scene_config(SceneConfig, settings["scene"])
@@ -75,7 +75,7 @@ def run_dataset(ctx: StageContext) -> dict[str, Any]:
 def _scene_config(cls: Any, meta: Mapping[str, Any]) -> Any:
     import dataclasses
 
-    from models.isac.radio.scene import SamplingRegion
+    from fgraph_models.isac.radio.scene import SamplingRegion
 
     fields = {f.name for f in dataclasses.fields(cls)}
     values = {k: (tuple(v) if isinstance(v, list) else v) for k, v in meta.items()
@@ -88,7 +88,7 @@ class _watch_chunks:
     """Reports the dataset's committed chunk files to the progress bar from a thread."""
 
     def __init__(self, ctx: StageContext, settings: Mapping[str, Any]) -> None:
-        from models.isac.radio.dataset import WORK_DIR_NAME
+        from fgraph_models.isac.radio.dataset import WORK_DIR_NAME
 
         self.ctx, self.work = ctx, ctx.work_dir / WORK_DIR_NAME
         total = sum(settings["sizes"].values())
@@ -112,7 +112,7 @@ class _watch_chunks:
 
 def trace_chunk(positions: Any, scene: Any, threads: int | None) -> dict[str, Any]:
     """Shard function: the noiseless CFR of one chunk of positions (one PathSolver call)."""
-    from models.isac.radio.channels import trace_cfr
+    from fgraph_models.isac.radio.channels import trace_cfr
 
     return {"cfr": trace_cfr(_canyon(scene, threads), positions)}
 
@@ -121,8 +121,8 @@ _CANYONS: dict[str, Any] = {}
 
 
 def _canyon(scene: Any, threads: int | None) -> Any:
-    from models.isac.experiments.pipeline.hashing import config_hash
-    from models.isac.radio.scene import StreetCanyon, set_rt_threads
+    from fgraph_models.isac.experiments.pipeline.hashing import config_hash
+    from fgraph_models.isac.radio.scene import StreetCanyon, set_rt_threads
 
     key = config_hash(scene.to_metadata())
     if key not in _CANYONS:
@@ -133,9 +133,9 @@ def _canyon(scene: Any, threads: int | None) -> Any:
 
 
 def _trace_chunks_on_executor(ctx: StageContext, settings: Mapping[str, Any], scene: Any) -> None:
-    from models.isac.radio import dataset
-    from models.isac.radio.channels import NoiseModel
-    from models.isac.experiments.executors import Shard
+    from fgraph_models.isac.radio import dataset
+    from fgraph_models.isac.radio.channels import NoiseModel
+    from fgraph_models.isac.experiments.executors import Shard
 
     if (ctx.work_dir / dataset.FILE_NAME).exists():
         return

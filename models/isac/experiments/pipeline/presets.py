@@ -9,7 +9,7 @@ A pipeline configuration is a nested mapping with one section per concern:
     ``"analytic"`` (the CRLB sensor and analytic CKM of issue 3; dataset, training and
     evaluation are then skipped).
 ``isac``
-    Overrides of :class:`models.isac.IsacConfig` fields (``alpha``, ``q_goal``, ``sigma_w`` ...).
+    Overrides of :class:`fgraph_models.isac.IsacConfig` fields (``alpha``, ``q_goal``, ``sigma_w`` ...).
 ``dataset`` ``training`` ``evaluation`` ``table`` ``horizon`` ``trajectory``
     The options of each stage (see ``docs/reproduce.md``).
 
@@ -46,10 +46,10 @@ _PAPER: dict[str, Any] = {
     "seed": 0,
     "sensor": "raytraced",
     "isac": {"n_steps": 1000, "horizon": 10},
-    # models.isac.radio.dataset_presets (split sizes, chunk size, rays) + overrides; threads=None: all
+    # fgraph_models.isac.radio.dataset_presets (split sizes, chunk size, rays) + overrides; threads=None: all
     "dataset": {"preset": "paper", "positions": None, "samples_per_src": None,
                 "chunk_size": None, "threads": None, "scene": {}},
-    # models.isac.learning.training.TrainConfig.preset(...) + TrainConfig field overrides
+    # fgraph_models.isac.learning.training.TrainConfig.preset(...) + TrainConfig field overrides
     "training": {"preset": "paper"},
     "evaluation": {"seed": 1234, "map_ks": [50, 200, 400]},
     "table": {"seeds": 10, "methods": list(METHODS), "shard_runs": 10},
@@ -110,7 +110,7 @@ def merge(base: Mapping[str, Any], overrides: Mapping[str, Any], *,
 
     Top-level keys must be known (:data:`TOP_LEVEL`); keys inside the stage sections must exist
     in the ``paper`` preset (the full schema), and ``isac`` keys must be
-    :class:`models.isac.IsacConfig` fields when that class is importable.
+    :class:`fgraph_models.isac.IsacConfig` fields when that class is importable.
 
     Raises:
         ValueError: an unknown section or key, naming it and ``source``.
@@ -146,13 +146,13 @@ def _allowed_keys(section: str) -> set[str] | None:
 
     if section == "isac":
         try:
-            from models.isac.model.config import IsacConfig
+            from fgraph_models.isac.model.config import IsacConfig
         except ImportError:
             return None
         return {f.name for f in dataclasses.fields(IsacConfig)}
     if section == "training":
         try:
-            from models.isac.learning.training import TrainConfig
+            from fgraph_models.isac.learning.training import TrainConfig
         except ImportError:
             return None
         return {"preset"} | {f.name for f in dataclasses.fields(TrainConfig)}
@@ -163,7 +163,7 @@ def _known_method(key: Any) -> bool:
     if key in METHODS:
         return True
     try:
-        from models.isac.model.policies import make_policy
+        from fgraph_models.isac.model.policies import make_policy
     except ImportError:
         return False
     try:

@@ -9,7 +9,7 @@ complete. A rerun
 
 - **skips** a stage whose manifest exists with the same key and whose outputs are intact;
 - **resumes** a stage without a manifest in the same folder: the stage keeps its partial work
-  there (completed shards in a :class:`~models.isac.experiments.executors.ShardStore`, the dataset writer's
+  there (completed shards in a :class:`~fgraph_models.isac.experiments.executors.ShardStore`, the dataset writer's
   committed chunks, the trainer's checkpoints) and carries on from it.
 
 Outputs named in ``Stage.publish`` are copied (atomically) into ``RUN/`` under fixed names
@@ -34,8 +34,8 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
-from models.isac.experiments.executors import Executor, LocalExecutor, ShardStore, atomic_write_json
-from models.isac.experiments.pipeline.hashing import config_hash, file_sha256
+from fgraph_models.isac.experiments.executors import Executor, LocalExecutor, ShardStore, atomic_write_json
+from fgraph_models.isac.experiments.pipeline.hashing import config_hash, file_sha256
 
 MANIFEST = "MANIFEST.json"
 VERSIONED_PACKAGES = ("numpy", "scipy", "torch", "sionna-rt", "mitsuba", "drjit", "h5py",
@@ -279,9 +279,9 @@ def run_pipeline(config: Mapping[str, Any], run_dir: str | os.PathLike[str],
     """Runs the enabled ``stages`` in dependency order into ``run_dir``.
 
     Args:
-        config: the pipeline configuration (see :mod:`models.isac.experiments.pipeline.presets`).
+        config: the pipeline configuration (see :mod:`fgraph_models.isac.experiments.pipeline.presets`).
         run_dir: the run folder; created if absent.
-        stages: the stage definitions (:data:`models.isac.experiments.pipeline.stages.STAGES`).
+        stages: the stage definitions (:data:`fgraph_models.isac.experiments.pipeline.stages.STAGES`).
         executor: where sharded work runs (default: a local process pool).
         force: stage names to run again from scratch even when current (their partial work is
             discarded too; downstream stages follow only if the outputs change).

@@ -1,9 +1,9 @@
 """The stages of ``isac reproduce``: dataset → training → evaluation → table → horizon →
 trajectory → report.
 
-Each stage wraps the code of its own module (``models.isac.radio.dataset``, ``training``,
+Each stage wraps the code of its own module (``fgraph_models.isac.radio.dataset``, ``training``,
 ``evaluation``, ``experiments``) and writes fixed file names into its work folder; the runner
-(:mod:`models.isac.experiments.pipeline.runner`) keys, skips, resumes and publishes them. Resumption inside a
+(:mod:`fgraph_models.isac.experiments.pipeline.runner`) keys, skips, resumes and publishes them. Resumption inside a
 stage comes from the wrapped code (the dataset's committed chunks, the trainer's checkpoints)
 or from the executor's shard store (closed-loop batches by seeds × methods × horizons).
 
@@ -18,9 +18,9 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from models.isac.experiments.executors import atomic_write_json
-from models.isac.experiments.pipeline.dataset_stage import DATASET_STAGE, dataset_settings
-from models.isac.experiments.pipeline.runner import Stage, StageContext, read_manifest
+from fgraph_models.isac.experiments.executors import atomic_write_json
+from fgraph_models.isac.experiments.pipeline.dataset_stage import DATASET_STAGE, dataset_settings
+from fgraph_models.isac.experiments.pipeline.runner import Stage, StageContext, read_manifest
 
 #: Files the run folder holds under fixed names once the pipeline has finished.
 PUBLISHED = ("table.json", "horizon.json", "evaluation.json", "trajectory.png", "report.md",
@@ -48,27 +48,27 @@ def _require(module: str, what: str) -> Any:
 
 
 def isac_config(config: Mapping[str, Any], **changes: Any) -> Any:
-    """The :class:`~models.isac.IsacConfig` of the ``isac`` section (with ``changes``)."""
-    from models.isac.model.config import IsacConfig
-    from models.isac.experiments.sweep import _tuples
+    """The :class:`~fgraph_models.isac.IsacConfig` of the ``isac`` section (with ``changes``)."""
+    from fgraph_models.isac.model.config import IsacConfig
+    from fgraph_models.isac.experiments.sweep import _tuples
 
     fields = {k: _tuples(v) for k, v in config["isac"].items()}
     return IsacConfig(**{**fields, **changes})
 
 
 def _isac_settings(config: Mapping[str, Any]) -> dict[str, Any]:
-    from models.isac.experiments.paper import config_dict
+    from fgraph_models.isac.experiments.paper import config_dict
 
     return config_dict(isac_config(config))
 
 
 def train_config(config: Mapping[str, Any]) -> Any:
-    """The :class:`~models.isac.learning.training.TrainConfig` of the ``training`` section.
+    """The :class:`~fgraph_models.isac.learning.training.TrainConfig` of the ``training`` section.
 
     Its ``seed`` is the pipeline's master seed unless the section sets one, and its K is the
     ``isac`` section's.
     """
-    from models.isac.learning.training import TrainConfig
+    from fgraph_models.isac.learning.training import TrainConfig
 
     section = dict(config["training"])
     name = section.pop("preset")
@@ -87,8 +87,8 @@ def _training_settings(config: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def run_training(ctx: StageContext) -> dict[str, Any]:
-    """Trains F_loc and F_ckm (``models.isac.learning.training.train``), resuming from checkpoints."""
-    from models.isac.learning.training import train
+    """Trains F_loc and F_ckm (``fgraph_models.isac.learning.training.train``), resuming from checkpoints."""
+    from fgraph_models.isac.learning.training import train
 
     config = train_config(ctx.config)
     train(ctx.inputs["dataset"], ctx.work_dir / "models", config)
@@ -107,8 +107,8 @@ TRAINING_STAGE = Stage(
 
 
 def run_evaluation(ctx: StageContext) -> dict[str, Any]:
-    """Held-out evaluation of F_loc and F_ckm (``models.isac.learning.evaluation.evaluate``)."""
-    from models.isac.learning.evaluation import evaluate
+    """Held-out evaluation of F_loc and F_ckm (``fgraph_models.isac.learning.evaluation.evaluate``)."""
+    from fgraph_models.isac.learning.evaluation import evaluate
 
     section = ctx.config["evaluation"]
     evaluate(ctx.inputs["dataset"], ctx.inputs["training"] / "models",
@@ -128,7 +128,7 @@ EVALUATION_STAGE = Stage(
 
 
 def observation_models(ctx: StageContext) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The (sensor, CKM) specs of :func:`models.isac.experiments.sweep.closed_loop_shard` for this run."""
+    """The (sensor, CKM) specs of :func:`fgraph_models.isac.experiments.sweep.closed_loop_shard` for this run."""
     subcarriers = list(isac_config(ctx.config).subcarriers)
     if not raytraced(ctx.config):
         return ({"name": "analytic", "kw": {"subcarriers": subcarriers}},
@@ -139,15 +139,15 @@ def observation_models(ctx: StageContext) -> tuple[dict[str, Any], dict[str, Any
     return ({"name": "raytraced", "kw": {"models_dir": models, "k_values": subcarriers,
                                          "data_dir": str(ctx.inputs["dataset"]),
                                          "threads": threads}},
-            {"factory": "models.isac.learning.callbacks:load_ckm",
+            {"factory": "fgraph_models.isac.learning.callbacks:load_ckm",
              "kw": {"models_dir": models, "k_values": subcarriers}})
 
 
 def _closed_loop(ctx: StageContext, runs: list[list[Any]], n_steps: int,
                  shard_runs: int) -> list[dict[str, Any]]:
-    from models.isac.experiments.executors import Shard
-    from models.isac.experiments.pipeline.hashing import config_hash
-    from models.isac.experiments.sweep import closed_loop_shard
+    from fgraph_models.isac.experiments.executors import Shard
+    from fgraph_models.isac.experiments.pipeline.hashing import config_hash
+    from fgraph_models.isac.experiments.sweep import closed_loop_shard
 
     sensor, ckm = observation_models(ctx)
     shards = []
@@ -162,7 +162,7 @@ def _closed_loop(ctx: StageContext, runs: list[list[Any]], n_steps: int,
 
 def run_table(ctx: StageContext) -> dict[str, Any]:
     """Table I: every method × seed at the configured horizon (``table.json``, ``table.md``)."""
-    from models.isac.experiments.paper import (
+    from fgraph_models.isac.experiments.paper import (
         config_dict,
         summarize_table,
         table_markdown,
@@ -183,8 +183,8 @@ def run_table(ctx: StageContext) -> dict[str, Any]:
 
 def run_horizon(ctx: StageContext) -> dict[str, Any]:
     """Fig. 4: average cost J/N per method and horizon (``horizon.json``, ``horizon.png``)."""
-    from models.isac.experiments.paper import config_dict, summarize_horizon
-    from models.isac.experiments.figures import plot_horizon
+    from fgraph_models.isac.experiments.paper import config_dict, summarize_horizon
+    from fgraph_models.isac.experiments.figures import plot_horizon
 
     section = ctx.config["horizon"]
     config = isac_config(ctx.config, n_steps=section["n_steps"])
@@ -202,10 +202,10 @@ def run_horizon(ctx: StageContext) -> dict[str, Any]:
 def trajectory_shard(isac: Mapping[str, Any], seed: int, method: str,
                      sensor: Mapping[str, Any], ckm: Mapping[str, Any]) -> dict[str, Any]:
     """Shard function: one recorded closed-loop run (true states and selected k)."""
-    from models.isac.model.config import IsacConfig
-    from models.isac.experiments.paper import run_trajectory as record_run
-    from models.isac.experiments.pipeline.hashing import canonical_json
-    from models.isac.experiments.sweep import _component, _tuples
+    from fgraph_models.isac.model.config import IsacConfig
+    from fgraph_models.isac.experiments.paper import run_trajectory as record_run
+    from fgraph_models.isac.experiments.pipeline.hashing import canonical_json
+    from fgraph_models.isac.experiments.sweep import _component, _tuples
 
     config = IsacConfig(**{k: _tuples(v) for k, v in isac.items()})
     result = record_run(config, _component("sensor", canonical_json(sensor)),
@@ -221,10 +221,10 @@ def run_trajectory(ctx: StageContext) -> dict[str, Any]:
     """
     import numpy as np
 
-    from models.isac.experiments.executors import Shard
-    from models.isac.experiments.figures import plot_trajectory
-    from models.isac.experiments.pipeline.hashing import canonical_json
-    from models.isac.experiments.sweep import _component
+    from fgraph_models.isac.experiments.executors import Shard
+    from fgraph_models.isac.experiments.figures import plot_trajectory
+    from fgraph_models.isac.experiments.pipeline.hashing import canonical_json
+    from fgraph_models.isac.experiments.sweep import _component
 
     section, config = ctx.config["trajectory"], isac_config(ctx.config)
     sensor_spec, ckm_spec = observation_models(ctx)
@@ -274,7 +274,7 @@ TRAJECTORY_STAGE = Stage(
 
 def run_report(ctx: StageContext) -> dict[str, Any]:
     """Builds ``report.md`` / ``report.html`` from the upstream stages' files and manifests."""
-    from models.isac.experiments.report import build_report
+    from fgraph_models.isac.experiments.report import build_report
 
     manifests = {name: read_manifest(path) for name, path in ctx.inputs.items()}
     evaluation = ctx.inputs.get("evaluation")

@@ -1,13 +1,13 @@
 """The localization network ``F_loc`` (eq. ``loc_model``; Sec. IV-C, ``subsec:training``).
 
-A shared :class:`~models.isac.learning.nets.resnet.ResNet` backbone feeds a position head and **one variance
+A shared :class:`~fgraph_models.isac.learning.nets.resnet.ResNet` backbone feeds a position head and **one variance
 head per k in K**, each a two-layer MLP (64 hidden units, 2 outputs). The position head predicts
 ``[l_x, l_y]`` (in a normalised frame: ``(l - centre) / scale``, both stored in the config); the
 variance head of each sample's own ``k`` predicts ``[log σ_x², log σ_y²]`` in the same frame, so
 ``Σ^loc = diag(σ_x², σ_y²) · scale²`` in metres².
 
 ``per_k_norm=True`` keeps the convolutions shared but gives the backbone's batch norms one set of
-statistics and affine parameters per k (see :mod:`models.isac.learning.nets.resnet`).
+statistics and affine parameters per k (see :mod:`fgraph_models.isac.learning.nets.resnet`).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from models.isac.learning.nets.resnet import ResNet
+from fgraph_models.isac.learning.nets.resnet import ResNet
 
 
 def two_layer_head(in_features: int, hidden: int = 64, out_features: int = 2) -> nn.Sequential:
