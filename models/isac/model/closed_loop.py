@@ -4,8 +4,9 @@ Many runs, each a ``RunSpec(seed, method, horizon)``, step together. At each t =
 
 1. **plan** — one ``plan`` call per horizon group, on the beliefs q(s_t) of all its runs, with
    the desired window y^des_{t+1 … t+T} (Sec. IV-B);
-2. **act** — each method's policy (``fgraph_models.isac.model.policies``) turns its rows of the plan into
-   (u_t, k_{t+1});
+2. **act** — each method's policy (``fgraph_models.isac.model.policies``) turns its rows of the
+   plan into (u_t, k_{t+1}); a policy with a ``u_horizon`` gets u*_t from a second plan of its
+   rows at that horizon;
 3. **move** — the true state s_{t+1} = A s_t + B u_t + w_t, w_t ~ N(0, Q) (eq.
    ``state_transition``);
 4. **sense** — one sensor call for all runs: (y_{t+1}, Σ^loc_{t+1}) at the true positions with
@@ -138,6 +139,14 @@ def simulate(
                     for T in horizons}
     horizon_cfg = {T: config.replace(horizon=T) for T in horizons}
     policies = {r.method: make_policy(r.method) for r in runs}
+    u_cfg = {}  # policies whose u comes from a plan of another horizon (``u_horizon``)
+    for key, policy in policies.items():
+        h = getattr(policy, "u_horizon", None)
+        if h is not None:
+            if int(h) != h or h < 1:
+                raise ValueError(f"simulate: policy {key!r} has u_horizon {h!r}; it must be "
+                                 "a positive integer")
+            u_cfg[int(h)] = config.replace(horizon=int(h))
     # per horizon group: (method, rows in the group's plan, rows in the batch, policy streams)
     by_horizon: dict[int, list] = {T: [] for T in horizons}
     for T in horizons:
@@ -170,7 +179,13 @@ def simulate(
             plan = planner(mean[rows], cov[rows], window, ckm, horizon_cfg[T])
             redo_local, redo_u, redo_log_q = [], [], []
             for m, local, global_rows, streams_m in by_horizon[T]:
-                view = PlanRows(u=plan.u[local], k=plan.k[local], log_q_k=plan.log_q_k[local])
+                u_plan = plan.u[local]
+                u_horizon = getattr(policies[m], "u_horizon", None)
+                if u_horizon is not None and int(u_horizon) != T:  # u from a shorter plan
+                    h = int(u_horizon)
+                    u_plan = planner(mean[global_rows], cov[global_rows],
+                                     config.desired_window(t, h), ckm, u_cfg[h]).u
+                view = PlanRows(u=u_plan, k=plan.k[local], log_q_k=plan.log_q_k[local])
                 decision = policies[m].decide(
                     view, mean[global_rows], np.broadcast_to(window[0], (len(local), 2)),
                     streams_m, config)

@@ -14,12 +14,23 @@ prior_k_aif_u      u*_t                                        k ~ p_k (eq. ``pr
 aif_k_greedy_u     argmin_u ‖C(A m̂_t + B u) − y^des_{t+1}‖     k*_{t+1}
 fixed_k_50         u*_t                                        50
 fixed_k_400        u*_t                                        400
+aif_k_greedy_u_h1  u*_t of a horizon-1 plan (one-step cost      k*_{t+1}
+                   with the control prior)
 =================  ==========================================  ===============================
 
-The greedy control drives the *predicted next-step position* of the current belief mean onto
-the next desired position, ignoring the control cost. C B = ½Δt² I₂ is invertible, so the
+``fixed_k_<k>`` exists for every k in K (:data:`FIXED_K_PREFIX`).
+
+Two greedy controls stand beside each other. ``aif_k_greedy_u`` is the paper's sentence taken
+literally: the greedy control drives the *predicted next-step position* of the current belief
+mean onto the next desired position, ignoring the control cost. C B = ½Δt² I₂ is invertible, so the
 minimiser is unique and the residual is zero: u = (C B)⁻¹ (y^des_{t+1} − C A m̂_t)
 (a dead-beat position controller; it leaves the velocity free).
+
+``aif_k_greedy_u_h1`` is the greedy minimisation of the one-step cost *with* the control prior:
+its u_t is the first control of a plan over horizon 1 (the goal priors on y_{t+1} and u_t
+only, eq. ``q_u``), its k_{t+1} the long-horizon plan's. A policy states this with the
+attribute ``u_horizon = 1``: the closed loop then plans its rows a second time at that horizon
+and passes that plan's u (and the long plan's k and q(k)) in ``PlanRows``.
 
 q(u_t) of every policy is N(u_t, P^u_t) (the plan's spread centred on the executed control);
 q(k_{t+1}) is the plan's posterior for ``aif`` and ``aif_k_greedy_u``, the prior p_k for
@@ -38,12 +49,15 @@ import numpy as np
 from fgraph_models.isac.model.config import IsacConfig
 
 __all__ = [
+    "FIXED_K_PREFIX",
+    "GREEDY_U_H1",
     "METHODS",
     "PAPER_METHODS",
     "AifPolicy",
     "Decision",
     "FixedKPolicy",
     "GreedyUPolicy",
+    "OneStepGreedyUPolicy",
     "PlanRows",
     "Policy",
     "PriorKPolicy",
@@ -54,6 +68,10 @@ __all__ = [
 
 METHODS = ("aif", "prior_k_aif_u", "aif_k_greedy_u", "fixed_k_50", "fixed_k_400")
 PAPER_METHODS = ("aif", "prior_k_aif_u", "aif_k_greedy_u")
+#: The one-step greedy control with the control prior (u from a horizon-1 plan).
+GREEDY_U_H1 = "aif_k_greedy_u_h1"
+#: ``fixed_k_<k>``: AIF-u with k held at one value of K.
+FIXED_K_PREFIX = "fixed_k_"
 
 
 @dataclass(frozen=True)
@@ -138,6 +156,20 @@ class GreedyUPolicy:
         return Decision(u, plan.k, plan.log_q_k, follows_plan=False)
 
 
+class OneStepGreedyUPolicy:
+    """AIF-k + one-step greedy-u: u from a horizon-1 plan, k from the run's own plan.
+
+    ``u_horizon`` makes the closed loop fill ``plan.u`` from a plan at that horizon (on the
+    same beliefs and desired window); ``plan.k`` and ``plan.log_q_k`` stay the run's.
+    """
+
+    key = GREEDY_U_H1
+    u_horizon = 1
+
+    def decide(self, plan, mean, desired_next, rng, config):
+        return Decision(plan.u, plan.k, plan.log_q_k, follows_plan=False)
+
+
 class FixedKPolicy:
     """AIF-u with a fixed subcarrier count (a reference beyond the paper)."""
 
@@ -164,7 +196,7 @@ def register_policy(key: str, factory: Callable[[], Policy]) -> None:
     if not isinstance(key, str) or not key or ":" in key:
         raise ValueError(f"register_policy: key must be a non-empty string without ':', got "
                          f"{key!r}")
-    if key in METHODS or key.startswith("fixed_k_"):
+    if key in METHODS or key == GREEDY_U_H1 or key.startswith(FIXED_K_PREFIX):
         raise ValueError(f"register_policy: {key!r} is a built-in method key")
     if not callable(factory):
         raise ValueError(f"register_policy: factory for {key!r} is not callable")
@@ -172,7 +204,8 @@ def register_policy(key: str, factory: Callable[[], Policy]) -> None:
 
 
 def make_policy(key: str) -> Policy:
-    """The policy for a method key: one of :data:`METHODS`, ``fixed_k_<k>`` for any k in K, a
+    """The policy for a method key: one of :data:`METHODS`, :data:`GREEDY_U_H1`,
+    ``fixed_k_<k>`` for any k in K, a
     key given to :func:`register_policy`, or ``"package.module:factory"`` (the factory is
     imported and called with no arguments; it must return an object with ``decide``)."""
     if key == "aif":
@@ -181,6 +214,8 @@ def make_policy(key: str) -> Policy:
         return PriorKPolicy()
     if key == "aif_k_greedy_u":
         return GreedyUPolicy()
+    if key == GREEDY_U_H1:
+        return OneStepGreedyUPolicy()
     if key.startswith("fixed_k_") and key[len("fixed_k_"):].isdigit():
         return FixedKPolicy(int(key[len("fixed_k_"):]))
     if key in _REGISTERED:
@@ -193,7 +228,8 @@ def make_policy(key: str) -> Policy:
             raise ValueError(f"method {key!r}: cannot import {name!r} from {module!r} ({err})"
                              ) from None
         return _checked(key, factory())
-    raise ValueError(f"unknown method {key!r}; known: {', '.join(METHODS)}, fixed_k_<k>, "
+    raise ValueError(f"unknown method {key!r}; known: {', '.join(METHODS)}, {GREEDY_U_H1}, "
+                     f"fixed_k_<k>, "
                      f"registered {sorted(_REGISTERED)} or 'package.module:factory'")
 
 

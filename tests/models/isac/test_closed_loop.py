@@ -212,3 +212,40 @@ def test_register_policy_refuses_built_in_and_bad_keys():
             register_policy(key, lambda: None)
     with pytest.raises(ValueError, match="not callable"):
         register_policy("mine", 3)
+
+
+def test_one_step_greedy_u_takes_u_from_a_horizon_1_plan_and_k_from_the_long_plan(analytic):
+    """aif_k_greedy_u_h1: u_t is the first control of a horizon-1 plan (the independent
+    transcription, reference.plan_one), k_{t+1} the run's own horizon-4 plan's."""
+    from fgraph_models.isac.model import reference
+
+    cfg, sensor, ckm = analytic
+    mean, cov = cfg.initial_belief()
+    window = cfg.desired_window(0, 4)
+    res = simulate([RunSpec(0, "aif_k_greedy_u_h1", 4), RunSpec(0, "aif", 4)], cfg, sensor,
+                   ckm, n_steps=1, record=True)
+    one = reference.plan_one(mean, cov, window[:1], ckm, cfg.replace(horizon=1))
+    four = reference.plan_one(mean, cov, window, ckm, cfg.replace(horizon=4))
+    np.testing.assert_allclose(res.u[0, 0], one["u"], rtol=1e-9, atol=1e-12)
+    assert res.k[0, 0] == four["k"] == res.k[1, 0]
+    # the horizon-1 control differs from the long plan's (the test can tell them apart)
+    assert np.abs(res.u[0, 0] - res.u[1, 0]).max() > 1e-6
+
+
+def test_one_step_greedy_u_at_horizon_1_is_aif(analytic):
+    cfg, sensor, ckm = analytic
+    res = simulate([RunSpec(3, "aif_k_greedy_u_h1", 1), RunSpec(3, "aif", 1)], cfg, sensor,
+                   ckm, n_steps=8, record=True)
+    np.testing.assert_array_equal(res.u[0], res.u[1])
+    np.testing.assert_array_equal(res.k[0], res.k[1])
+    for key in ("J_est", "J_ctrl", "J_sens"):
+        assert res.costs[key][0] == res.costs[key][1]
+
+
+def test_a_policy_with_u_horizon_costs_one_more_plan_call_per_step():
+    cfg = IsacConfig(n_steps=3)
+    planner, sensor = constant_planner(), OffsetSensor()
+    simulate([RunSpec(0, "aif", 4), RunSpec(0, "aif_k_greedy_u_h1", 4)], cfg, sensor, None,
+             planner=planner)
+    assert len(planner.calls) == 3 * 2
+    assert [c[1].shape[0] for c in planner.calls[:2]] == [4, 1]  # the long plan, then T = 1
