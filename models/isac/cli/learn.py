@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-PRESETS = ("tiny", "quick", "paper")
+PRESETS = ("tiny", "quick", "medium", "paper")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

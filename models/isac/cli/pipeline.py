@@ -1,4 +1,5 @@
-"""``isac reproduce`` and ``isac sweep``: the end-to-end pipeline and parameter sweeps."""
+"""``isac reproduce``, ``isac sweep`` and ``isac variance``: the end-to-end pipeline, parameter
+sweeps and the training-seed × closed-loop-seed variance study."""
 
 from __future__ import annotations
 
@@ -122,7 +123,8 @@ def register(subparsers: Any) -> None:
                     "report. Stages whose artifacts are current are skipped; an interrupted "
                     "stage resumes.")
     p.add_argument("--preset", default="quick",
-                   help="tiny (CI), quick (default, ~15 min on 2 cores), paper, or CONFIG.toml")
+                   help="tiny (CI), quick (default, ~15 min on 2 cores), medium (<= 90 min), "
+                        "paper, or CONFIG.toml")
     p.add_argument("--out", required=True, type=Path, help="run folder")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override one configuration field (repeatable)")
@@ -139,3 +141,6 @@ def register(subparsers: Any) -> None:
             raise
     else:
         register_sweep(subparsers)
+    from fgraph_models.isac.experiments.variance import register_variance
+
+    register_variance(subparsers)

@@ -27,14 +27,15 @@ __all__ = ["METHOD_LABELS", "plot_horizon", "plot_trajectory", "save_figure"]
 METHOD_LABELS = {
     "aif": "AIF (proposed)",
     "prior_k_aif_u": "Prior-k + AIF-u",
-    "aif_k_greedy_u": "AIF-k + Greedy-u",
-    "fixed_k_50": "Fixed k = 50 + AIF-u",
-    "fixed_k_400": "Fixed k = 400 + AIF-u",
+    "aif_k_greedy_u": "AIF-k + Greedy-u (dead-beat)",
+    "aif_k_greedy_u_h1": "AIF-k + Greedy-u (one-step)",
+    **{f"fixed_k_{k}": f"Fixed k = {k} + AIF-u" for k in range(50, 401, 50)},
 }
 _STYLES = {
     "aif": dict(color="tab:red", marker="^"),
     "prior_k_aif_u": dict(color="tab:blue", marker="o"),
     "aif_k_greedy_u": dict(color="black", marker="*"),
+    "aif_k_greedy_u_h1": dict(color="tab:brown", marker="x"),
     "fixed_k_50": dict(color="tab:green", marker="s"),
     "fixed_k_400": dict(color="tab:purple", marker="D"),
 }

@@ -23,9 +23,9 @@ from fgraph_models.isac.experiments.executors import atomic_write_bytes, atomic_
 METHOD_LABELS = {
     "aif": "AIF (proposed)",
     "prior_k_aif_u": "Prior-k + AIF-u",
-    "aif_k_greedy_u": "AIF-k + Greedy-u",
-    "fixed_k_50": "Fixed k = 50",
-    "fixed_k_400": "Fixed k = 400",
+    "aif_k_greedy_u": "AIF-k + Greedy-u (dead-beat)",
+    "aif_k_greedy_u_h1": "AIF-k + Greedy-u (one-step, control prior)",
+    **{f"fixed_k_{k}": f"Fixed k = {k}" for k in range(50, 401, 50)},
 }
 COST_KEYS = ("J_est", "J_ctrl", "J_sens", "J", "efe")
 COST_LABELS = {"J_est": "J_est", "J_ctrl": "J_ctrl", "J_sens": "J_sens", "J": "J",
@@ -39,6 +39,8 @@ PAPER_TABLE = {
                        "efe": -0.079},
 }
 PAPER_N_STEPS = 1000
+#: Methods shown beside another method's paper row: the paper's "greedy-u" is read two ways.
+PAPER_ROW_OF = {"aif_k_greedy_u_h1": "aif_k_greedy_u"}
 #: Fig. 4 of the paper (fig:horizon): average AIF cost J/N versus planning horizon.
 PAPER_HORIZONS = (1, 5, 10, 15, 20)
 PAPER_HORIZON = {
@@ -47,7 +49,8 @@ PAPER_HORIZON = {
     "aif_k_greedy_u": (1.598, 1.554, 1.478, 1.459, 1.463),
 }
 METHOD_COLORS = {"aif": "#d62728", "prior_k_aif_u": "#1f5fd6", "aif_k_greedy_u": "#222222",
-                 "fixed_k_50": "#2ca02c", "fixed_k_400": "#9467bd"}
+                 "aif_k_greedy_u_h1": "#8c564b", "fixed_k_50": "#2ca02c",
+                 "fixed_k_400": "#9467bd"}
 #: Report sections, in order (tests check each is present).
 SECTIONS = ("Table I", "Planning horizon", "Trajectory", "Localization calibration",
             "Configuration", "Seeds", "Package versions", "Wall time")
@@ -202,7 +205,7 @@ def table_section(doc: Document, table: Mapping[str, Any], source: str) -> None:
     rows = []
     for method in [*methods, *(m for m in PAPER_TABLE if m not in methods)]:
         entry = methods.get(method)
-        paper = PAPER_TABLE.get(method, {})
+        paper = PAPER_TABLE.get(PAPER_ROW_OF.get(method, method), {})
         row = [_label(method) + ("" if entry is not None else " (not run)")]
         for key in COST_KEYS:
             digits = 3 if key == "efe" else 2

@@ -47,7 +47,8 @@ IDENTITY_FIELDS = ("k_values", "backbone_depth", "width", "representation", "n_d
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Options of ``isac train``; :meth:`preset` gives ``quick``, ``paper`` and ``tiny``."""
+    """Options of ``isac train``; :meth:`preset` gives ``quick``, ``medium``, ``paper``,
+    ``tiny``."""
 
     k_values: tuple[int, ...] = K_PAPER
     backbone_depth: int = 34
@@ -93,12 +94,17 @@ class TrainConfig:
 
     @staticmethod
     def preset(name: str, **overrides: Any) -> TrainConfig:
-        """``quick`` (ResNet-18, width 16, minutes on 2 CPU cores), ``paper`` or ``tiny``."""
+        """``quick`` (ResNet-18, width 16, minutes on 2 CPU cores), ``medium`` (ResNet-18,
+        width 24), ``paper`` or ``tiny``."""
         presets = {
             "paper": {},
             "quick": dict(backbone_depth=18, width=16, epochs=60, cosine_lr=True, stage2_epochs=6,
                           head_passes=2, ckm_epochs=60, ckm_positions=3000, ckm_noise_draws=1,
                           lr=1e-3),
+            # 15,000 training positions (the dataset's medium preset), a wider backbone
+            "medium": dict(backbone_depth=18, width=24, epochs=40, cosine_lr=True,
+                           stage2_epochs=6, head_passes=2, ckm_epochs=60, ckm_positions=6000,
+                           ckm_noise_draws=1, lr=1e-3),
             "tiny": dict(backbone_depth=18, width=4, epochs=1, stage2_epochs=1,
                          head_passes=1, ckm_epochs=2, ckm_positions=40, batch_size=8),
         }

@@ -1,4 +1,5 @@
-"""Dataset sizes: ``tiny`` (CI), ``quick`` (minutes on a 2-core CPU), ``paper`` (Sec. V).
+"""Dataset sizes: ``tiny`` (CI), ``quick`` (minutes on a 2-core CPU), ``medium`` (15,000
+training positions), ``paper`` (Sec. V).
 
 The paper traces 20,000 positions, split into 15,000 for Stage 1 (position training) and
 5,000 for Stage 2 (variance training), not overlapping; we add a held-out ``test`` split.
@@ -45,6 +46,7 @@ PRESETS: dict[str, DatasetPreset] = {
     "tiny": DatasetPreset("tiny", stage1=16, stage2=8, test=8, chunk_size=8,
                           samples_per_src=10_000),
     "quick": DatasetPreset("quick", stage1=4000, stage2=1500, test=500, chunk_size=500),
+    "medium": DatasetPreset("medium", stage1=11000, stage2=4000, test=1000, chunk_size=500),
     "paper": DatasetPreset("paper", stage1=15000, stage2=5000, test=2000, chunk_size=500),
 }
 

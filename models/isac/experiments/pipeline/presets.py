@@ -1,4 +1,5 @@
-"""Pipeline configurations: the ``tiny``, ``quick`` and ``paper`` presets and ``CONFIG.toml`` files.
+"""Pipeline configurations: the ``tiny``, ``quick``, ``medium`` and ``paper`` presets and
+``CONFIG.toml`` files.
 
 A pipeline configuration is a nested mapping with one section per concern:
 
@@ -14,8 +15,11 @@ A pipeline configuration is a nested mapping with one section per concern:
     The options of each stage (see ``docs/reproduce.md``).
 
 ``tiny`` is CI's end-to-end case (tens of ray-traced positions, one epoch, a few closed-loop
-steps); ``quick`` is README's first command (about 15 minutes on a 2-core CPU); ``paper`` is the
-paper's configuration (Sec. V: 20,000 positions, ResNet-34, 200 epochs, N = 1000, 10 seeds).
+steps); ``quick`` is README's first command (about 15 minutes on a 2-core CPU); ``medium``
+trains on 15,000 positions with a wider F_loc and runs Table I at N = 1000 over 5 seeds and the
+horizon sweep over 10 seeds (sized for at most 90 minutes on a 2-core CPU, see
+``docs/reproduce.md``); ``paper`` is the paper's configuration (Sec. V: 20,000 positions,
+ResNet-34, 200 epochs, N = 1000, 10 seeds).
 
 A ``CONFIG.toml`` names the preset it starts from (``preset = "quick"``, default ``quick``) and
 overrides any field::
@@ -35,8 +39,15 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-METHODS = ("aif", "prior_k_aif_u", "aif_k_greedy_u", "fixed_k_50", "fixed_k_400")
+#: Every fixed allocation k in K, each with AIF-u: the references "adaptive sensing beats
+#: every fixed allocation" is read against.
+FIXED_K_METHODS = tuple(f"fixed_k_{k}" for k in range(50, 401, 50))
+#: Table I's methods: the paper's three, the one-step greedy-u beside the literal dead-beat one
+#: (``aif_k_greedy_u_h1``, see ``fgraph_models.isac.model.policies``) and every fixed k.
+METHODS = ("aif", "prior_k_aif_u", "aif_k_greedy_u", "aif_k_greedy_u_h1", *FIXED_K_METHODS)
 PAPER_METHODS = ("aif", "prior_k_aif_u", "aif_k_greedy_u")
+#: The horizon sweep's methods beyond ``quick``: the paper's three and the one-step greedy-u.
+HORIZON_METHODS = (*PAPER_METHODS, "aif_k_greedy_u_h1")
 SECTIONS = ("isac", "dataset", "training", "evaluation", "table", "horizon", "trajectory")
 TOP_LEVEL = ("name", "seed", "sensor", *SECTIONS)
 SENSORS = ("raytraced", "analytic")
@@ -53,10 +64,14 @@ _PAPER: dict[str, Any] = {
     "training": {"preset": "paper"},
     "evaluation": {"seed": 1234, "map_ks": [50, 200, 400]},
     "table": {"seeds": 10, "methods": list(METHODS), "shard_runs": 10},
-    "horizon": {"horizons": [1, 5, 10, 15, 20], "seeds": 10, "methods": list(PAPER_METHODS),
-                "n_steps": 1000, "shard_runs": 10},
-    # n_steps None: the run length of the ``isac`` section
-    "trajectory": {"seed": 0, "method": "aif", "map_k": 200, "n_steps": None},
+    "horizon": {"horizons": [1, 5, 10, 15, 20], "seeds": 10,
+                "methods": list(HORIZON_METHODS), "n_steps": 1000, "shard_runs": 10},
+    # n_steps None: the run length of the ``isac`` section. The k trace: F_loc's error measured
+    # at ``error_points`` points of the reference line (ray traced once, ``error_draws`` noise
+    # draws each, noise seed ``error_seed``) at ``error_k`` (None: ``map_k``), beside the chosen
+    # k (their Spearman correlation); error_points 0 switches it off
+    "trajectory": {"seed": 0, "method": "aif", "map_k": 200, "n_steps": None,
+                   "error_points": 201, "error_draws": 20, "error_seed": 4321, "error_k": None},
 }
 
 _QUICK: dict[str, Any] = copy.deepcopy(_PAPER)
@@ -69,13 +84,30 @@ _QUICK.update(
     dataset={**_PAPER["dataset"], "preset": "quick", "threads": 1},
     # the training module's quick preset: ResNet-18 at width 16, 60 cosine Stage-1 epochs
     training={"preset": "quick"},
-    table={"seeds": 3, "methods": list(METHODS), "shard_runs": 8},
+    # 12 methods × 3 seeds = 36 runs in 4 shards (2 rounds on 2 workers)
+    table={"seeds": 3, "methods": list(METHODS), "shard_runs": 9},
     # 300 steps: the cost of a short horizon builds up over the run (at 100 steps T = 1 and
     # T = 10 are hard to tell apart; the analytic sensor shows the same), ~3 min ray-traced
     horizon={"horizons": [1, 5, 10, 15, 20], "seeds": 2, "methods": list(PAPER_METHODS),
              "n_steps": 300, "shard_runs": 15},
     # Fig. 2 over the whole reference line (N = 1000, one run: ~2 min ray-traced)
-    trajectory={"seed": 0, "method": "aif", "map_k": 200, "n_steps": 1000},
+    trajectory={**_PAPER["trajectory"], "n_steps": 1000},
+)
+
+_MEDIUM: dict[str, Any] = copy.deepcopy(_PAPER)
+_MEDIUM.update(
+    name="medium",
+    isac={"n_steps": 1000, "horizon": 10},
+    # the dataset module's medium preset: 16,000 positions (11,000 / 4,000 / 1,000), 1e5 rays
+    dataset={**_PAPER["dataset"], "preset": "medium", "threads": 1},
+    # the training module's medium preset: ResNet-18 at width 24, 40 cosine Stage-1 epochs
+    training={"preset": "medium"},
+    # 12 methods × 5 seeds = 60 runs of N = 1000 in 4 shards
+    table={"seeds": 5, "methods": list(METHODS), "shard_runs": 15},
+    # 4 methods × 10 seeds × 5 horizons = 200 runs of 500 steps in 10 shards
+    horizon={"horizons": [1, 5, 10, 15, 20], "seeds": 10, "methods": list(HORIZON_METHODS),
+             "n_steps": 500, "shard_runs": 20},
+    trajectory={**_PAPER["trajectory"], "n_steps": 1000},
 )
 
 _TINY: dict[str, Any] = copy.deepcopy(_PAPER)
@@ -85,16 +117,18 @@ _TINY.update(
     dataset={**_PAPER["dataset"], "preset": "tiny", "threads": 1},
     training={"preset": "tiny"},
     evaluation={"seed": 1234, "map_ks": [50, 400]},
-    table={"seeds": 2, "methods": list(METHODS), "shard_runs": 5},
+    table={"seeds": 2, "methods": list(METHODS), "shard_runs": 6},
     horizon={"horizons": [1, 3], "seeds": 2, "methods": list(PAPER_METHODS), "n_steps": 4,
              "shard_runs": 6},
+    trajectory={**_PAPER["trajectory"], "error_points": 5, "error_draws": 3},
 )
 
-PRESETS: dict[str, dict[str, Any]] = {"tiny": _TINY, "quick": _QUICK, "paper": _PAPER}
+PRESETS: dict[str, dict[str, Any]] = {"tiny": _TINY, "quick": _QUICK, "medium": _MEDIUM,
+                                      "paper": _PAPER}
 
 
 def preset(name: str) -> dict[str, Any]:
-    """A fresh copy of the named preset (``tiny``, ``quick`` or ``paper``).
+    """A fresh copy of the named preset (``tiny``, ``quick``, ``medium`` or ``paper``).
 
     Raises:
         ValueError: an unknown preset name.
