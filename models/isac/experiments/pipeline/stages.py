@@ -177,6 +177,7 @@ def run_table(ctx: StageContext) -> dict[str, Any]:
     table = summarize_table(records, section["methods"],
                             config_dict(config, seeds=seeds, sensor=sensor["name"]))
     write_summary(ctx, "table.json", table)
+    write_summary(ctx, "records.json", {"records": records})  # per run: the variance study's
     write_text_atomic(ctx.work_dir / "table.md", table_markdown(table))
     return {"seeds": {"closed-loop run seeds": seeds}}
 
@@ -257,8 +258,8 @@ def run_trajectory(ctx: StageContext) -> dict[str, Any]:
 _LOOP_SECTIONS = ("seed", "sensor", "isac")
 TABLE_STAGE = Stage(
     name="table", run=run_table, depends=("dataset", "training"),
-    sections=(*_LOOP_SECTIONS, "table"), outputs=("table.json", "table.md"),
-    publish=("table.json",), weight=2.0)
+    sections=(*_LOOP_SECTIONS, "table"), outputs=("table.json", "table.md", "records.json"),
+    publish=("table.json",), weight=2.0, version=2)
 HORIZON_STAGE = Stage(
     name="horizon", run=run_horizon, depends=("dataset", "training"),
     sections=(*_LOOP_SECTIONS, "horizon"), outputs=("horizon.json", "horizon.png"),
