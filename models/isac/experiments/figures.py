@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +22,7 @@ from matplotlib.patches import Rectangle
 
 from fgraph_models.isac.experiments.paper import _FILE_MODE, PAPER_FIG4
 
-__all__ = ["METHOD_LABELS", "plot_horizon", "plot_trajectory", "save_figure"]
+__all__ = ["METHOD_LABELS", "plot_horizon", "plot_k_trace", "plot_trajectory", "save_figure"]
 
 METHOD_LABELS = {
     "aif": "AIF (proposed)",
@@ -92,7 +92,7 @@ def plot_trajectory(
     states: np.ndarray, k: np.ndarray, variance_map: Callable | Any, config: Any,
     stem: str | os.PathLike, map_k: int = 200, scene: Any = None,
     extent: tuple[float, float, float, float] = (-60.0, 60.0, -12.0, 14.0),
-    resolution: float = 0.5,
+    resolution: float = 0.5, k_trace: Mapping[str, Any] | None = None,
 ) -> list[Path]:
     """Fig. 2: the true trajectory coloured by the selected k over the variance map at ``map_k``.
 
@@ -101,6 +101,9 @@ def plot_trajectory(
     ``variances`` method (e.g. the analytic sensor); the map shows ½(σ_x² + σ_y²) on a log
     colour scale. ``scene`` supplies the buildings, drawn grey, and the BS (a triangle); by
     default the ``model`` of ``variance_map`` if it has one, else the analytic street canyon.
+
+    ``k_trace`` (the trajectory stage's: ``x``, ``k``, ``rmse``, ``error_k``, ``spearman``)
+    adds a panel below: the chosen k along the street beside the locally measured error.
     """
     from fgraph_models.isac.sensors.analytic import AnalyticSensorModel
 
@@ -117,7 +120,11 @@ def plot_trajectory(
     var = np.asarray(variance_map(pts, np.full(len(pts), int(map_k))))
     var = var.mean(axis=1).reshape(X.shape)
 
-    fig, ax = plt.subplots(figsize=(10.0, 3.8))
+    if k_trace is None:
+        fig, ax = plt.subplots(figsize=(10.0, 3.8))
+    else:
+        fig, (ax, trace_ax) = plt.subplots(2, 1, figsize=(10.0, 7.0), gridspec_kw={
+            "height_ratios": [3.8, 2.0], "hspace": 0.55})
     mesh = ax.pcolormesh(X, Y, var, shading="auto", cmap="viridis",
                          norm=LogNorm(vmin=var.min(), vmax=var.max()), rasterized=True)
     fig.colorbar(mesh, ax=ax, pad=0.01, fraction=0.03).set_label(
@@ -138,4 +145,29 @@ def plot_trajectory(
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.legend(loc="upper right", fontsize=7)
+    if k_trace is not None:
+        plot_k_trace(trace_ax, k_trace, support, (x0, x1))
     return save_figure(fig, stem)
+
+
+def plot_k_trace(ax: Any, trace: Mapping[str, Any], support: np.ndarray,
+                 xlim: tuple[float, float]) -> None:
+    """The chosen k (steps, left axis) and the local error RMSE (right axis) along x."""
+    x, k, err = (np.asarray(trace[key], dtype=float) for key in ("x", "k", "rmse"))
+    ax.step(x, k, where="mid", color="tab:purple", lw=1.2, label="chosen k")
+    ax.set_yticks(support)
+    ax.set_ylim(support[0] - 25, support[-1] + 25)
+    ax.set_ylabel("chosen k", fontsize=8)
+    ax.set_xlabel("x [m] (reference line)")
+    ax.set_xlim(*xlim)
+    twin = ax.twinx()
+    twin.plot(x, err, color="tab:orange", lw=1.0, label=f"F_loc RMSE at k = {trace['error_k']}")
+    twin.set_ylabel("local RMSE [m]", fontsize=8)
+    rho = trace.get("spearman")
+    text = "undefined (one of them constant)" if rho is None else f"{rho:+.2f}"
+    ax.text(0.01, 0.95, f"Spearman ρ(chosen k, local error) = {text}", transform=ax.transAxes,
+            va="top", fontsize=8, bbox=dict(facecolor="white", alpha=0.8, lw=0))
+    lines = ax.get_legend_handles_labels()
+    other = twin.get_legend_handles_labels()
+    ax.legend(lines[0] + other[0], lines[1] + other[1], loc="upper right", fontsize=7)
+    ax.grid(True, ls=":", alpha=0.5)

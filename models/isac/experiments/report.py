@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from fgraph_models.isac.experiments.executors import atomic_write_bytes, atomic_write_text
 
 METHOD_LABELS = {
@@ -312,6 +314,39 @@ def calibration_section(doc: Document, evaluation: Mapping[str, Any] | None, sou
                  f"log-variance RMSE = {_fmt(float(ckm['log_var_rmse']), 3)}.")
 
 
+def k_trace_section(doc: Document, trajectory: Mapping[str, Any], source: str,
+                    bins: int = 10) -> None:
+    """The recorded run's k counts and its k trace: the chosen k beside F_loc's locally
+    measured error along the street, their Spearman correlation, and a table by stretch."""
+    counts = trajectory.get("k_counts", {})
+    used = ", ".join(f"k = {k}: {n}" for k, n in counts.items() if n)
+    doc.para(f"The recorded {trajectory.get('method', '?')} run (seed "
+             f"{trajectory.get('seed', '?')}, {trajectory.get('n_steps', '?')} steps, from "
+             f"{source}) costs J = {_fmt(float(trajectory.get('J', float('nan'))))} and uses "
+             f"{used or 'no k'} (steps per k).")
+    trace = trajectory.get("k_trace")
+    if not trace:
+        doc.para("k trace: not measured (trajectory.error_points = 0).")
+        return
+    x, k, err = (np.asarray(trace[key], dtype=float) for key in ("x", "k", "rmse"))
+    rho = trace.get("spearman")
+    doc.para(f"k trace: F_loc's error measured at {len(x)} points of the reference line "
+             f"({trace['draws']} noise draws each, k = {trace['error_k']}), beside the k the run "
+             f"chose at those steps. Spearman correlation of k with the local error: "
+             f"{'undefined (one of them is constant)' if rho is None else f'{rho:+.3f}'}.")
+    edges = np.linspace(x.min(), x.max(), min(bins, len(x)) + 1)
+    which = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, len(edges) - 2)
+    rows = []
+    for b in range(len(edges) - 1):
+        sel = which == b
+        if sel.any():
+            rows.append([f"{edges[b]:.1f} … {edges[b + 1]:.1f}", str(int(sel.sum())),
+                         _fmt(float(k[sel].mean()), 1), _fmt(float(err[sel].mean()), 3),
+                         _fmt(float(err[sel].max()), 3)])
+    doc.table(["x (m)", "points", "mean chosen k", "mean local RMSE (m)", "max local RMSE (m)"],
+              rows)
+
+
 def provenance_sections(doc: Document, config: Mapping[str, Any],
                         stages: Mapping[str, Mapping[str, Any]]) -> None:
     """Configuration, seeds, package versions and wall times, from the stage manifests."""
@@ -350,14 +385,15 @@ def provenance_sections(doc: Document, config: Mapping[str, Any],
 
 def build_report(out_dir: str | os.PathLike[str], *, table_path: Path, horizon_path: Path,
                  trajectory_png: Path | None, evaluation_path: Path | None,
-                 config: Mapping[str, Any], stages: Mapping[str, Mapping[str, Any]]
-                 ) -> tuple[Path, Path]:
+                 config: Mapping[str, Any], stages: Mapping[str, Mapping[str, Any]],
+                 trajectory_path: Path | None = None) -> tuple[Path, Path]:
     """Writes ``report.md``, ``report.html`` and the figure PNGs into ``out_dir``.
 
     Args:
         table_path, horizon_path, evaluation_path: the run's JSON files (``evaluation_path``
             ``None`` with the analytic sensor).
         trajectory_png: the trajectory figure of the trajectory stage (Fig. 2).
+        trajectory_path: its ``trajectory.json`` (k counts, the k trace), when present.
         config: the pipeline configuration.
         stages: stage name → its manifest (wall time, versions, key), in pipeline order.
 
@@ -388,7 +424,10 @@ def build_report(out_dir: str | os.PathLike[str], *, table_path: Path, horizon_p
     traj_copy = out / "report_trajectory.png"
     atomic_write_bytes(traj_copy, Path(trajectory_png).read_bytes())
     doc.figure(traj_copy, "AIF trajectory coloured by the selected k over the localization "
-                          "variance map (paper's Fig. 2)")
+                          "variance map (paper's Fig. 2); below, where measured, the chosen k "
+                          "along the street beside F_loc's local error")
+    if trajectory_path is not None:
+        k_trace_section(doc, read_json(trajectory_path, "trajectory"), Path(trajectory_path).name)
     calibration_section(doc, evaluation, evaluation_path.name if evaluation_path else "")
     provenance_sections(doc, config, stages)
     md_path, html_path = out / "report.md", out / "report.html"

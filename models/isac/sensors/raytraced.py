@@ -80,6 +80,34 @@ class RaytracedSensor:
         t0 = time.perf_counter()
         cfr = self.channels(pos)
         t1 = time.perf_counter()
+        y, var = self._localize(cfr, ks, rng, t0, t1)
+        cov = np.zeros((len(y), 2, 2))
+        cov[:, 0, 0], cov[:, 1, 1] = var[:, 0], var[:, 1]
+        return y, cov
+
+    def measure_draws(self, positions: np.ndarray, k: np.ndarray, rng: Any,
+                      draws: int) -> tuple[np.ndarray, np.ndarray]:
+        """``draws`` independent measurements at each position, the channel traced once.
+
+        Returns ``y (n, draws, 2)`` and the reported variances ``(n, draws, 2)``: what
+        :meth:`measure` gives at these positions and k, over ``draws`` noise realisations.
+        """
+        pos, ks = check_measure_input(positions, k, self.support,
+                                      "RaytracedSensor.measure_draws")
+        if int(draws) != draws or draws < 1:
+            raise ValueError(f"RaytracedSensor.measure_draws: draws must be a positive "
+                             f"integer, got {draws!r}")
+        t0 = time.perf_counter()
+        cfr = self.channels(pos)
+        t1 = time.perf_counter()
+        y, var = self._localize(np.repeat(cfr, draws, axis=0), np.repeat(ks, draws), rng,
+                                t0, t1)
+        n = pos.shape[0]
+        return y.reshape(n, draws, 2), var.reshape(n, draws, 2)
+
+    def _localize(self, cfr: np.ndarray, ks: np.ndarray, rng: Any, t0: float,
+                  t1: float) -> tuple[np.ndarray, np.ndarray]:
+        """Noise, then F_loc: checked ``y (n, 2)`` and variances ``(n, 2)``."""
         noisy = add_noise(cfr, rng, self.noise, ks if self.noise.allocation == "band" else None)
         t2 = time.perf_counter()
         y, var = self.localizer.predict(noisy, ks)
@@ -87,7 +115,7 @@ class RaytracedSensor:
         self.last_times = StepTimes(trace=t1 - t0, noise=t2 - t1, localize=t3 - t2)
         y = np.asarray(y, dtype=np.float64)
         var = np.asarray(var, dtype=np.float64)
-        n = pos.shape[0]
+        n = cfr.shape[0]
         if y.shape != (n, 2) or var.shape != (n, 2):
             raise ValueError(f"RaytracedSensor: localizer returned positions {y.shape} and "
                              f"variances {var.shape}, expected ({n}, 2) each")
@@ -96,9 +124,7 @@ class RaytracedSensor:
                                        & (var > 0).all(1)))[0])
             raise ValueError(f"RaytracedSensor: localizer output for run {bad} is not finite "
                              f"or has non-positive variance (y={y[bad]}, var={var[bad]})")
-        cov = np.zeros((n, 2, 2))
-        cov[:, 0, 0], cov[:, 1, 1] = var[:, 0], var[:, 1]
-        return y, cov
+        return y, var
 
 
 def make(models_dir: str | Path | None = None, localizer: Localizer | None = None,

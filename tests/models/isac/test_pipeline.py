@@ -339,6 +339,16 @@ def test_tiny_reproduce_end_to_end(tmp_path: Path) -> None:
     for k, metrics in evaluation["per_k"].items():
         assert f"| {k} | {metrics['rmse']:.3f} |" in md
     assert _format(horizon["methods"]["aif"]["avg_cost"][0], 3) in md
+    # the k trace: F_loc's error at the reference line's points beside the chosen k
+    trajectory = json.loads(next(clean.glob("stages/trajectory/*/trajectory.json")).read_text())
+    trace = trajectory["k_trace"]
+    points = min(config["trajectory"]["error_points"], config["isac"]["n_steps"])
+    assert len(trace["x"]) == len(trace["k"]) == len(trace["rmse"]) == points
+    assert all(r > 0 for r in trace["rmse"]) and trace["draws"] == config["trajectory"][
+        "error_draws"]
+    assert "Spearman correlation of k with the local error" in md
+    records = json.loads(next(clean.glob("stages/table/*/records.json")).read_text())["records"]
+    assert len(records) == len(config["table"]["methods"]) * config["table"]["seeds"]
     stages_dir = clean / "stages"
     dataset_manifest = json.loads(next(stages_dir.glob("dataset/*/MANIFEST.json")).read_text())
     assert dataset_manifest["summary"]["sizes"] == {"stage1": 16, "stage2": 8, "test": 8}

@@ -126,3 +126,57 @@ def test_bad_inputs_are_named(tmp_path: Path) -> None:
     fx["paths"]["trajectory"].unlink()
     with pytest.raises(ValueError, match="trajectory figure"):
         _build(tmp_path, fx)
+
+
+def test_k_trace_is_reported_from_trajectory_json(tmp_path: Path) -> None:
+    fx = _fixture(tmp_path)
+    x = [-40.0, -20.0, 0.0, 20.0, 40.0]
+    trajectory = {"method": "aif", "seed": 0, "n_steps": 5, "J": 12.5,
+                  "k_counts": {"50": 0, "200": 3, "300": 2},
+                  "k_trace": {"x": x, "k": [200, 300, 300, 200, 200], "rmse": [0.4, 0.9, 1.3,
+                                                                             0.2, 0.3],
+                              "error_k": 200, "draws": 7, "spearman": 0.8660254}}
+    path = tmp_path / "trajectory.json"
+    atomic_write_json(path, trajectory)
+    p = fx["paths"]
+    md_path, _ = report.build_report(
+        tmp_path / "out", table_path=p["table"], horizon_path=p["horizon"],
+        trajectory_png=p["trajectory"], evaluation_path=p["evaluation"],
+        config={"name": "unit", "seed": 5, "sensor": "raytraced"}, stages=fx["stages"],
+        trajectory_path=path)
+    md = md_path.read_text()
+    assert "Spearman correlation of k with the local error: +0.866" in md
+    assert "k = 200: 3, k = 300: 2" in md and "k = 50" not in md.split("steps per k")[0][-60:]
+    assert "(7 noise draws each, k = 200)" in md
+    # 5 points in 5 stretches of 16 m: the middle one holds x = 0 with k 300 and 1.3 m
+    assert "| -8.0 … 8.0 | 1 | 300.0 | 1.300 | 1.300 |" in md
+    trajectory["k_trace"]["spearman"] = None
+    atomic_write_json(path, trajectory)
+    md_path, _ = report.build_report(
+        tmp_path / "out2", table_path=p["table"], horizon_path=p["horizon"],
+        trajectory_png=p["trajectory"], evaluation_path=p["evaluation"],
+        config={"name": "unit", "seed": 5, "sensor": "raytraced"}, stages=fx["stages"],
+        trajectory_path=path)
+    assert "undefined (one of them is constant)" in md_path.read_text()
+
+
+def test_trajectory_figure_with_the_k_trace_panel(tmp_path: Path) -> None:
+    from fgraph_models.isac.experiments.figures import plot_trajectory
+    from fgraph_models.isac.model.ckm import AnalyticCkm
+    from fgraph_models.isac.model.config import IsacConfig
+    from fgraph_models.isac.sensors.analytic import AnalyticSensor
+
+    cfg = IsacConfig(n_steps=20)
+    states = np.zeros((21, 4))
+    states[:, 0] = cfg.desired_positions(20)[:, 0]
+    k = np.array([200] * 10 + [300] * 10)
+    trace = {"x": states[1::4, 0].tolist(), "k": k[::4].tolist(),
+             "rmse": [0.1, 0.2, 0.5, 0.6, 0.7], "error_k": 200, "spearman": 0.7}
+    paths = plot_trajectory(states, k, AnalyticCkm(AnalyticSensor()), cfg, tmp_path / "t",
+                            resolution=4.0, k_trace=trace)
+    plain = plot_trajectory(states, k, AnalyticCkm(AnalyticSensor()), cfg, tmp_path / "p",
+                            resolution=4.0)
+    import matplotlib.image as mpimg
+
+    with_trace, without = mpimg.imread(paths[0]), mpimg.imread(plain[0])
+    assert with_trace.shape[0] > 1.4 * without.shape[0]  # the extra panel below

@@ -215,10 +215,38 @@ def trajectory_shard(isac: Mapping[str, Any], seed: int, method: str,
             **{key: float(v[0]) for key, v in result.costs.items()}}
 
 
-def run_trajectory(ctx: StageContext) -> dict[str, Any]:
-    """Fig. 2: one recorded AIF run over the variance map at ``map_k`` (``trajectory.png``).
+def local_error_shard(sensor: Mapping[str, Any], positions: list[list[float]], k: int,
+                      draws: int, seed: int) -> dict[str, Any]:
+    """Shard function: the sensor's local error at ``positions`` with ``k`` over ``draws``
+    noise draws (:func:`fgraph_models.isac.sensors.local_error.local_errors`)."""
+    import numpy as np
 
-    The map is the sensor's own variance map where it has one (analytic), else the CKM's.
+    from fgraph_models.isac.experiments.pipeline.hashing import canonical_json
+    from fgraph_models.isac.experiments.sweep import _component
+    from fgraph_models.isac.sensors.local_error import local_errors
+
+    err = local_errors(_component("sensor", canonical_json(sensor)), np.asarray(positions),
+                       int(k), int(draws), np.random.default_rng(int(seed)))
+    return {"rmse": err.rmse, "bias": err.bias, "spread": err.spread, "sigma": err.sigma}
+
+
+def k_trace_points(n_steps: int, points: int) -> Any:
+    """The step indices t (1 … N) of the reference line where the k trace measures F_loc:
+    ``points`` evenly spaced ones (fewer when N is smaller)."""
+    import numpy as np
+
+    return np.unique(np.linspace(1, n_steps, min(int(points), n_steps)).round().astype(int))
+
+
+def run_trajectory(ctx: StageContext) -> dict[str, Any]:
+    """Fig. 2: one recorded AIF run over the variance map at ``map_k`` (``trajectory.png``),
+    with the k trace: the chosen k along the street beside F_loc's locally measured error.
+
+    The map is the sensor's own variance map where it has one (analytic), else the CKM's. The
+    k trace measures the sensor's error at ``error_points`` points y^des_t of the reference
+    line (the same sensor as the run: ray traced once per point, ``error_draws`` noise draws,
+    at ``error_k``, default ``map_k``) and pairs it with the k_t the run used at step t; their
+    Spearman correlation goes into ``trajectory.json`` and the figure.
     """
     import numpy as np
 
@@ -236,23 +264,50 @@ def run_trajectory(ctx: StageContext) -> dict[str, Any]:
     shard = Shard("trajectory", trajectory_shard,
                   {"isac": isac, "seed": int(section["seed"]),
                    "method": section["method"], "sensor": sensor_spec, "ckm": ckm_spec})
-    result = ctx.run_shards([shard])["trajectory"]
+    shards = [shard]
+    n_points = int(section.get("error_points") or 0)
+    error_k = int(section.get("error_k") or section["map_k"])
+    steps = k_trace_points(config.n_steps, n_points) if n_points else None
+    if steps is not None:  # measured beside the run, on the other worker
+        desired = config.desired_positions(config.n_steps)[steps]
+        shards.append(Shard("local_error", local_error_shard, {
+            "sensor": sensor_spec, "positions": desired.tolist(), "k": error_k,
+            "draws": int(section["error_draws"]), "seed": int(section["error_seed"])}))
+    results = ctx.run_shards(shards)
+    result = results["trajectory"]
     states, k = result["states"], result["k"]
+    trace = None
+    if steps is not None:
+        from fgraph_models.isac.sensors.local_error import rank_correlation
+
+        err = results["local_error"]
+        k_at = np.asarray(k)[steps - 1]  # k_t is used at s_t, t = 1 … N
+        rho = rank_correlation(k_at, err["rmse"]) if len(steps) >= 3 else None
+        trace = {"steps": steps.tolist(), "x": desired[:, 0].tolist(), "k": k_at.tolist(),
+                 "error_k": error_k, "draws": int(section["error_draws"]),
+                 "rmse": np.asarray(err["rmse"]).tolist(),
+                 "bias": np.asarray(err["bias"]).tolist(),
+                 "spread": np.asarray(err["spread"]).tolist(),
+                 "sigma": np.asarray(err["sigma"]).tolist(), "spearman": rho}
     if sensor_spec.get("name") == "analytic":
         the_map = _component("sensor", canonical_json(sensor_spec)).variances
         what = "sensor variances"
     else:  # the learned CKM, a callable (positions, k) -> variances
         the_map, what = _component("ckm", canonical_json(ckm_spec)), "CKM variances"
     plot_trajectory(states, k, the_map, config, ctx.work_dir / "trajectory",
-                    map_k=int(section["map_k"]))
+                    map_k=int(section["map_k"]), k_trace=trace)
     counts = {int(v): int((k == v).sum()) for v in config.subcarriers}
     write_summary(ctx, "trajectory.json", {
         "seed": int(section["seed"]), "method": section["method"],
         "n_steps": int(result["n_steps"]), "k_counts": counts,
-        **{key: result[key] for key in ("J_est", "J_ctrl", "J_sens", "J", "efe")}, "map": what})
+        **{key: result[key] for key in ("J_est", "J_ctrl", "J_sens", "J", "efe")}, "map": what,
+        "k_trace": trace})
     np.savez(ctx.work_dir / "trajectory.npz", states=states, k=k)
     ctx.progress(1, 1)
-    return {"seeds": {"trajectory run seed": int(section["seed"])}}
+    seeds: dict[str, Any] = {"trajectory run seed": int(section["seed"])}
+    if trace is not None:
+        seeds["k trace noise draws"] = int(section["error_seed"])
+    return {"seeds": seeds}
 
 
 _LOOP_SECTIONS = ("seed", "sensor", "isac")
@@ -267,7 +322,8 @@ HORIZON_STAGE = Stage(
 TRAJECTORY_STAGE = Stage(
     name="trajectory", run=run_trajectory, depends=("dataset", "training"),
     sections=(*_LOOP_SECTIONS, "trajectory"),
-    outputs=("trajectory.png", "trajectory.json"), publish=("trajectory.png",), weight=0.5)
+    outputs=("trajectory.png", "trajectory.json"), publish=("trajectory.png",), weight=0.5,
+    version=2)
 
 
 # --------------------------------------------------------------------------- report
@@ -284,6 +340,7 @@ def run_report(ctx: StageContext) -> dict[str, Any]:
         table_path=ctx.inputs["table"] / "table.json",
         horizon_path=ctx.inputs["horizon"] / "horizon.json",
         trajectory_png=ctx.inputs["trajectory"] / "trajectory.png",
+        trajectory_path=ctx.inputs["trajectory"] / "trajectory.json",
         evaluation_path=evaluation / "evaluation.json" if evaluation else None,
         config=ctx.config, stages=manifests)
     ctx.progress(1, 1)
