@@ -250,14 +250,16 @@ def test_killed_mid_stage_resumes_to_the_same_result(tmp_path: Path) -> None:
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
     survivors = {p: p.stat().st_mtime_ns for p in shard_dirs.glob("*/shards/*.npz")}
-    assert 3 <= len(survivors) < 10  # killed inside the table stage
+    table = presets.preset("tiny")["table"]
+    n_shards = len(table["methods"]) * table["seeds"]  # one stand-in shard per method × seed
+    assert 3 <= len(survivors) < n_shards  # killed inside the table stage
     assert not (killed / "table.json").exists()
     assert not list(killed.rglob("*.tmp"))  # nothing half-written
     resumed = subprocess.run(_cli(killed), cwd=REPO, env=env, capture_output=True, text=True,
                              timeout=120)
     assert resumed.returncode == 0, resumed.stderr
     assert {p: p.stat().st_mtime_ns for p in survivors} == survivors  # not recomputed
-    assert len(list(shard_dirs.glob("*/shards/*.npz"))) == 10  # none duplicated or lost
+    assert len(list(shard_dirs.glob("*/shards/*.npz"))) == n_shards  # none duplicated or lost
     for name in FINAL_JSON:
         assert (killed / name).read_bytes() == (tmp_path / "clean" / name).read_bytes(), name
     assert "table" in resumed.stdout and "skipped" in resumed.stdout  # dataset etc. skipped
@@ -278,7 +280,7 @@ def _real_stages_available() -> bool:
 
 
 def _real_cli(out: Path) -> list[str]:
-    # one closed-loop run per table shard: 10 shards on 2 workers, so that a kill sent when the
+    # one closed-loop run per table shard: 24 shards on 2 workers, so that a kill sent when the
     # first shard is stored lands inside the stage however fast the shards are
     return [sys.executable, "-m", "fgraph_models.isac.cli.main", "reproduce", "--preset", "tiny",
             "--out", str(out), "--workers", "2", "--no-progress", "--set", "table.shard_runs=1"]

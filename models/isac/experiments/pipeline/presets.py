@@ -84,8 +84,9 @@ _QUICK.update(
     dataset={**_PAPER["dataset"], "preset": "quick", "threads": 1},
     # the training module's quick preset: ResNet-18 at width 16, 60 cosine Stage-1 epochs
     training={"preset": "quick"},
-    # 12 methods × 3 seeds = 36 runs in 4 shards (2 rounds on 2 workers)
-    table={"seeds": 3, "methods": list(METHODS), "shard_runs": 9},
+    # 12 methods × 3 seeds = 36 runs in 2 shards, one per worker (a step's cost is mostly
+    # per shard, docs/reproduce.md)
+    table={"seeds": 3, "methods": list(METHODS), "shard_runs": 18},
     # 300 steps: the cost of a short horizon builds up over the run (at 100 steps T = 1 and
     # T = 10 are hard to tell apart; the analytic sensor shows the same), ~3 min ray-traced
     horizon={"horizons": [1, 5, 10, 15, 20], "seeds": 2, "methods": list(PAPER_METHODS),
@@ -102,11 +103,11 @@ _MEDIUM.update(
     dataset={**_PAPER["dataset"], "preset": "medium", "threads": 1},
     # the training module's medium preset: ResNet-18 at width 24, 40 cosine Stage-1 epochs
     training={"preset": "medium"},
-    # 12 methods × 5 seeds = 60 runs of N = 1000 in 4 shards
-    table={"seeds": 5, "methods": list(METHODS), "shard_runs": 15},
-    # 4 methods × 10 seeds × 5 horizons = 200 runs of 500 steps in 10 shards
+    # 12 methods × 5 seeds = 60 runs of N = 1000 in 2 shards, one per worker
+    table={"seeds": 5, "methods": list(METHODS), "shard_runs": 30},
+    # 4 methods × 10 seeds × 5 horizons = 200 runs of 500 steps in 4 shards (2 rounds)
     horizon={"horizons": [1, 5, 10, 15, 20], "seeds": 10, "methods": list(HORIZON_METHODS),
-             "n_steps": 500, "shard_runs": 20},
+             "n_steps": 500, "shard_runs": 50},
     trajectory={**_PAPER["trajectory"], "n_steps": 1000},
 )
 

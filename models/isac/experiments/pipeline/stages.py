@@ -335,12 +335,13 @@ def run_report(ctx: StageContext) -> dict[str, Any]:
 
     manifests = {name: read_manifest(path) for name, path in ctx.inputs.items()}
     evaluation = ctx.inputs.get("evaluation")
+    trajectory_json = ctx.inputs["trajectory"] / "trajectory.json"  # k counts, the k trace
     md, html = build_report(
         ctx.work_dir,
         table_path=ctx.inputs["table"] / "table.json",
         horizon_path=ctx.inputs["horizon"] / "horizon.json",
         trajectory_png=ctx.inputs["trajectory"] / "trajectory.png",
-        trajectory_path=ctx.inputs["trajectory"] / "trajectory.json",
+        trajectory_path=trajectory_json if trajectory_json.is_file() else None,
         evaluation_path=evaluation / "evaluation.json" if evaluation else None,
         config=ctx.config, stages=manifests)
     ctx.progress(1, 1)
