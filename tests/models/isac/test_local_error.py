@@ -79,3 +79,12 @@ def test_rank_correlation_by_hand_and_against_scipy():
     assert rank_correlation(np.full(5, 200), np.arange(5)) is None
     with pytest.raises(ValueError, match="length"):
         rank_correlation([1, 2], [1, 2])
+
+
+def test_k_trace_points_are_evenly_spread_steps_of_the_run():
+    from fgraph_models.isac.experiments.pipeline.stages import k_trace_points
+
+    steps = k_trace_points(1000, 201)
+    assert steps[0] == 1 and steps[-1] == 1000 and len(steps) == 201
+    assert set(np.diff(steps)) <= {4, 5, 6}  # evenly spaced, rounded
+    np.testing.assert_array_equal(k_trace_points(4, 5), [1, 2, 3, 4])  # no more than N
