@@ -45,3 +45,12 @@ def test_every_method_has_a_label():
 
     for m in presets.METHODS:
         assert m in report.METHOD_LABELS and m in figures.METHOD_LABELS
+
+
+@pytest.mark.parametrize(("field", "value", "match"), [
+    ("error_points", -1, "trajectory.error_points"), ("error_draws", 0, "trajectory.error_draws"),
+    ("error_k", 75, r"trajectory.error_k = 75 is not in K"),
+])
+def test_bad_k_trace_settings_are_named(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        presets.merge(presets.preset("tiny"), {"trajectory": {field: value}})

@@ -231,6 +231,17 @@ def validate(config: Mapping[str, Any], *, source: str = "config") -> None:
     horizons = config["horizon"].get("horizons", [])
     if not horizons or any(not isinstance(h, int) or h < 1 for h in horizons):
         raise ValueError(f"{source}: horizon.horizons must be positive integers, got {horizons!r}")
+    trajectory = config.get("trajectory", {})
+    for key, least in (("error_points", 0), ("error_draws", 1)):
+        value = trajectory.get(key)
+        if value is not None and (not isinstance(value, int) or value < least):
+            raise ValueError(f"{source}: trajectory.{key} must be an integer >= {least}, "
+                             f"got {value!r}")
+    error_k = trajectory.get("error_k")
+    if error_k is not None:
+        ks = config.get("isac", {}).get("subcarriers", list(range(50, 401, 50)))
+        if error_k not in ks:
+            raise ValueError(f"{source}: trajectory.error_k = {error_k!r} is not in K = {ks}")
     for section in ("dataset", "training"):
         if config[section].get("preset") not in PRESETS:
             raise ValueError(f"{source}: {section}.preset must be one of {sorted(PRESETS)}, "
