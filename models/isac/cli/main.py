@@ -5,7 +5,8 @@ Each group of subcommands lives in its own module, which exposes ``register(subp
 - ``fgraph_models.isac.cli.sim``: ``table``, ``horizon``, ``trajectory``, ``render`` (closed loop);
 - ``fgraph_models.isac.cli.data``: ``dataset`` (Sionna RT channels);
 - ``fgraph_models.isac.cli.learn``: ``train``, ``evaluate`` (localization network and CKM);
-- ``fgraph_models.isac.cli.pipeline``: ``reproduce``, ``sweep`` (end-to-end pipeline, Dask).
+- ``fgraph_models.isac.cli.pipeline``: ``reproduce`` (end-to-end pipeline, Dask);
+- ``fgraph_models.isac.cli.sweep``: ``sweep`` (closed loop over a grid of configuration fields).
 
 Each registered subcommand sets ``func`` (``args -> int``) with ``set_defaults``.
 
@@ -29,6 +30,7 @@ COMMAND_MODULES = (
     "fgraph_models.isac.cli.data",
     "fgraph_models.isac.cli.learn",
     "fgraph_models.isac.cli.pipeline",
+    "fgraph_models.isac.cli.sweep",
 )
 
 

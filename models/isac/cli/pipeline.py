@@ -1,14 +1,15 @@
-"""``isac reproduce`` and ``isac sweep``: the end-to-end pipeline and parameter sweeps."""
+"""``isac reproduce`` (the end-to-end pipeline) and the execution options ``isac sweep`` shares."""
 
 from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import sys
 import time
 from pathlib import Path
 from typing import Any
+
+from fgraph_models.isac.experiments.sweep import parse_value
 
 
 def add_executor_arguments(parser: argparse.ArgumentParser) -> None:
@@ -43,13 +44,6 @@ def executor_from_args(args: argparse.Namespace) -> Any:
                          security=security)
 
 
-def _parse_value(text: str) -> Any:
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
 def parse_set(items: list[str]) -> dict[str, Any]:
     """``section.key=value`` overrides (values parsed as JSON where possible) as a nested dict.
 
@@ -63,9 +57,9 @@ def parse_set(items: list[str]) -> dict[str, Any]:
         name, value = item.split("=", 1)
         parts = name.strip().split(".")
         if len(parts) == 1:
-            out[parts[0]] = _parse_value(value)
+            out[parts[0]] = parse_value(value)
         elif len(parts) == 2:
-            out.setdefault(parts[0], {})[parts[1]] = _parse_value(value)
+            out.setdefault(parts[0], {})[parts[1]] = parse_value(value)
         else:
             raise ValueError(f"--set {item!r}: use section.key=value (one dot)")
     return out
@@ -115,7 +109,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: Any) -> None:
-    """Adds ``reproduce`` and ``sweep`` to the ``isac`` command."""
+    """Adds ``reproduce`` to the ``isac`` command."""
     p = subparsers.add_parser(
         "reproduce", help="run the paper's experiment end to end and write the report",
         description="dataset → training → evaluation → Table I → horizon sweep → trajectory → "
@@ -132,10 +126,3 @@ def register(subparsers: Any) -> None:
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     add_executor_arguments(p)
     p.set_defaults(func=cmd_reproduce)
-    try:
-        from fgraph_models.isac.experiments.sweep import register_sweep
-    except ModuleNotFoundError as err:
-        if err.name != "fgraph_models.isac.experiments.sweep":
-            raise
-    else:
-        register_sweep(subparsers)

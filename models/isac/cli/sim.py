@@ -190,9 +190,8 @@ def run_table_cmd(args: argparse.Namespace) -> int:
         summarize_table,
         table_markdown,
         table_runs,
-        write_json_atomic,
-        write_text_atomic,
     )
+    from fgraph_models.isac.store import write_json_atomic, write_text_atomic
 
     config = build_config(args)
     sensor, ckm, info = build_models(args, config)
@@ -212,14 +211,14 @@ def run_table_cmd(args: argparse.Namespace) -> int:
 
 def run_horizon_cmd(args: argparse.Namespace) -> int:
     """``isac horizon``: writes OUT/horizon.json and the Fig. 4 plot (PNG, PDF)."""
+    from fgraph_models.isac.experiments.figures import plot_horizon
     from fgraph_models.isac.experiments.paper import (
         config_dict,
         horizon_runs,
         run_sharded,
         summarize_horizon,
-        write_json_atomic,
     )
-    from fgraph_models.isac.experiments.figures import plot_horizon
+    from fgraph_models.isac.store import write_json_atomic
 
     config = build_config(args)
     sensor, ckm, info = build_models(args, config)
@@ -245,8 +244,9 @@ def run_trajectory_cmd(args: argparse.Namespace) -> int:
     """``isac trajectory``: one recorded run drawn over the variance map (Fig. 2)."""
     import numpy as np
 
-    from fgraph_models.isac.experiments.paper import run_trajectory, write_json_atomic
     from fgraph_models.isac.experiments.figures import plot_trajectory
+    from fgraph_models.isac.experiments.paper import run_trajectory
+    from fgraph_models.isac.store import atomic_path, write_json_atomic
 
     config = build_config(args)
     sensor, ckm, info = build_models(args, config)
@@ -257,10 +257,9 @@ def run_trajectory_cmd(args: argparse.Namespace) -> int:
     result = run_trajectory(config, sensor, ckm, seed=args.seed, method=args.method,
                             progress=not args.no_progress)
     states, k = result.states[0], result.k[0]
-    tmp = out / ".trajectory.tmp.npz"
-    np.savez(tmp, states=states, beliefs=result.beliefs[0], y=result.observations[0], k=k,
-             u=result.u[0])
-    tmp.replace(out / "trajectory.npz")
+    with atomic_path(out / "trajectory.npz") as tmp, open(tmp, "wb") as handle:
+        np.savez(handle, states=states, beliefs=result.beliefs[0], y=result.observations[0],
+                 k=k, u=result.u[0])
     counts = {int(v): int((k == v).sum()) for v in config.subcarriers}
     summary = {"seed": args.seed, "method": args.method, "n_steps": result.n_steps,
                "k_counts": counts, **{key: float(v[0]) for key, v in result.costs.items()},
@@ -275,10 +274,10 @@ def run_trajectory_cmd(args: argparse.Namespace) -> int:
 
 def run_render_cmd(args: argparse.Namespace) -> int:
     """``isac render``: the planning or inference graph with the paper's message numbering."""
+    from fgraph_models.isac.experiments.paper import write_text_atomic
     from fgraph_models.isac.model.agent import AifAgent
     from fgraph_models.isac.model.ckm import AnalyticCkm
     from fgraph_models.isac.model.config import IsacConfig
-    from fgraph_models.isac.experiments.paper import write_text_atomic
 
     if args.horizon < 1:
         raise ValueError(f"--horizon must be >= 1, got {args.horizon}")

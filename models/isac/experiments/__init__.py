@@ -1,1 +1,1 @@
-"""Experiments: runs and shards, executors, the sweep, the reproduce pipeline, the report and figures."""
+"""Experiments: runs and shards, executors, sweeps, the reproduce pipeline, report, figures."""

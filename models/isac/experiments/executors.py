@@ -6,7 +6,7 @@ arguments), so any executor gives exactly the same results. Results are dicts of
 and JSON values.
 
 Completed shards are persisted in a :class:`ShardStore` as soon as they arrive, each written
-atomically (temporary file + ``os.replace``). A rerun loads them instead of computing them
+atomically (:mod:`fgraph_models.isac.store`). A rerun loads them instead of computing them
 again, so an interrupted run resumes with nothing lost and nothing done twice. A shard whose
 worker dies (or whose function raises) is retried up to ``retries`` times:
 
@@ -28,16 +28,13 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-# Re-exported: shards, their store and the atomic writes are part of this module's API.
-from fgraph_models.isac.experiments.shards import (  # noqa: F401
+# Re-exported: shards and their store are part of this module's API.
+from fgraph_models.isac.experiments.shards import (
+    NullStore,
     Result,
     Shard,
     ShardStore,
-    _check_unique,
-    _NullStore,
-    atomic_write_bytes,
-    atomic_write_json,
-    atomic_write_text,
+    check_unique_keys,
 )
 
 Progress = Callable[[int, int], None]
@@ -95,8 +92,8 @@ class Executor:
             ValueError: duplicate shard keys.
             RuntimeError: a shard still failed after ``retries`` retries (naming it).
         """
-        _check_unique(shards)
-        store = store if store is not None else _NullStore()
+        check_unique_keys(shards)
+        store = store if store is not None else NullStore()
         results: dict[str, Result] = {}
         todo = []
         for shard in shards:

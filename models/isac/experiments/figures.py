@@ -7,7 +7,6 @@ Matplotlib runs on the non-interactive Agg backend.
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -20,7 +19,8 @@ import numpy as np
 from matplotlib.colors import BoundaryNorm, LogNorm
 from matplotlib.patches import Rectangle
 
-from fgraph_models.isac.experiments.paper import _FILE_MODE, PAPER_FIG4
+from fgraph_models.isac.experiments.paper import PAPER_FIG4
+from fgraph_models.isac.store import atomic_path
 
 __all__ = ["METHOD_LABELS", "plot_horizon", "plot_trajectory", "save_figure"]
 
@@ -41,21 +41,15 @@ _STYLES = {
 
 
 def save_figure(fig: Any, stem: str | os.PathLike) -> list[Path]:
-    """Save ``fig`` as ``stem.png`` and ``stem.pdf`` (temp file + ``os.replace``); close it."""
+    """Save ``fig`` as ``stem.png`` and ``stem.pdf`` (atomically, :mod:`fgraph_models.isac.store`);
+    close it."""
     stem = Path(stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
     paths = []
     for ext in ("png", "pdf"):
         target = stem.with_name(f"{stem.name}.{ext}")
-        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=f".{ext}")
-        os.close(fd)
-        try:
+        with atomic_path(target) as tmp:
             fig.savefig(tmp, format=ext, dpi=150, bbox_inches="tight")
-            os.chmod(tmp, _FILE_MODE)
-            os.replace(tmp, target)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
         paths.append(target)
     plt.close(fig)
     return paths
@@ -65,8 +59,8 @@ def plot_horizon(horizon: dict[str, Any], stem: str | os.PathLike,
                  paper: bool = True) -> list[Path]:
     """Fig. 4: average cost J/N (mean ± std over seeds) versus planning horizon, per method.
 
-    ``horizon`` is the dict of :func:`fgraph_models.isac.experiments.paper.run_horizon`. With ``paper`` the
-    paper's three curves are drawn thin and dashed for comparison.
+    ``horizon`` is the dict of :func:`fgraph_models.isac.experiments.paper.run_horizon`. With
+    ``paper`` the paper's three curves are drawn thin and dashed for comparison.
     """
     hs = np.array(horizon["horizons"])
     fig, ax = plt.subplots(figsize=(6.0, 3.2))

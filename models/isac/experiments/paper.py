@@ -1,8 +1,8 @@
 """The paper's experiments as pure functions of (config, sensor, CKM, seeds): Table I, Fig. 4.
 
 Every experiment is a set of runs ``RunSpec(seed, method, horizon)`` simulated together
-(:func:`fgraph_models.isac.model.closed_loop.simulate`) and summarised as mean and std over seeds. A run's
-result depends only on its own spec (see ``closed_loop``), so any partition of the runs into
+(:func:`fgraph_models.isac.model.closed_loop.simulate`) and summarised as mean and std over seeds.
+A run's result depends only on its own spec (see ``closed_loop``), so any partition of the runs into
 shards (:func:`run_shard`) merges exactly (:func:`summarize_table`, :func:`summarize_horizon`).
 
 - :func:`run_table` → ``{"methods": {METHOD: {"J_est": {"mean", "std"}, "J_ctrl", "J_sens",
@@ -17,8 +17,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
-import tempfile
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -31,6 +29,7 @@ from fgraph_models.isac.model.config import IsacConfig
 from fgraph_models.isac.model.costs import COST_KEYS, mean_std
 from fgraph_models.isac.model.policies import METHODS, make_policy
 from fgraph_models.isac.sensors import Sensor
+from fgraph_models.isac.store import write_json_atomic, write_text_atomic
 
 __all__ = [
     "PAPER_FIG4",
@@ -231,34 +230,3 @@ def table_markdown(table: dict[str, Any], paper: bool = True) -> str:
     note = (f"\n{len(cfg.get('seeds', []))} seeds, N = {cfg.get('n_steps')} steps, "
             f"T = {cfg.get('horizon')}, sensor {cfg.get('sensor', '?')}; mean ± std over seeds.\n")
     return header + "\n".join(lines) + "\n" + note
-
-
-def _file_mode() -> int:
-    umask = os.umask(0)
-    os.umask(umask)
-    return 0o666 & ~umask
-
-
-_FILE_MODE = _file_mode()
-
-
-def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
-    """Write ``text`` to ``path`` via a temporary file in the same folder and ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.chmod(tmp, _FILE_MODE)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
-
-
-def write_json_atomic(path: str | os.PathLike, obj: Any) -> Path:
-    """Write ``obj`` as indented JSON atomically (see :func:`write_text_atomic`)."""
-    return write_text_atomic(path, json.dumps(obj, indent=2) + "\n")

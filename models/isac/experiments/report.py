@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from fgraph_models.isac.experiments.executors import atomic_write_bytes, atomic_write_text
+from fgraph_models.isac.store import write_bytes_atomic, write_text_atomic
 
 METHOD_LABELS = {
     "aif": "AIF (proposed)",
@@ -279,7 +279,7 @@ def _save_png(fig: Any, path: Path) -> None:
 
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png")
-    atomic_write_bytes(path, buffer.getvalue())
+    write_bytes_atomic(path, buffer.getvalue())
 
 
 def calibration_section(doc: Document, evaluation: Mapping[str, Any] | None, source: str) -> None:
@@ -383,12 +383,12 @@ def build_report(out_dir: str | os.PathLike[str], *, table_path: Path, horizon_p
     if trajectory_png is None or not Path(trajectory_png).is_file():
         raise ValueError(f"trajectory figure {trajectory_png} does not exist")
     traj_copy = out / "report_trajectory.png"
-    atomic_write_bytes(traj_copy, Path(trajectory_png).read_bytes())
+    write_bytes_atomic(traj_copy, Path(trajectory_png).read_bytes())
     doc.figure(traj_copy, "AIF trajectory coloured by the selected k over the localization "
                           "variance map (paper's Fig. 2)")
     calibration_section(doc, evaluation, evaluation_path.name if evaluation_path else "")
     provenance_sections(doc, config, stages)
     md_path, html_path = out / "report.md", out / "report.html"
-    atomic_write_text(md_path, doc.markdown(out))
-    atomic_write_text(html_path, doc.html())
+    write_text_atomic(md_path, doc.markdown(out))
+    write_text_atomic(html_path, doc.html())
     return md_path, html_path

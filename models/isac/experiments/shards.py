@@ -1,19 +1,18 @@
-"""Shards of work and their persistent store: atomic writes, :class:`Shard`, :class:`ShardStore`.
+"""Shards of work and their persistent store: :class:`Shard`, :class:`ShardStore`.
 
 A shard is a top-level (picklable) function with keyword arguments and a unique key; its result
 is a dict of numpy arrays and JSON values. The store persists each completed shard atomically
-(temporary file + ``os.replace``), so an interrupted run resumes with nothing lost and nothing
-done twice. The executors that run shards are in :mod:`fgraph_models.isac.experiments.executors`.
+(:mod:`fgraph_models.isac.store`: temporary file, fsync, ``os.replace``), so an interrupted run
+resumes with nothing lost and nothing done twice. The executors that run shards are in
+:mod:`fgraph_models.isac.experiments.executors`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import io
 import json
 import os
 import re
-import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,52 +20,11 @@ from typing import Any
 
 import numpy as np
 
+from fgraph_models.isac.store import json_default, write_bytes_atomic
+
 Result = dict[str, Any]
 
 _KEY_PATTERN = re.compile(r"^[A-Za-z0-9_.=,+-]+$")
-
-
-# --------------------------------------------------------------------------- atomic writes
-
-
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
-    """Writes ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``.
-
-    A reader sees either the old file or the complete new one, never a partial file.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
-    """Text version of :func:`atomic_write_bytes` (UTF-8)."""
-    atomic_write_bytes(path, text.encode("utf-8"))
-
-
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, os.PathLike):
-        return os.fspath(obj)
-    raise TypeError(f"value of type {type(obj).__name__} is not JSON serialisable")
-
-
-def atomic_write_json(path: str | os.PathLike[str], obj: Any) -> None:
-    """Writes ``obj`` as indented JSON, atomically (numpy values become Python numbers)."""
-    atomic_write_text(path, json.dumps(obj, indent=2, default=_json_default) + "\n")
 
 
 # --------------------------------------------------------------------------- shards and store
@@ -115,10 +73,10 @@ class ShardStore:
             raise ValueError(f"shard {key!r} returned {type(result).__name__}, expected a dict")
         arrays = {f"a/{k}": v for k, v in result.items() if isinstance(v, np.ndarray)}
         rest = {k: v for k, v in result.items() if not isinstance(v, np.ndarray)}
-        meta = json.dumps(rest, default=_json_default).encode()
+        meta = json.dumps(rest, default=json_default).encode()
         buffer = io.BytesIO()
         np.savez(buffer, __json__=np.frombuffer(meta, dtype=np.uint8), **arrays)
-        atomic_write_bytes(self.path(key), buffer.getvalue())
+        write_bytes_atomic(self.path(key), buffer.getvalue())
 
     def load(self, key: str) -> Result:
         path = self.path(key)
@@ -135,7 +93,7 @@ class ShardStore:
         return out
 
 
-class _NullStore(ShardStore):
+class NullStore(ShardStore):
     """A store that remembers nothing (for work that need not survive a restart)."""
 
     def __init__(self) -> None:
@@ -151,7 +109,8 @@ class _NullStore(ShardStore):
         return None
 
 
-def _check_unique(shards: Sequence[Shard]) -> None:
+def check_unique_keys(shards: Sequence[Shard]) -> None:
+    """Raises ``ValueError`` naming the first shard key that appears twice."""
     seen: set[str] = set()
     for shard in shards:
         if shard.key in seen:

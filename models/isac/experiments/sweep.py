@@ -1,13 +1,13 @@
-"""``isac sweep``: closed-loop experiments over a grid of configuration fields, scaled out.
+"""Parameter sweeps: closed-loop runs over a grid of configuration fields, scaled out.
 
 A sweep is the Cartesian product of values of any :class:`~fgraph_models.isac.IsacConfig` fields
 (``alpha``, ``q_goal``, ``horizon``, ``sigma_w`` …) and of sensor-model fields
 (``sensor.implementation_loss_db``, ``sensor.noise_psd_dbm_hz`` … for the analytic sensor, which
 change its CKM alike), times methods and seeds. Each grid point's runs are split into shards of
 at most ``shard_runs`` runs (seeds × methods × horizons) that step together in one batched
-closed loop (:func:`fgraph_models.isac.model.closed_loop.simulate`). A run's numbers depend only on its own
-seed, method, horizon and grid point, never on the shard it lands in, so any executor and any
-shard size give identical results.
+closed loop (:func:`fgraph_models.isac.experiments.runs.closed_loop_shard`), so any executor and
+any shard size give identical results. The ``isac sweep`` subcommand is in
+:mod:`fgraph_models.isac.cli.sweep`.
 
 Outputs in ``OUT/``: ``sweep.csv`` and ``sweep.parquet`` (one row per run: the grid fields,
 ``seed``, ``method``, ``horizon``, ``n_steps`` and the cost terms ``J_est``, ``J_ctrl``,
@@ -18,69 +18,22 @@ Completed shards are kept in ``OUT/shards/`` so an interrupted sweep resumes.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import functools
 import itertools
 import json
-import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from fgraph_models.isac.experiments.executors import Executor, Shard, ShardStore, atomic_write_bytes
-from fgraph_models.isac.experiments.pipeline.hashing import canonical_json, config_hash
+from fgraph_models.isac.experiments.executors import Executor, Shard, ShardStore
+from fgraph_models.isac.experiments.pipeline.hashing import config_hash
+from fgraph_models.isac.experiments.runs import closed_loop_shard
+from fgraph_models.isac.store import write_bytes_atomic
 
 COSTS = ("J_est", "J_ctrl", "J_sens", "J", "efe")
 SENSOR_PREFIX = "sensor."
-
-
-# --------------------------------------------------------------------------- shard function
-
-
-@functools.lru_cache(maxsize=8)
-def _component(kind: str, spec_json: str) -> Any:
-    """A sensor or CKM built once per worker process for each spec."""
-    spec = json.loads(spec_json)
-    if "factory" in spec:  # "package.module:function", called with the keyword options
-        import importlib
-
-        module, _, name = spec["factory"].partition(":")
-        return getattr(importlib.import_module(module), name)(**spec.get("kw", {}))
-    if kind == "sensor":
-        from fgraph_models.isac.sensors import make_sensor
-
-        return make_sensor(spec["name"], **spec.get("kw", {}))
-    from fgraph_models.isac.model.ckm import make_ckm
-
-    return make_ckm(spec["name"], **spec.get("kw", {}))
-
-
-def _tuples(value: Any) -> Any:
-    return tuple(_tuples(v) for v in value) if isinstance(value, list) else value
-
-
-def closed_loop_shard(isac: Mapping[str, Any], runs: Sequence[Sequence[Any]], n_steps: int,
-                      sensor: Mapping[str, Any], ckm: Mapping[str, Any]) -> dict[str, Any]:
-    """Simulates ``runs`` ((seed, method, horizon) triples) together; one record per run.
-
-    Args:
-        isac: :class:`~fgraph_models.isac.IsacConfig` field overrides (JSON values).
-        n_steps: closed-loop steps N.
-        sensor, ckm: ``{"name": registry name, "kw": keyword options}`` for
-            :func:`~fgraph_models.isac.sensors.make_sensor` and :func:`~fgraph_models.isac.model.ckm.make_ckm`, or
-            ``{"factory": "package.module:function", "kw": …}`` for any other constructor.
-    """
-    from fgraph_models.isac.model.closed_loop import RunSpec, simulate
-    from fgraph_models.isac.model.config import IsacConfig
-
-    config = IsacConfig(**{k: _tuples(v) for k, v in isac.items()})
-    specs = [RunSpec(int(s), str(m), int(h)) for s, m, h in runs]
-    result = simulate(specs, config, _component("sensor", canonical_json(sensor)),
-                      _component("ckm", canonical_json(ckm)), n_steps=int(n_steps))
-    return {"records": result.records()}
 
 
 # --------------------------------------------------------------------------- grid
@@ -115,14 +68,15 @@ def parse_grid(items: Sequence[str]) -> dict[str, list[Any]]:
             except json.JSONDecodeError as err:
                 raise ValueError(f"--grid {name}: {text!r} is not a JSON list: {err}") from err
         else:
-            values = [_number(v.strip()) for v in text.split(",") if v.strip()]
+            values = [parse_value(v.strip()) for v in text.split(",") if v.strip()]
         if not isinstance(values, list) or not values:
             raise ValueError(f"--grid {name} has no values")
         grid[name] = values
     return grid
 
 
-def _number(text: str) -> Any:
+def parse_value(text: str) -> Any:
+    """``text`` as a JSON value where it parses as one (numbers, lists, ``true``), else as is."""
     try:
         return json.loads(text)
     except json.JSONDecodeError:
@@ -241,17 +195,17 @@ def write_outputs(frame: Any, spec: SweepSpec, out: Path) -> None:
     import io
 
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(out / "sweep.csv", frame.to_csv(index=False).encode())
+    write_bytes_atomic(out / "sweep.csv", frame.to_csv(index=False).encode())
     try:
         buffer = io.BytesIO()
         frame.to_parquet(buffer, index=False)
-        atomic_write_bytes(out / "sweep.parquet", buffer.getvalue())
+        write_bytes_atomic(out / "sweep.parquet", buffer.getvalue())
     except ImportError:
         pass
-    atomic_write_bytes(out / "summary.csv", summarize(frame, spec).to_csv(index=False).encode())
+    write_bytes_atomic(out / "summary.csv", summarize(frame, spec).to_csv(index=False).encode())
     if "alpha" in spec.grid and len(spec.grid["alpha"]) > 1:
         tradeoff_plot(frame, spec, out / "tradeoff.png")
-    atomic_write_bytes(out / "sweep.json", json.dumps(
+    write_bytes_atomic(out / "sweep.json", json.dumps(
         {"grid": spec.grid, "methods": list(spec.methods), "seeds": list(spec.seeds),
          "n_steps": spec.n_steps, "base": spec.base, "sensor": spec.sensor,
          "ckm": spec.ckm, "rows": len(frame)}, indent=2).encode())
@@ -291,75 +245,4 @@ def tradeoff_plot(frame: Any, spec: SweepSpec, path: Path) -> None:
     buffer = __import__("io").BytesIO()
     fig.savefig(buffer, format="png")
     plt.close(fig)
-    atomic_write_bytes(path, buffer.getvalue())
-
-
-# --------------------------------------------------------------------------- CLI
-
-
-def _kw(items: Sequence[str], flag: str) -> dict[str, Any]:
-    out = {}
-    for item in items:
-        if "=" not in item:
-            raise ValueError(f"{flag} {item!r} must look like key=value")
-        key, value = item.split("=", 1)
-        out[key.strip()] = _number(value.strip())
-    return out
-
-
-def cmd_sweep(args: argparse.Namespace) -> int:
-    from fgraph_models.isac.cli.pipeline import executor_from_args
-    from fgraph_models.isac.experiments.pipeline.presets import METHODS
-
-    try:
-        methods = [m for m in args.methods.split(",") if m]
-        bad = [m for m in methods if m not in METHODS]
-        if bad or not methods:
-            raise ValueError(f"--methods {args.methods!r}: choose from {list(METHODS)}")
-        if args.seeds < 1:
-            raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
-        spec = SweepSpec(
-            grid=parse_grid(args.grid), methods=methods,
-            seeds=list(range(args.seed_offset, args.seed_offset + args.seeds)),
-            n_steps=args.n_steps, base=_kw(args.set, "--set"), sensor=args.sensor,
-            sensor_kw=_kw(args.sensor_arg, "--sensor-arg"), ckm=args.ckm,
-            ckm_kw=_kw(args.ckm_arg, "--ckm-arg"), shard_runs=args.shard_runs)
-        unknown = [k for k in spec.base if k not in isac_fields()]
-        if unknown:
-            raise ValueError(f"--set fields {unknown} are not IsacConfig fields")
-        spec.shards()
-        executor = executor_from_args(args)
-    except ValueError as err:
-        print(f"isac sweep: error: {err}", file=sys.stderr)
-        return 2
-    with executor:
-        frame = run_sweep(spec, executor, args.out, progress=not args.no_progress)
-    print(f"{len(frame)} runs → {args.out / 'sweep.csv'}")
-    return 0
-
-
-def register_sweep(subparsers: Any) -> None:
-    """Adds ``isac sweep``."""
-    from fgraph_models.isac.cli.pipeline import add_executor_arguments
-
-    p = subparsers.add_parser(
-        "sweep", help="closed-loop runs over a grid of config fields, seeds and methods",
-        description="Example: isac sweep --grid alpha=1e-7,1e-6,1e-5,1e-4 --seeds 5 "
-                    "--out runs/alpha")
-    p.add_argument("--grid", action="append", default=[], metavar="FIELD=V1,V2,…",
-                   help="an IsacConfig field (or sensor.FIELD) and its values (repeatable)")
-    p.add_argument("--methods", default="aif,prior_k_aif_u,aif_k_greedy_u")
-    p.add_argument("--seeds", type=int, default=5)
-    p.add_argument("--seed-offset", type=int, default=0, help="first seed (default 0)")
-    p.add_argument("--n-steps", type=int, default=1000, help="closed-loop steps N")
-    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                   help="a fixed IsacConfig field for every grid point")
-    p.add_argument("--sensor", default="analytic", help="sensor registry name")
-    p.add_argument("--sensor-arg", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--ckm", default="analytic", help="CKM registry name")
-    p.add_argument("--ckm-arg", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--shard-runs", type=int, default=16, help="runs per shard")
-    p.add_argument("--out", required=True, type=Path)
-    p.add_argument("--no-progress", action="store_true")
-    add_executor_arguments(p)
-    p.set_defaults(func=cmd_sweep)
+    write_bytes_atomic(path, buffer.getvalue())

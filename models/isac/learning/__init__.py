@@ -1,1 +1,1 @@
-"""The learned observation models: networks, training, checkpoints, evaluation and closed-loop callbacks."""
+"""The learned observation models: nets, training, checkpoints, evaluation, loop callbacks."""

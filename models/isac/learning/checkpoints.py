@@ -1,7 +1,7 @@
 """Safe, atomic checkpoints for the learned models: a torch state file plus a JSON config.
 
-* Writing is atomic: each file goes to a temporary sibling, is flushed and fsynced, then
-  ``os.replace``-d into place, so an interrupted write never leaves a half-written checkpoint.
+* Writing is atomic (:mod:`fgraph_models.isac.store`: temporary sibling, fsync, ``os.replace``),
+  so an interrupted write never leaves a half-written checkpoint.
 * Loading never executes code from the file: tensors are read with
   ``torch.load(..., weights_only=True)`` (a restricted unpickler that refuses arbitrary objects),
   configs are JSON, and the exported CKM weights are safetensors.
@@ -10,42 +10,18 @@
 from __future__ import annotations
 
 import json
-import os
 import pickle
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
 
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp creates 0600; give the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+from fgraph_models.isac.store import write_bytes_atomic, write_json_atomic
 
 
 def save_json(path: Path, obj: dict[str, Any], sort_keys: bool = True) -> None:
     """Atomically write ``obj`` as indented JSON."""
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=sort_keys) + "\n").encode())
+    write_json_atomic(path, obj, sort_keys=sort_keys)
 
 
 def load_json(path: Path) -> dict[str, Any]:
@@ -65,7 +41,7 @@ def save_state(path: Path, state: dict[str, Any]) -> None:
 
     buffer = io.BytesIO()
     torch.save(state, buffer)
-    atomic_write_bytes(path, buffer.getvalue())
+    write_bytes_atomic(path, buffer.getvalue())
 
 
 def load_state(path: Path) -> dict[str, Any]:

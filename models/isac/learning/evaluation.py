@@ -25,9 +25,11 @@ from typing import Any
 
 import numpy as np
 
-from fgraph_models.isac.learning.checkpoints import atomic_write_bytes, save_json
-from fgraph_models.isac.learning.data import add_noise, load_split, noise_variance
 from fgraph_models.isac.learning.callbacks import load_ckm, load_localizer
+from fgraph_models.isac.learning.checkpoints import save_json
+from fgraph_models.isac.learning.noise import add_noise
+from fgraph_models.isac.radio.dataset import load_split, noise_variance
+from fgraph_models.isac.store import write_bytes_atomic
 
 METRICS = ("rmse", "nll", "z2_x", "z2_y", "coverage_1sigma", "coverage_2sigma")
 
@@ -81,7 +83,7 @@ def evaluate(data_dir: Path | str, models_dir: Path | str, out_dir: Path | str,
     result = {"per_k": per_k, "ckm": regression_scores(np.stack(lv_ckm), np.stack(lv_loc))}
     out.mkdir(parents=True, exist_ok=True)
     save_json(out / "evaluation.json", result, sort_keys=False)  # k in increasing order
-    atomic_write_bytes(out / "evaluation.md", summary_markdown(result, len(test)).encode())
+    write_bytes_atomic(out / "evaluation.md", summary_markdown(result, len(test)).encode())
     for k in map_ks:
         if int(k) not in var_by_k:
             raise ValueError(f"map_ks: k={k} is not in the trained K = {loc.k_values.tolist()}")
@@ -133,4 +135,4 @@ def variance_map(ckm, positions: np.ndarray, loc_var: np.ndarray, k: int, path: 
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=110)
     plt.close(fig)
-    atomic_write_bytes(path, buffer.getvalue())
+    write_bytes_atomic(path, buffer.getvalue())

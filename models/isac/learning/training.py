@@ -33,9 +33,10 @@ import torch
 from tqdm.auto import tqdm
 
 from fgraph_models.isac.learning.checkpoints import load_json, load_state, save_json, save_state
-from fgraph_models.isac.radio.features import FeatureConfig, make_features, reference_amplitude
-from fgraph_models.isac.learning.data import add_noise, load_split, noise_variance
 from fgraph_models.isac.learning.nets import LocalizationCkm, Localizer
+from fgraph_models.isac.learning.noise import add_noise
+from fgraph_models.isac.radio.dataset import load_split, noise_variance
+from fgraph_models.isac.radio.features import FeatureConfig, make_features, reference_amplitude
 
 K_PAPER = (50, 100, 150, 200, 250, 300, 350, 400)
 DEPTHS = {18: (2, 2, 2, 2), 34: (3, 4, 6, 3)}
@@ -330,14 +331,15 @@ def _train_ckm(run: _Run, model: Localizer, pool) -> LocalizationCkm:
 
 
 def export_ckm(ckm: LocalizationCkm, path: Path) -> None:
-    """Write the CKM's float32 weights as safetensors (read by ``fgraph_models.isac.learning.callbacks.load_ckm``)."""
+    """Write the CKM's float32 weights as safetensors (read by
+    ``fgraph_models.isac.learning.callbacks.load_ckm``)."""
     from safetensors.numpy import save
 
-    from fgraph_models.isac.learning.checkpoints import atomic_write_bytes
+    from fgraph_models.isac.store import write_bytes_atomic
 
     tensors = {k: v.detach().cpu().numpy().astype(np.float32)
                for k, v in ckm.state_dict().items()}
-    atomic_write_bytes(path, save(tensors))
+    write_bytes_atomic(path, save(tensors))
 
 
 def _prepare(data_dir: Path, out: Path, config: TrainConfig, stage1) -> _Run:

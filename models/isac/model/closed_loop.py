@@ -4,7 +4,8 @@ Many runs, each a ``RunSpec(seed, method, horizon)``, step together. At each t =
 
 1. **plan** — one ``plan`` call per horizon group, on the beliefs q(s_t) of all its runs, with
    the desired window y^des_{t+1 … t+T} (Sec. IV-B);
-2. **act** — each method's policy (``fgraph_models.isac.model.policies``) turns its rows of the plan into
+2. **act** — each method's policy (``fgraph_models.isac.model.policies``) turns its rows of the
+plan into
    (u_t, k_{t+1});
 3. **move** — the true state s_{t+1} = A s_t + B u_t + w_t, w_t ~ N(0, Q) (eq.
    ``state_transition``);

@@ -1,1 +1,1 @@
-"""The radio side: the street-canyon scene, ray-traced channels, the dataset and F_loc's input features."""
+"""The radio side: the street-canyon scene, ray-traced channels, the dataset, F_loc's features."""

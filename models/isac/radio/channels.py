@@ -169,13 +169,6 @@ def add_noise(cfr: np.ndarray, rng: np.random.Generator, noise: NoiseModel | Non
     return h.astype(np.complex64) + w.view(np.complex64)[..., 0]
 
 
-def snr_db(cfr: np.ndarray, noise: NoiseModel | None = None) -> np.ndarray:
-    """Per-sample mean per-subcarrier SNR (dB) of a noiseless ``cfr (n, M, N)``."""
-    noise = noise or NoiseModel()
-    power = np.mean(np.abs(np.asarray(cfr)) ** 2, axis=tuple(range(1, np.ndim(cfr))))
-    return 10 * np.log10(power / float(noise.noise_variance()))
-
-
 def trace_cfr(canyon: Any, positions: np.ndarray,
               num_subcarriers: int = NUM_SUBCARRIERS,
               spacing_hz: float = SUBCARRIER_SPACING_HZ) -> np.ndarray:

@@ -2,19 +2,21 @@
 
 Layout (HDF5, h5py): groups ``stage1``, ``stage2``, ``test``, each with ``positions (n, 2)
 float64`` (ME ground positions, m) and ``cfr (n, 16, 400) complex64``, the noiseless unit-pilot
-CFR of :mod:`fgraph_models.isac.radio.channels` (antenna × subcarrier, absolute delays). Root attributes carry
-the scene, BS and arrays, frequencies, solver settings, seed, split sizes, power and noise per
-subcarrier, the Sionna variant and the package versions (``metadata_json`` holds all of them).
+CFR of :mod:`fgraph_models.isac.radio.channels` (antenna × subcarrier, absolute delays). Root
+attributes carry the scene, BS and arrays, frequencies, solver settings, seed, split sizes, power
+and noise per subcarrier, the Sionna variant and the package versions (``metadata_json`` holds all
+of them).
 
 Generation (:func:`generate_dataset`) is atomic and resumable:
 
 1. All positions (stage1, then stage2, then test) are drawn at once from
    ``numpy.random.default_rng(seed)``, outdoors only, and saved with the plan into the work
-   folder ``DIR/.channels.partial/`` (each file written to a temp name, then ``os.replace``).
+   folder ``DIR/.channels.partial/`` (each file through the atomic store,
+   :mod:`fgraph_models.isac.store`).
 2. The positions are traced in fixed chunks of ``chunk_size`` receivers, one PathSolver call
    per chunk; each finished chunk is saved atomically as ``chunk_XXXXX.npy``.
-3. When every chunk exists, ``channels.h5`` is assembled into a temp file, moved into place
-   with ``os.replace``, and the work folder is removed.
+3. When every chunk exists, ``channels.h5`` is assembled through the atomic store and the
+   work folder is removed.
 
 A run killed at any point leaves either complete chunk files or nothing; rerunning the same
 command reuses the stored positions and completed chunks, so no sample is lost or duplicated,
@@ -42,6 +44,7 @@ from fgraph_models.isac.radio.channels import (
 )
 from fgraph_models.isac.radio.dataset_presets import SPLITS
 from fgraph_models.isac.radio.scene import NUM_BS_ANTENNAS, SceneConfig
+from fgraph_models.isac.store import atomic_path, write_text_atomic
 
 FILE_NAME = "channels.h5"
 WORK_DIR_NAME = ".channels.partial"
@@ -73,19 +76,10 @@ def package_versions() -> dict[str, str]:
     return versions
 
 
-def _atomic_save_npy(path: Path, array: np.ndarray) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        np.save(fh, array)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+def save_npy_atomic(path: Path, array: np.ndarray) -> None:
+    """``np.save`` through the atomic store (the work folder's positions and chunks)."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as handle:
+        np.save(handle, array)
 
 
 def dataset_plan(sizes: dict[str, int], seed: int, config: SceneConfig, chunk_size: int,
@@ -119,8 +113,8 @@ def start_or_resume(work: Path, plan: dict[str, Any], footprints: Any, region: A
     work.mkdir(parents=True, exist_ok=True)
     positions = sample_outdoor_positions(sum(plan["sizes"].values()),
                                          np.random.default_rng(plan["seed"]), footprints, region)
-    _atomic_save_npy(work / "positions.npy", positions)
-    _atomic_write_text(plan_file, json.dumps(plan, indent=1, sort_keys=True))
+    save_npy_atomic(work / "positions.npy", positions)
+    write_text_atomic(plan_file, json.dumps(plan, indent=1, sort_keys=True))
     return positions
 
 
@@ -133,7 +127,7 @@ def commit_chunk(work: Path, index: int, cfr: np.ndarray, positions: np.ndarray,
         bad = start + int(np.flatnonzero(~np.isfinite(cfr).all(axis=(1, 2)))[0])
         raise ValueError(f"traced CFR of position {bad} ({positions[bad].tolist()}) "
                          "is not finite")
-    _atomic_save_npy(work / f"chunk_{index:05d}.npy", cfr)
+    save_npy_atomic(work / f"chunk_{index:05d}.npy", cfr)
 
 
 def generate_dataset(out_dir: str | os.PathLike, sizes: dict[str, int], seed: int,
@@ -144,9 +138,10 @@ def generate_dataset(out_dir: str | os.PathLike, sizes: dict[str, int], seed: in
 
     ``sizes`` maps ``stage1``/``stage2``/``test`` to sample counts. An existing complete file
     made with the same plan is returned as is; one made with another plan is a ValueError.
-    ``threads`` sets the LLVM backend's threads (:func:`fgraph_models.isac.radio.scene.set_rt_threads`;
-    ``1`` makes the channels bitwise reproducible, the default all cores reproduces them to
-    float32 accumulation order, ~1e-5 relative).
+    ``threads`` sets the LLVM backend's threads
+    (:func:`fgraph_models.isac.radio.scene.set_rt_threads`; ``1`` makes the channels bitwise
+    reproducible, the default all cores reproduces them to float32 accumulation order, ~1e-5
+    relative).
     """
     from fgraph_models.isac.radio.scene import set_rt_threads
 
@@ -227,7 +222,6 @@ def _assemble(final: Path, work: Path, positions: np.ndarray, plan: dict[str, An
     missing = [f.name for f in chunk_files if not f.exists()]
     if missing:
         raise ValueError(f"{work}: missing chunk files {missing[:3]} (interrupted?)")
-    tmp = final.with_name(final.name + ".tmp")
     meta = {
         **{f"scene_{k}": v for k, v in config.to_metadata().items()},
         **noise.to_metadata(),
@@ -245,7 +239,7 @@ def _assemble(final: Path, work: Path, positions: np.ndarray, plan: dict[str, An
         "rt_variant": rt_variant(), "package_versions": package_versions(),
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    with h5py.File(tmp, "w") as h5:
+    with atomic_path(final) as tmp, h5py.File(tmp, "w") as h5:
         for key, value in meta.items():
             if value is None:
                 continue
@@ -277,15 +271,14 @@ def _assemble(final: Path, work: Path, positions: np.ndarray, plan: dict[str, An
                     dset[a - split_offset:b - split_offset] = block[a - lo:b - lo]
         if offset != total or hi != total:
             raise ValueError(f"{work}: chunks cover {hi} of {offset} positions")
-    os.replace(tmp, final)
 
 
 def _resolve(path: str | os.PathLike) -> Path:
     p = Path(path)
-    if p.is_dir():
+    if p.is_dir() or (not p.exists() and p.suffix != ".h5"):  # a dataset folder
         p = p / FILE_NAME
     if not p.is_file():
-        raise ValueError(f"dataset file {p} not found (run `isac dataset --out {p.parent}`)")
+        raise ValueError(f"dataset file {p} does not exist (run `isac dataset --out {p.parent}`)")
     return p
 
 
@@ -325,13 +318,6 @@ def read_metadata(path: str | os.PathLike) -> dict[str, Any]:
     return meta
 
 
-def split_size(path: str | os.PathLike, split: str) -> int:
-    """Number of samples in ``split`` without reading the channels."""
-    p = _resolve(path)
-    with _open(p) as h5:
-        return int(_group(h5, p, split)["positions"].shape[0])
-
-
 def _group(h5: Any, path: Path, split: str) -> Any:
     if split not in SPLITS:
         raise ValueError(f"split must be one of {list(SPLITS)}, got {split!r}")
@@ -343,10 +329,14 @@ def _group(h5: Any, path: Path, split: str) -> Any:
 
 def load_split(path: str | os.PathLike, split: str, indices: np.ndarray | slice | None = None,
                check_finite: bool = True) -> ChannelSplit:
-    """Read ``split`` (optionally rows ``indices``, sorted) of a dataset file or folder.
+    """Read ``split`` (optionally rows ``indices``, sorted) of a dataset file or folder, checked.
 
-    Checks shapes and dtypes, and with ``check_finite`` that every position and channel is
-    finite (a ValueError names the split and the first bad sample otherwise).
+    The one loader of the dataset (training, evaluation, sensors and tests all read through it).
+    A ``ValueError`` names the file and split when: the file is missing, not HDF5 or not an
+    fgraph channel dataset (its ``format`` attribute); the split is unknown or lacks
+    ``positions``/``cfr``; the shapes are not ``(n, 2)`` and ``(n, 16, 400)``; the CFR is not
+    complex64; the split (or the selection) is empty; and, with ``check_finite``, a position
+    or channel is NaN/inf (naming the first bad sample).
     """
     p = _resolve(path)
     with _open(p) as h5:
@@ -365,6 +355,9 @@ def load_split(path: str | os.PathLike, split: str, indices: np.ndarray | slice 
             cfr = np.asarray(cfr_ds[sel])
         except (OSError, KeyError) as err:
             raise ValueError(f"dataset file {p}: cannot read {split!r} (corrupt?): {err}") from None
+    if positions.shape[0] == 0:
+        raise ValueError(f"{p}[{split}] is empty" if n == 0 else
+                         f"{p}[{split}]: the selection {indices!r} holds no sample")
     if check_finite:
         rows = np.arange(n)[sel]
         bad_pos = ~np.isfinite(positions).all(axis=-1)
@@ -376,6 +369,35 @@ def load_split(path: str | os.PathLike, split: str, indices: np.ndarray | slice 
             raise ValueError(f"{p}[{split}]: {what} of sample {i} is NaN/inf "
                              f"({count} bad sample(s))")
     return ChannelSplit(split, positions, cfr)
+
+
+#: Root attributes that may hold the noise variance per subcarrier (in the CFR's squared
+#: units), in the order they are looked for.
+NOISE_ATTRS = (
+    "noise_variance_per_subcarrier",
+    "noise_var_per_subcarrier",
+    "noise_variance",
+    "noise_var",
+)
+
+
+def noise_variance(path: str | os.PathLike) -> float:
+    """The noise variance per subcarrier of a dataset (file or folder), from its root attributes.
+
+    Raises:
+        ValueError: no attribute of :data:`NOISE_ATTRS`, or a value that is not finite and > 0
+            (the dataset was traced with ``allocation='band'``, whose noise depends on k).
+    """
+    p = _resolve(path)
+    with _open(p) as h5:
+        for key in NOISE_ATTRS:
+            if key in h5.attrs:
+                value = float(np.asarray(h5.attrs[key]).reshape(-1)[0])
+                if not (np.isfinite(value) and value > 0):
+                    raise ValueError(f"dataset file {p}: attribute {key}={value} must be > 0")
+                return value
+        raise ValueError(f"dataset file {p} has none of the noise attributes {NOISE_ATTRS}; "
+                         f"found {sorted(h5.attrs)}")
 
 
 def make_tiny_dataset(out_dir: str | os.PathLike, seed: int = 0,

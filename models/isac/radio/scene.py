@@ -359,37 +359,3 @@ def default_footprints() -> Footprints:
         scene = rt.load_scene(rt.scene.simple_street_canyon, merge_shapes=False)
         _FOOTPRINTS_CACHE.append(Footprints.from_scene(scene))
     return _FOOTPRINTS_CACHE[0]
-
-
-def save_sampling_figure(path: str, positions: np.ndarray, footprints: Footprints,
-                         region: SamplingRegion | None = None) -> None:
-    """PNG/PDF of sampled ME ``positions`` over the building footprints, BS and reference line."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Polygon, Rectangle
-
-    region = region or SamplingRegion()
-    fig, ax = plt.subplots(figsize=(9, 5.2))
-    for name, outline in footprints.outlines().items():
-        ax.add_patch(Polygon(outline, closed=True, fc="0.75", ec="0.3", lw=0.8))
-        cx, cy = outline.mean(axis=0)
-        ax.text(cx, cy, name, ha="center", va="center", fontsize=8, color="0.2")
-    ax.add_patch(Rectangle((region.x_min, region.y_min), region.x_max - region.x_min,
-                           region.y_max - region.y_min, fill=False, ec="tab:blue", ls="--",
-                           lw=1.0, label="sampling region"))
-    ax.scatter(positions[:, 0], positions[:, 1], s=1.5, c="tab:orange", alpha=0.6,
-               label=f"{len(positions)} sampled ME positions", rasterized=True)
-    ax.plot([-50, 50], [0, 0], "k-", lw=1.2, label="reference line")
-    ax.plot(BS_POSITION[0], BS_POSITION[1], "r^", ms=9, label="BS (−32, 12, 35), ULA along x")
-    ax.set_xlim(-75, 75)
-    ax.set_ylim(-40, 58)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.legend(loc="upper center", ncol=2, fontsize=7, framealpha=0.9)
-    ax.set_title("simple_street_canyon: footprints read from the meshes, outdoor sampling")
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)

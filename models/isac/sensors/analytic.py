@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from fgraph_models.isac.sensors import RowStreams, check_measure_input
+from fgraph_models.isac.sensors.protocol import RowStreams, check_measure_input
 
 __all__ = [
     "SIMPLE_STREET_CANYON_BUILDINGS",

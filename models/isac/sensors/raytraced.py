@@ -4,7 +4,8 @@ At every closed-loop step, for the ``n`` simultaneous runs:
 
 1. trace the noiseless CFR at every run's **true** position, all runs in **one** PathSolver
    call (:func:`fgraph_models.isac.radio.channels.trace_cfr`, absolute delays, 400 subcarriers);
-2. add fresh measurement noise (:func:`fgraph_models.isac.radio.channels.add_noise`, the dataset's noise
+2. add fresh measurement noise (:func:`fgraph_models.isac.radio.channels.add_noise`, the dataset's
+noise
    model: 23 dBm over 400 subcarriers, −174 dBm/Hz), one independent draw per run;
 3. apply the localization network ``F_loc`` to the band of each run's ``k``
    (``localizer.predict(cfr_noisy (n, 16, 400), k (n,))`` cuts each band itself) and return
@@ -26,14 +27,13 @@ import numpy as np
 
 from fgraph_models.isac.radio.channels import SUBCARRIER_COUNTS, NoiseModel, add_noise, trace_cfr
 from fgraph_models.isac.radio.scene import SceneConfig, StreetCanyon, set_rt_threads
-
-from fgraph_models.isac.sensors import check_measure_input
+from fgraph_models.isac.sensors.protocol import check_measure_input
 
 __all__ = ["Localizer", "RaytracedSensor", "make"]
 
 
 class Localizer(Protocol):
-    """``F_loc`` as the sensor uses it (``fgraph_models.isac.learning.callbacks.LearnedLocalizer`` fits)."""
+    """``F_loc`` as the sensor uses it (``learning.callbacks.LearnedLocalizer`` fits)."""
 
     def predict(self, cfr_noisy: np.ndarray, k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Positions ``(n, 2)`` and variances ``(n, 2)`` from noisy CFRs ``(n, 16, 400)``."""

@@ -16,6 +16,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from fgraph_models.isac.radio.dataset import FORMAT
+
 C_LIGHT = 299_792_458.0
 F_C = 3e9
 SPACING = 250e3
@@ -74,6 +76,7 @@ def write_dataset(path: Path, sizes: dict[str, int], seed: int = 0) -> Path:
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)
     with h5py.File(path / "channels.h5", "w") as f:
+        f.attrs["format"] = FORMAT  # what the dataset loader checks first
         f.attrs["noise_variance_per_subcarrier"] = noise_variance_per_subcarrier()
         f.attrs["subcarrier_spacing_hz"] = SPACING
         f.attrs["num_subcarriers"] = 400

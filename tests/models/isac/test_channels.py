@@ -115,11 +115,16 @@ def test_add_noise_bad_input():
 def test_traced_cfr_shapes_and_absolute_delays():
     """Full tracing (depth 3, diffraction): finite (n, 16, 400), first arrival ≥ LOS delay."""
     pytest.importorskip("sionna.rt")
-    from fgraph_models.isac.radio.scene import BS_POSITION, SceneConfig, StreetCanyon, sample_outdoor_positions
+    from fgraph_models.isac.radio.scene import (
+        BS_POSITION,
+        SceneConfig,
+        StreetCanyon,
+        sample_outdoor_positions,
+    )
 
     canyon = StreetCanyon(SceneConfig(samples_per_src=10_000))
     pos = sample_outdoor_positions(12, np.random.default_rng(0), canyon.footprints)
-    from fgraph_models.isac.radio.channels import snr_db, trace_cfr
+    from fgraph_models.isac.radio.channels import NoiseModel, trace_cfr
 
     h = trace_cfr(canyon, pos)
     assert h.shape == (12, 16, 400) and h.dtype == np.complex64
@@ -138,5 +143,6 @@ def test_traced_cfr_shapes_and_absolute_delays():
     assert np.all(first > tau_los - 20e-9), (first - tau_los) * 1e9
     assert np.all(first < tau_los + 400e-9)  # and it is absolute, not normalised to 0
     assert tau_los.min() > 30e-9
-    snr = snr_db(h)
+    # mean per-subcarrier SNR |H|²/σ² of each noiseless sample, in dB
+    snr = 10 * np.log10(np.mean(np.abs(h) ** 2, axis=(1, 2)) / NoiseModel().noise_variance())
     assert 15 < np.median(snr) < 60

@@ -2,7 +2,13 @@
 
 import numpy as np
 
-from fgraph_models.isac.model.costs import CostLedger, control_cost, estimation_cost, mean_std, sensing_cost
+from fgraph_models.isac.model.costs import (
+    CostLedger,
+    control_cost,
+    estimation_cost,
+    mean_std,
+    sensing_cost,
+)
 
 
 def test_cost_terms_by_hand():

@@ -25,7 +25,6 @@ from fgraph_models.isac.radio.dataset import (  # noqa: E402
     make_tiny_dataset,
     read_metadata,
     scene_config_from_metadata,
-    split_size,
 )
 from fgraph_models.isac.radio.dataset_presets import PRESETS, SPLITS, get_preset  # noqa: E402
 from fgraph_models.isac.radio.scene import (  # noqa: E402
@@ -59,7 +58,7 @@ def test_layout_shapes_and_finite(reference):
             assert h5[split]["cfr"].dtype == np.complex64
     for split, n in SIZES.items():
         data = load_split(reference, split)
-        assert len(data) == n == split_size(reference.parent, split)
+        assert len(data) == n
         assert np.isfinite(data.cfr.view(np.float32)).all()
         assert (np.abs(data.cfr).max(axis=(1, 2)) > 0).all()
     assert not (reference.parent / WORK_DIR_NAME).exists()
@@ -100,7 +99,8 @@ def test_metadata_is_complete(reference):
 
 
 def _kill_after_first_chunk(out: Path) -> None:
-    cmd = [sys.executable, "-m", "fgraph_models.isac.cli.data", "--out", str(out), "--preset", "tiny",
+    cmd = [sys.executable, "-m", "fgraph_models.isac.cli.data", "--out", str(out),
+           "--preset", "tiny",
            "--positions", str(sum(SIZES.values())), "--seed", str(SEED),
            "--samples-per-src", str(SPP), "--chunk-size", str(CHUNK), "--threads", "1",
            "--no-progress"]
@@ -153,7 +153,7 @@ def test_partial_work_with_another_plan_is_refused(tmp_path):
 
 
 def test_missing_and_corrupt_files(reference, tmp_path):
-    with pytest.raises(ValueError, match="not found"):
+    with pytest.raises(ValueError, match=r"nowhere/channels\.h5 does not exist"):
         load_split(tmp_path / "nowhere", "stage1")
     junk = tmp_path / "junk"
     junk.mkdir()
@@ -186,6 +186,44 @@ def test_nan_channel_is_named(reference, tmp_path):
         load_split(bad, "stage2")
     load_split(bad, "stage1")  # the other splits still load
     assert not np.isfinite(load_split(bad, "stage2", check_finite=False).cfr[3]).all()
+
+
+def _copy_with(reference: Path, where: Path, edit) -> Path:
+    where.mkdir()
+    shutil.copy(reference, where / "channels.h5")
+    with h5py.File(where / "channels.h5", "r+") as h5:
+        edit(h5)
+    return where
+
+
+def test_one_loader_with_the_stricter_checks(reference, tmp_path):
+    """The unified loader keeps both former loaders' checks: the training loader's empty-split
+    refusal and the dataset loader's format and dtype checks (either one alone let a case
+    through)."""
+    def empty(h5):
+        del h5["test"]
+        group = h5.create_group("test")
+        group.create_dataset("positions", shape=(0, 2), dtype=np.float64)
+        group.create_dataset("cfr", shape=(0, 16, 400), dtype=np.complex64)
+
+    def complex128(h5):
+        cfr = h5["stage1"]["cfr"][...].astype(np.complex128)
+        del h5["stage1"]["cfr"]
+        h5["stage1"]["cfr"] = cfr
+
+    def unformatted(h5):
+        del h5.attrs["format"]
+
+    with pytest.raises(ValueError, match=r"\[test\] is empty"):
+        load_split(_copy_with(reference, tmp_path / "empty", empty), "test")
+    with pytest.raises(ValueError, match="expected complex64, got complex128"):
+        load_split(_copy_with(reference, tmp_path / "c128", complex128), "stage1")
+    with pytest.raises(ValueError, match="not an fgraph channel dataset"):
+        load_split(_copy_with(reference, tmp_path / "plain", unformatted), "stage1")
+    with pytest.raises(ValueError, match="holds no sample"):
+        load_split(reference, "stage1", indices=np.array([], dtype=np.int64))
+    first = load_split(reference, "stage1", indices=slice(0, 2))
+    assert len(first) == 2 and first.cfr.dtype == np.complex64
 
 
 def test_presets_and_bad_sizes(tmp_path):

@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from fgraph_models.isac.learning.evaluation import METRICS, evaluate, localization_metrics, regression_scores
+from fgraph_models.isac.learning.evaluation import (
+    METRICS,
+    evaluate,
+    localization_metrics,
+    regression_scores,
+)
 from tests.models.isac.learned_fixtures import tiny_dataset, tiny_models
 
 

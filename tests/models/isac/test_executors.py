@@ -15,9 +15,9 @@ from fgraph_models.isac.experiments.executors import (
     LocalExecutor,
     Shard,
     ShardStore,
-    atomic_write_json,
     make_executor,
 )
+from fgraph_models.isac.store import write_json_atomic
 
 
 def random_walk_shard(seed: int, n: int, sleep: float = 0.0) -> dict:
@@ -81,7 +81,7 @@ def test_bad_input_is_named(tmp_path: Path) -> None:
         make_executor("local", scheduler="tcp://127.0.0.1:1")
     with pytest.raises(RuntimeError, match="shard 'f' failed 2 times"):
         LocalExecutor(1, retries=1).run([Shard("f", fail_shard, {"seed": 1})])
-    atomic_write_json(tmp_path / "x.json", {"a": np.float64(1.5)})
+    write_json_atomic(tmp_path / "x.json", {"a": np.float64(1.5)})
     assert (tmp_path / "x.json").read_text().strip() == '{\n  "a": 1.5\n}'
 
 

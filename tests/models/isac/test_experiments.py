@@ -5,9 +5,6 @@ import json
 import numpy as np
 import pytest
 
-from fgraph_models.isac.model.ckm import AnalyticCkm
-from fgraph_models.isac.model.config import IsacConfig
-from fgraph_models.isac.model.costs import COST_KEYS
 from fgraph_models.isac.experiments.paper import (
     config_dict,
     horizon_runs,
@@ -20,6 +17,9 @@ from fgraph_models.isac.experiments.paper import (
     table_markdown,
     table_runs,
 )
+from fgraph_models.isac.model.ckm import AnalyticCkm
+from fgraph_models.isac.model.config import IsacConfig
+from fgraph_models.isac.model.costs import COST_KEYS
 from fgraph_models.isac.sensors.analytic import AnalyticSensor
 
 METHODS = ("aif", "prior_k_aif_u", "aif_k_greedy_u")
@@ -111,8 +111,8 @@ def test_bad_input(setup):
 
 
 def test_figures_accept_a_sensor_or_a_ckm_and_write_png_and_pdf(setup, tmp_path):
-    from fgraph_models.isac.experiments.paper import run_trajectory
     from fgraph_models.isac.experiments.figures import plot_horizon, plot_trajectory
+    from fgraph_models.isac.experiments.paper import run_trajectory
 
     cfg, sensor, ckm = setup
     rec = run_trajectory(cfg, sensor, ckm, seed=0)

@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 import torch
 
-from fgraph_models.isac.learning.checkpoints import load_state
-from fgraph_models.isac.learning.data import add_noise, load_split, noise_variance
 from fgraph_models.isac.learning.callbacks import load_ckm, load_localizer
+from fgraph_models.isac.learning.checkpoints import load_state
 from fgraph_models.isac.learning.nets import LocalizationCkm
+from fgraph_models.isac.learning.noise import add_noise
 from fgraph_models.isac.learning.training import ckm_inputs
+from fgraph_models.isac.radio.dataset import load_split, noise_variance
 from tests.models.isac.learned_fixtures import tiny_dataset, tiny_models
 
 K = (50, 100, 150, 200, 250, 300, 350, 400)

@@ -270,7 +270,8 @@ def _real_stages_available() -> bool:
     import importlib.util
 
     needed = ("sionna.rt", "torch", "h5py", "fgraph_models.isac.sensors.raytraced",
-              "fgraph_models.isac.learning.evaluation", "fgraph_models.isac.learning.training", "fgraph_models.isac.experiments.paper")
+              "fgraph_models.isac.learning.evaluation", "fgraph_models.isac.learning.training",
+              "fgraph_models.isac.experiments.paper")
     try:
         return all(importlib.util.find_spec(m) is not None for m in needed)
     except ModuleNotFoundError:
@@ -381,8 +382,8 @@ def test_tiny_reproduce_end_to_end(tmp_path: Path) -> None:
 def _sharded_dataset_equals_the_serial_one(tmp_path: Path, executor) -> None:
     """The dataset stage on ``executor`` (chunks as shards) against the serial, in-process
     tiny dataset: same positions, byte-identical CFRs."""
-    from fgraph_models.isac.radio.dataset import load_split, make_tiny_dataset
     from fgraph_models.isac.experiments.pipeline.stages import DATASET_STAGE
+    from fgraph_models.isac.radio.dataset import load_split, make_tiny_dataset
 
     config = presets.preset("tiny")
     result = run_pipeline(config, tmp_path / executor.name, [DATASET_STAGE], executor=executor,

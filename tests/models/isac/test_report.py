@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from fgraph_models.isac.experiments import report
-from fgraph_models.isac.experiments.executors import atomic_write_json
+from fgraph_models.isac.store import write_json_atomic
 
 
 def _fixture(tmp_path: Path) -> dict:
@@ -39,7 +39,7 @@ def _fixture(tmp_path: Path) -> dict:
     paths = {}
     for name, obj in (("table", table), ("horizon", horizon), ("evaluation", evaluation)):
         paths[name] = tmp_path / f"{name}.json"
-        atomic_write_json(paths[name], obj)
+        write_json_atomic(paths[name], obj)
     fig, ax = plt.subplots(figsize=(2, 1))
     ax.plot([0, 1])
     paths["trajectory"] = tmp_path / "trajectory.png"
@@ -82,7 +82,7 @@ def test_every_number_comes_from_the_files(tmp_path: Path) -> None:
     assert md.index("| 50 |") < md.index("| 400 |")  # k sorted numerically
     # a changed file changes the report: nothing is cached or hard-coded
     fx["table"]["methods"]["aif"]["J_est"]["mean"] = 654.321
-    atomic_write_json(fx["paths"]["table"], fx["table"])
+    write_json_atomic(fx["paths"]["table"], fx["table"])
     md2 = _build(tmp_path, fx)[0].read_text()
     assert "654.32 ± 7.89" in md2 and "123.46" not in md2
 

@@ -14,12 +14,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from fgraph_models.isac.experiments.executors import LocalExecutor
+from fgraph_models.isac.experiments.sweep import COSTS, SweepSpec, parse_grid, run_sweep
 from fgraph_models.isac.model.ckm import make_ckm
 from fgraph_models.isac.model.closed_loop import RunSpec, simulate
 from fgraph_models.isac.model.config import IsacConfig
-from fgraph_models.isac.experiments.executors import LocalExecutor
 from fgraph_models.isac.sensors import make_sensor
-from fgraph_models.isac.experiments.sweep import COSTS, SweepSpec, parse_grid, run_sweep
 
 REPO = Path(__file__).resolve().parents[3]
 METHODS = ["aif", "prior_k_aif_u", "aif_k_greedy_u"]
@@ -149,7 +149,8 @@ def test_list_valued_and_sensor_fields_run(tmp_path: Path) -> None:
 
 
 def test_cli_sweep(tmp_path: Path) -> None:
-    cmd = [sys.executable, "-m", "fgraph_models.isac.cli.main", "sweep", "--grid", "alpha=1e-6,1e-5",
+    cmd = [sys.executable, "-m", "fgraph_models.isac.cli.main", "sweep",
+           "--grid", "alpha=1e-6,1e-5",
            "--seeds", "1", "--n-steps", "5", "--methods", "aif", "--workers", "1",
            "--no-progress", "--out", str(tmp_path)]
     done = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)

@@ -124,9 +124,9 @@ def test_nan_channels_and_missing_data_are_refused(tmp_path):
         cfr = f["stage1/cfr"][...]
         cfr[4, 0, 0] = np.nan
         f["stage1/cfr"][...] = cfr
-    with pytest.raises(ValueError, match=r"stage1/cfr has NaN .* samples \[4\]"):
+    with pytest.raises(ValueError, match=r"\[stage1\]: cfr of sample 4 is NaN/inf"):
         train(bad, tmp_path / "m", tiny_config())
-    with pytest.raises(ValueError, match="does not exist"):
+    with pytest.raises(ValueError, match=r"channels\.h5 does not exist"):
         train(tmp_path / "nowhere", tmp_path / "m2", tiny_config())
     assert TINY_SIZES["stage1"] == 24
 

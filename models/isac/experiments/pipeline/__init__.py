@@ -2,8 +2,9 @@
 
 dataset → training → evaluation → table → horizon → trajectory → report. See
 :mod:`fgraph_models.isac.experiments.pipeline.runner` for keys, skipping and resuming,
-:mod:`fgraph_models.isac.experiments.pipeline.stages` for the stages, and :mod:`fgraph_models.isac.experiments.pipeline.presets` for
-the ``tiny`` / ``quick`` / ``paper`` configurations and ``CONFIG.toml`` files.
+:mod:`fgraph_models.isac.experiments.pipeline.stages` for the stages, and
+:mod:`fgraph_models.isac.experiments.pipeline.presets` for the ``tiny`` / ``quick`` / ``paper``
+configurations and ``CONFIG.toml`` files.
 """
 
 from fgraph_models.isac.experiments.pipeline.hashing import config_hash

@@ -1,12 +1,12 @@
 """The dataset stage of ``isac reproduce``: ray tracing, locally or sharded by position chunks.
 
-With the local executor and ``threads`` unset, :func:`fgraph_models.isac.radio.dataset.generate_dataset`
-traces its chunks itself (one PathSolver call per chunk, all cores). With Dask, or with
-``threads = 1`` (the ``quick`` and ``tiny`` presets), the chunks become shards traced on the
-executor's workers (the local pool runs one single-threaded worker per core); each finished
-chunk is committed into the dataset module's own work folder, so both
-paths resume from the same files and assemble the same ``channels.h5`` (bit for bit with
-``threads = 1``, tested).
+With the local executor and ``threads`` unset,
+:func:`fgraph_models.isac.radio.dataset.generate_dataset` traces its chunks itself (one PathSolver
+call per chunk, all cores). With Dask, or with ``threads = 1`` (the ``quick`` and ``tiny``
+presets), the chunks become shards traced on the executor's workers (the local pool runs one
+single-threaded worker per core); each finished chunk is committed into the dataset module's own
+work folder, so both paths resume from the same files and assemble the same ``channels.h5`` (bit
+for bit with ``threads = 1``, tested).
 """
 
 from __future__ import annotations
@@ -25,9 +25,9 @@ def _raytraced(config: Mapping[str, Any]) -> bool:
 def dataset_settings(config: Mapping[str, Any]) -> dict[str, Any]:
     """Sizes, scene/solver settings, chunk size, seed and threads of the dataset stage.
 
-    ``dataset.scene`` overrides :class:`~fgraph_models.isac.radio.scene.SceneConfig` fields (another Sionna
-    scene, BS position, array size …); the ray-traced sensor of the closed loop then reads the
-    same settings back from the dataset's metadata.
+    ``dataset.scene`` overrides :class:`~fgraph_models.isac.radio.scene.SceneConfig` fields
+    (another Sionna scene, BS position, array size …); the ray-traced sensor of the closed loop
+    then reads the same settings back from the dataset's metadata.
     """
     import dataclasses
     from dataclasses import replace
@@ -133,9 +133,9 @@ def _canyon(scene: Any, threads: int | None) -> Any:
 
 
 def _trace_chunks_on_executor(ctx: StageContext, settings: Mapping[str, Any], scene: Any) -> None:
+    from fgraph_models.isac.experiments.executors import Shard
     from fgraph_models.isac.radio import dataset
     from fgraph_models.isac.radio.channels import NoiseModel
-    from fgraph_models.isac.experiments.executors import Shard
 
     if (ctx.work_dir / dataset.FILE_NAME).exists():
         return

@@ -9,7 +9,8 @@ A pipeline configuration is a nested mapping with one section per concern:
     ``"analytic"`` (the CRLB sensor and analytic CKM of issue 3; dataset, training and
     evaluation are then skipped).
 ``isac``
-    Overrides of :class:`fgraph_models.isac.IsacConfig` fields (``alpha``, ``q_goal``, ``sigma_w`` ...).
+    Overrides of :class:`fgraph_models.isac.IsacConfig` fields (``alpha``, ``q_goal``, ``sigma_w``
+    ...).
 ``dataset`` ``training`` ``evaluation`` ``table`` ``horizon`` ``trajectory``
     The options of each stage (see ``docs/reproduce.md``).
 
@@ -46,7 +47,7 @@ _PAPER: dict[str, Any] = {
     "seed": 0,
     "sensor": "raytraced",
     "isac": {"n_steps": 1000, "horizon": 10},
-    # fgraph_models.isac.radio.dataset_presets (split sizes, chunk size, rays) + overrides; threads=None: all
+    # radio.dataset_presets (split sizes, chunk size, rays) + overrides; threads=None: all
     "dataset": {"preset": "paper", "positions": None, "samples_per_src": None,
                 "chunk_size": None, "threads": None, "scene": {}},
     # fgraph_models.isac.learning.training.TrainConfig.preset(...) + TrainConfig field overrides

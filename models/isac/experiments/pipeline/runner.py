@@ -9,8 +9,8 @@ complete. A rerun
 
 - **skips** a stage whose manifest exists with the same key and whose outputs are intact;
 - **resumes** a stage without a manifest in the same folder: the stage keeps its partial work
-  there (completed shards in a :class:`~fgraph_models.isac.experiments.executors.ShardStore`, the dataset writer's
-  committed chunks, the trainer's checkpoints) and carries on from it.
+  there (completed shards in a :class:`~fgraph_models.isac.experiments.executors.ShardStore`, the
+  dataset writer's committed chunks, the trainer's checkpoints) and carries on from it.
 
 Outputs named in ``Stage.publish`` are copied (atomically) into ``RUN/`` under fixed names
 (``table.json``, ``horizon.json``, ``evaluation.json``, ``report.md`` ...). ``RUN/pipeline.json``
@@ -34,8 +34,9 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
-from fgraph_models.isac.experiments.executors import Executor, LocalExecutor, ShardStore, atomic_write_json
+from fgraph_models.isac.experiments.executors import Executor, LocalExecutor, ShardStore
 from fgraph_models.isac.experiments.pipeline.hashing import config_hash, file_sha256
+from fgraph_models.isac.store import atomic_path, write_json_atomic
 
 MANIFEST = "MANIFEST.json"
 VERSIONED_PACKAGES = ("numpy", "scipy", "torch", "sionna-rt", "mitsuba", "drjit", "h5py",
@@ -241,9 +242,8 @@ def _publish(work_dir: Path, run_dir: Path, names: Sequence[str]) -> None:
         source, target = work_dir / name, run_dir / name
         if target.is_file() and file_sha256(target) == file_sha256(source):
             continue
-        tmp = target.with_name(f".{target.name}.publish.tmp")
-        shutil.copyfile(source, tmp)
-        os.replace(tmp, target)
+        with atomic_path(target) as tmp:
+            shutil.copyfile(source, tmp)
 
 
 class _Bar:
@@ -279,9 +279,11 @@ def run_pipeline(config: Mapping[str, Any], run_dir: str | os.PathLike[str],
     """Runs the enabled ``stages`` in dependency order into ``run_dir``.
 
     Args:
-        config: the pipeline configuration (see :mod:`fgraph_models.isac.experiments.pipeline.presets`).
+        config: the pipeline configuration (see
+        :mod:`fgraph_models.isac.experiments.pipeline.presets`).
         run_dir: the run folder; created if absent.
-        stages: the stage definitions (:data:`fgraph_models.isac.experiments.pipeline.stages.STAGES`).
+        stages: the stage definitions
+            (:data:`fgraph_models.isac.experiments.pipeline.stages.STAGES`).
         executor: where sharded work runs (default: a local process pool).
         force: stage names to run again from scratch even when current (their partial work is
             discarded too; downstream stages follow only if the outputs change).
@@ -334,7 +336,7 @@ def run_pipeline(config: Mapping[str, Any], run_dir: str | os.PathLike[str],
                 if name in stage.publish:
                     info["sha256"] = file_sha256(work_dir / name)
                 outputs[name] = info
-            atomic_write_json(work_dir / MANIFEST, {
+            write_json_atomic(work_dir / MANIFEST, {
                 "stage": stage.name, "key": keys[stage.name], "version": stage.version,
                 "config": stage.settings(config),
                 "upstream": {d: keys[d] for d in stage.depends if d in keys},
@@ -350,7 +352,7 @@ def run_pipeline(config: Mapping[str, Any], run_dir: str | os.PathLike[str],
         bar.close()
         if own_executor:
             executor.close()
-    atomic_write_json(run_dir / "pipeline.json", {
+    write_json_atomic(run_dir / "pipeline.json", {
         "config": config, "stages": {n: dataclasses.asdict(r) for n, r in records.items()},
         "total_wall_s": sum(r.wall_s for r in records.values()),
     })

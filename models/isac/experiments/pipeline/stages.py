@@ -1,11 +1,12 @@
-"""The stages of ``isac reproduce``: dataset → training → evaluation → table → horizon →
-trajectory → report.
+"""The stages of ``isac reproduce``, dataset to report, each wrapping the code of its own module.
 
-Each stage wraps the code of its own module (``fgraph_models.isac.radio.dataset``, ``training``,
-``evaluation``, ``experiments``) and writes fixed file names into its work folder; the runner
-(:mod:`fgraph_models.isac.experiments.pipeline.runner`) keys, skips, resumes and publishes them. Resumption inside a
-stage comes from the wrapped code (the dataset's committed chunks, the trainer's checkpoints)
-or from the executor's shard store (closed-loop batches by seeds × methods × horizons).
+The order is dataset → training → evaluation → table → horizon → trajectory → report.
+Each stage wraps the code of its own module (``radio.dataset``, ``learning.training``,
+``learning.evaluation``, ``experiments.paper``) and writes fixed file names into its work folder;
+the runner (:mod:`fgraph_models.isac.experiments.pipeline.runner`) keys, skips, resumes and
+publishes them. Resumption inside a stage comes from the wrapped code (the dataset's committed
+chunks, the trainer's checkpoints) or from the executor's shard store (closed-loop batches by seeds
+× methods × horizons).
 
 With ``sensor = "analytic"`` the dataset, training and evaluation stages are disabled and the
 closed loop uses the analytic CRLB sensor and CKM of issue 3.
@@ -13,18 +14,12 @@ closed loop uses the analytic CRLB sensor and CKM of issue 3.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any
 
-from fgraph_models.isac.experiments.executors import atomic_write_json
 from fgraph_models.isac.experiments.pipeline.dataset_stage import DATASET_STAGE, dataset_settings
 from fgraph_models.isac.experiments.pipeline.runner import Stage, StageContext, read_manifest
-
-#: Files the run folder holds under fixed names once the pipeline has finished.
-PUBLISHED = ("table.json", "horizon.json", "evaluation.json", "trajectory.png", "report.md",
-             "report.html", "report_horizon.png", "report_trajectory.png")
+from fgraph_models.isac.store import atomic_path, write_json_atomic, write_text_atomic
 
 
 def raytraced(config: Mapping[str, Any]) -> bool:
@@ -32,34 +27,16 @@ def raytraced(config: Mapping[str, Any]) -> bool:
     return config.get("sensor") == "raytraced"
 
 
-def _require(module: str, what: str) -> Any:
-    import importlib
-
-    try:
-        return importlib.import_module(module)
-    except ModuleNotFoundError as err:
-        if err.name == module:
-            raise ValueError(f"stage {what!r} needs {module}, which this installation lacks") \
-                from err
-        raise
-
-
 # --------------------------------------------------------------------------- settings
 
 
 def isac_config(config: Mapping[str, Any], **changes: Any) -> Any:
     """The :class:`~fgraph_models.isac.IsacConfig` of the ``isac`` section (with ``changes``)."""
+    from fgraph_models.isac.experiments.runs import as_tuples
     from fgraph_models.isac.model.config import IsacConfig
-    from fgraph_models.isac.experiments.sweep import _tuples
 
-    fields = {k: _tuples(v) for k, v in config["isac"].items()}
+    fields = {k: as_tuples(v) for k, v in config["isac"].items()}
     return IsacConfig(**{**fields, **changes})
-
-
-def _isac_settings(config: Mapping[str, Any]) -> dict[str, Any]:
-    from fgraph_models.isac.experiments.paper import config_dict
-
-    return config_dict(isac_config(config))
 
 
 def train_config(config: Mapping[str, Any]) -> Any:
@@ -87,7 +64,7 @@ def _training_settings(config: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def run_training(ctx: StageContext) -> dict[str, Any]:
-    """Trains F_loc and F_ckm (``fgraph_models.isac.learning.training.train``), resuming from checkpoints."""
+    """Trains F_loc and F_ckm (``learning.training.train``), resuming from checkpoints."""
     from fgraph_models.isac.learning.training import train
 
     config = train_config(ctx.config)
@@ -107,7 +84,7 @@ TRAINING_STAGE = Stage(
 
 
 def run_evaluation(ctx: StageContext) -> dict[str, Any]:
-    """Held-out evaluation of F_loc and F_ckm (``fgraph_models.isac.learning.evaluation.evaluate``)."""
+    """Held-out evaluation of F_loc and F_ckm (``learning.evaluation.evaluate``)."""
     from fgraph_models.isac.learning.evaluation import evaluate
 
     section = ctx.config["evaluation"]
@@ -128,7 +105,8 @@ EVALUATION_STAGE = Stage(
 
 
 def observation_models(ctx: StageContext) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The (sensor, CKM) specs of :func:`fgraph_models.isac.experiments.sweep.closed_loop_shard` for this run."""
+    """The (sensor, CKM) specs of :func:`~fgraph_models.isac.experiments.runs.closed_loop_shard`
+    for this run."""
     subcarriers = list(isac_config(ctx.config).subcarriers)
     if not raytraced(ctx.config):
         return ({"name": "analytic", "kw": {"subcarriers": subcarriers}},
@@ -147,7 +125,7 @@ def _closed_loop(ctx: StageContext, runs: list[list[Any]], n_steps: int,
                  shard_runs: int) -> list[dict[str, Any]]:
     from fgraph_models.isac.experiments.executors import Shard
     from fgraph_models.isac.experiments.pipeline.hashing import config_hash
-    from fgraph_models.isac.experiments.sweep import closed_loop_shard
+    from fgraph_models.isac.experiments.runs import closed_loop_shard
 
     sensor, ckm = observation_models(ctx)
     shards = []
@@ -166,7 +144,6 @@ def run_table(ctx: StageContext) -> dict[str, Any]:
         config_dict,
         summarize_table,
         table_markdown,
-        write_text_atomic,
     )
 
     section, config = ctx.config["table"], isac_config(ctx.config)
@@ -183,8 +160,8 @@ def run_table(ctx: StageContext) -> dict[str, Any]:
 
 def run_horizon(ctx: StageContext) -> dict[str, Any]:
     """Fig. 4: average cost J/N per method and horizon (``horizon.json``, ``horizon.png``)."""
-    from fgraph_models.isac.experiments.paper import config_dict, summarize_horizon
     from fgraph_models.isac.experiments.figures import plot_horizon
+    from fgraph_models.isac.experiments.paper import config_dict, summarize_horizon
 
     section = ctx.config["horizon"]
     config = isac_config(ctx.config, n_steps=section["n_steps"])
@@ -202,14 +179,14 @@ def run_horizon(ctx: StageContext) -> dict[str, Any]:
 def trajectory_shard(isac: Mapping[str, Any], seed: int, method: str,
                      sensor: Mapping[str, Any], ckm: Mapping[str, Any]) -> dict[str, Any]:
     """Shard function: one recorded closed-loop run (true states and selected k)."""
-    from fgraph_models.isac.model.config import IsacConfig
     from fgraph_models.isac.experiments.paper import run_trajectory as record_run
     from fgraph_models.isac.experiments.pipeline.hashing import canonical_json
-    from fgraph_models.isac.experiments.sweep import _component, _tuples
+    from fgraph_models.isac.experiments.runs import as_tuples, build_component
+    from fgraph_models.isac.model.config import IsacConfig
 
-    config = IsacConfig(**{k: _tuples(v) for k, v in isac.items()})
-    result = record_run(config, _component("sensor", canonical_json(sensor)),
-                        _component("ckm", canonical_json(ckm)), seed=int(seed), method=method)
+    config = IsacConfig(**{k: as_tuples(v) for k, v in isac.items()})
+    result = record_run(config, build_component("sensor", canonical_json(sensor)),
+                        build_component("ckm", canonical_json(ckm)), seed=int(seed), method=method)
     return {"states": result.states[0], "k": result.k[0], "n_steps": result.n_steps,
             **{key: float(v[0]) for key, v in result.costs.items()}}
 
@@ -224,7 +201,7 @@ def run_trajectory(ctx: StageContext) -> dict[str, Any]:
     from fgraph_models.isac.experiments.executors import Shard
     from fgraph_models.isac.experiments.figures import plot_trajectory
     from fgraph_models.isac.experiments.pipeline.hashing import canonical_json
-    from fgraph_models.isac.experiments.sweep import _component
+    from fgraph_models.isac.experiments.runs import build_component
 
     section, config = ctx.config["trajectory"], isac_config(ctx.config)
     sensor_spec, ckm_spec = observation_models(ctx)
@@ -238,10 +215,10 @@ def run_trajectory(ctx: StageContext) -> dict[str, Any]:
     result = ctx.run_shards([shard])["trajectory"]
     states, k = result["states"], result["k"]
     if sensor_spec.get("name") == "analytic":
-        the_map = _component("sensor", canonical_json(sensor_spec)).variances
+        the_map = build_component("sensor", canonical_json(sensor_spec)).variances
         what = "sensor variances"
     else:  # the learned CKM, a callable (positions, k) -> variances
-        the_map, what = _component("ckm", canonical_json(ckm_spec)), "CKM variances"
+        the_map, what = build_component("ckm", canonical_json(ckm_spec)), "CKM variances"
     plot_trajectory(states, k, the_map, config, ctx.work_dir / "trajectory",
                     map_k=int(section["map_k"]))
     counts = {int(v): int((k == v).sum()) for v in config.subcarriers}
@@ -249,7 +226,8 @@ def run_trajectory(ctx: StageContext) -> dict[str, Any]:
         "seed": int(section["seed"]), "method": section["method"],
         "n_steps": int(result["n_steps"]), "k_counts": counts,
         **{key: result[key] for key in ("J_est", "J_ctrl", "J_sens", "J", "efe")}, "map": what})
-    np.savez(ctx.work_dir / "trajectory.npz", states=states, k=k)
+    with atomic_path(ctx.work_dir / "trajectory.npz") as tmp, open(tmp, "wb") as handle:
+        np.savez(handle, states=states, k=k)
     ctx.progress(1, 1)
     return {"seeds": {"trajectory run seed": int(section["seed"])}}
 
@@ -301,11 +279,7 @@ REPORT_STAGE = Stage(
 
 def write_summary(ctx: StageContext, name: str, obj: Mapping[str, Any]) -> None:
     """Writes a stage's JSON output atomically into its work folder."""
-    atomic_write_json(ctx.work_dir / name, obj)
-
-
-def load_json(path: Path) -> Any:
-    return json.loads(Path(path).read_text())
+    write_json_atomic(ctx.work_dir / name, obj)
 
 
 #: The stages of ``isac reproduce``, in order.

@@ -1,10 +1,10 @@
 """The localization network ``F_loc`` (eq. ``loc_model``; Sec. IV-C, ``subsec:training``).
 
-A shared :class:`~fgraph_models.isac.learning.nets.resnet.ResNet` backbone feeds a position head and **one variance
-head per k in K**, each a two-layer MLP (64 hidden units, 2 outputs). The position head predicts
-``[l_x, l_y]`` (in a normalised frame: ``(l - centre) / scale``, both stored in the config); the
-variance head of each sample's own ``k`` predicts ``[log σ_x², log σ_y²]`` in the same frame, so
-``Σ^loc = diag(σ_x², σ_y²) · scale²`` in metres².
+A shared :class:`~fgraph_models.isac.learning.nets.resnet.ResNet` backbone feeds a position head
+and **one variance head per k in K**, each a two-layer MLP (64 hidden units, 2 outputs). The
+position head predicts ``[l_x, l_y]`` (in a normalised frame: ``(l - centre) / scale``, both stored
+in the config); the variance head of each sample's own ``k`` predicts ``[log σ_x², log σ_y²]`` in
+the same frame, so ``Σ^loc = diag(σ_x², σ_y²) · scale²`` in metres².
 
 ``per_k_norm=True`` keeps the convolutions shared but gives the backbone's batch norms one set of
 statistics and affine parameters per k (see :mod:`fgraph_models.isac.learning.nets.resnet`).
