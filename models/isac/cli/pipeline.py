@@ -19,10 +19,14 @@ def add_executor_arguments(parser: argparse.ArgumentParser) -> None:
                        help="local process pool (default) or dask.distributed")
     group.add_argument("--scheduler", default=None, metavar="ADDRESS",
                        help="Dask scheduler address (tcp://… or tls://…); without it an "
-                            "embedded LocalCluster starts on 127.0.0.1")
+                            "embedded LocalCluster starts on 127.0.0.1 with temporary TLS "
+                            "credentials")
     group.add_argument("--workers", type=int, default=None,
                        help="local processes / embedded Dask workers (default: CPU count "
                             "for local, 2 for Dask)")
+    group.add_argument("--dashboard", action="store_true",
+                       help="serve the embedded Dask cluster's dashboard on 127.0.0.1 (off by "
+                            "default)")
     group.add_argument("--tls-ca-file", default=None, help="CA certificate (tls:// scheduler)")
     group.add_argument("--tls-cert", default=None, help="client certificate (tls:// scheduler)")
     group.add_argument("--tls-key", default=None, help="client private key (tls:// scheduler)")
@@ -40,8 +44,11 @@ def executor_from_args(args: argparse.Namespace) -> Any:
         if args.executor != "dask" or not args.scheduler:
             raise ValueError("TLS options need --executor dask --scheduler tls://…")
         security = tls_security(*tls)
+    if args.dashboard and (args.executor != "dask" or args.scheduler):
+        raise ValueError("--dashboard is for the embedded Dask cluster (--executor dask "
+                         "without --scheduler)")
     return make_executor(args.executor, workers=args.workers, scheduler=args.scheduler,
-                         security=security)
+                         security=security, dashboard=args.dashboard)
 
 
 def parse_set(items: list[str]) -> dict[str, Any]:

@@ -30,12 +30,14 @@ from typing import Any
 
 # Re-exported: shards and their store are part of this module's API.
 from fgraph_models.isac.experiments.shards import (
+    CorruptShardError,
     NullStore,
     Result,
     Shard,
     ShardStore,
     check_unique_keys,
 )
+from fgraph_models.isac.experiments.system_deps import system_hint
 
 Progress = Callable[[int, int], None]
 
@@ -88,9 +90,13 @@ class Executor:
 
         ``progress(done, total)`` is called once at the start and after every completed shard.
 
+        A stored result that cannot be read back is moved aside (named on stderr) and
+        recomputed. A shard that fails for good does not stop the others: every shard that
+        can finish is computed and stored first, then the failures are raised together.
+
         Raises:
             ValueError: duplicate shard keys.
-            RuntimeError: a shard still failed after ``retries`` retries (naming it).
+            RuntimeError: shards still failing after ``retries`` retries (naming each).
         """
         check_unique_keys(shards)
         store = store if store is not None else NullStore()
@@ -98,9 +104,12 @@ class Executor:
         todo = []
         for shard in shards:
             if store.has(shard.key):
-                results[shard.key] = store.load(shard.key)
-            else:
-                todo.append(shard)
+                try:
+                    results[shard.key] = store.load(shard.key)
+                    continue
+                except CorruptShardError as err:
+                    store.set_aside(shard.key, str(err))
+            todo.append(shard)
         total = len(shards)
         if progress:
             progress(len(results), total)
@@ -111,11 +120,21 @@ class Executor:
             if progress:
                 progress(len(results), total)
 
+        failures: dict[str, BaseException] = {}
         if todo:
-            self._execute(todo, completed)
+            self._execute(todo, completed, failures)
+        if failures:
+            names = "; ".join(f"{key!r} {err}" for key, err in failures.items())
+            raise RuntimeError(f"{len(failures)} of {total} shards failed after "
+                               f"{self.retries} retries ({names}); the {len(results)} that "
+                               "finished are stored, a rerun computes only the rest") \
+                from next(iter(failures.values()))
         return {shard.key: results[shard.key] for shard in shards}
 
-    def _execute(self, shards: list[Shard], completed: Callable[[str, Result], None]) -> None:
+    def _execute(self, shards: list[Shard], completed: Callable[[str, Result], None],
+                 failures: dict[str, BaseException]) -> None:
+        """Runs ``shards``, calling ``completed`` for each result and recording in
+        ``failures`` each shard that still fails after the retries."""
         raise NotImplementedError
 
     def close(self) -> None:
@@ -152,7 +171,8 @@ class LocalExecutor(Executor):
             self._executor.shutdown(wait=True, cancel_futures=True)
             self._executor = None
 
-    def _execute(self, shards: list[Shard], completed: Callable[[str, Result], None]) -> None:
+    def _execute(self, shards: list[Shard], completed: Callable[[str, Result], None],
+                 failures: dict[str, BaseException]) -> None:
         attempts = dict.fromkeys((s.key for s in shards), 0)
         pending = list(shards)
         if self.workers == 1:
@@ -162,14 +182,14 @@ class LocalExecutor(Executor):
                         result = _call(shard.fn, shard.kwargs)
                         break
                     except Exception as err:
-                        attempts[shard.key] += 1
-                        if attempts[shard.key] > self.retries:
-                            raise RuntimeError(f"shard {shard.key!r} failed "
-                                               f"{attempts[shard.key]} times: {err!r}") from err
-                completed(shard.key, result)
+                        if not self._count_failure(shard, attempts, err, failures):
+                            result = None
+                            break
+                if result is not None:
+                    completed(shard.key, result)
             return
         while pending:
-            pending = self._on_pool(pending, attempts, completed)
+            pending = self._on_pool(pending, attempts, completed, failures)
 
     def _pool(self) -> cf.ProcessPoolExecutor:
         """The worker pool, started on first use and kept across runs (workers keep their
@@ -186,7 +206,8 @@ class LocalExecutor(Executor):
         return self._executor
 
     def _on_pool(self, pending: list[Shard], attempts: dict[str, int],
-                 completed: Callable[[str, Result], None]) -> list[Shard]:
+                 completed: Callable[[str, Result], None],
+                 failures: dict[str, BaseException]) -> list[Shard]:
         """Runs ``pending``; returns the shards to run again on a new pool after a crash."""
         again: list[Shard] = []
         pool = self._pool()
@@ -200,11 +221,12 @@ class LocalExecutor(Executor):
                     result = future.result()
                 except cf.process.BrokenProcessPool as err:
                     broken = True
-                    self._count_failure(shard, attempts, err)
-                    again.append(shard)
+                    if self._count_failure(shard, attempts, err, failures):
+                        again.append(shard)
                     continue
                 except Exception as err:
-                    self._count_failure(shard, attempts, err)
+                    if not self._count_failure(shard, attempts, err, failures):
+                        continue
                     if broken:
                         again.append(shard)
                     else:
@@ -215,11 +237,16 @@ class LocalExecutor(Executor):
             self.close()
         return again
 
-    def _count_failure(self, shard: Shard, attempts: dict[str, int], err: BaseException) -> None:
+    def _count_failure(self, shard: Shard, attempts: dict[str, int], err: BaseException,
+                       failures: dict[str, BaseException]) -> bool:
+        """Counts a failed attempt; ``True`` if the shard may be tried again, else it is
+        recorded in ``failures`` (with the cause named where one is known)."""
         attempts[shard.key] += 1
-        if attempts[shard.key] > self.retries:
-            raise RuntimeError(f"shard {shard.key!r} failed {attempts[shard.key]} times "
-                               f"(last: {err!r})") from err
+        if attempts[shard.key] <= self.retries:
+            return True
+        failures[shard.key] = RuntimeError(
+            f"failed {attempts[shard.key]} times (last: {err!r}){system_hint(err)}")
+        return False
 
 
 class DaskExecutor(Executor):
@@ -230,24 +257,39 @@ class DaskExecutor(Executor):
             ``None`` starts an embedded ``LocalCluster`` of ``workers`` single-threaded worker
             processes listening on 127.0.0.1 only.
         workers: size of the embedded cluster (ignored with ``scheduler``).
+        dashboard: serve the embedded cluster's dashboard on 127.0.0.1 (off by default).
         retries: task retries on an exception; tasks of dead workers are rescheduled by the
             scheduler (up to ``distributed.scheduler.allowed-failures`` times).
         security: a ``distributed.security.Security`` (TLS) for a shared cluster.
+
+    The embedded cluster listens on 127.0.0.1 only and speaks TLS with credentials made for
+    it alone (``security=True``: a temporary CA and certificates held in memory), so another
+    local process cannot attach to it or run code on its workers.
     """
 
     name = "dask"
 
     def __init__(self, scheduler: str | None = None, workers: int = 2, retries: int = 2,
-                 security: Any = None) -> None:
+                 security: Any = None, dashboard: bool = False) -> None:
         from distributed import Client, LocalCluster
 
         self.retries = retries
         self.cluster = None
         if scheduler is None:
+            try:
+                import cryptography  # noqa: F401  (LocalCluster(security=True) needs it)
+            except ModuleNotFoundError as err:
+                raise RuntimeError(
+                    "the embedded Dask cluster needs the 'cryptography' package for its "
+                    "temporary TLS credentials: pip install 'fgraph[scale]'") from err
             self.cluster = LocalCluster(
                 n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                dashboard_address="127.0.0.1:0", env=dict(SINGLE_THREAD_ENV),
-                silence_logs=40)
+                protocol="tls", security=True,
+                dashboard_address="127.0.0.1:0" if dashboard else None,
+                # without the dashboard the scheduler still answers /health and /metrics:
+                # on a free loopback port, not the fixed 8787
+                scheduler_kwargs={} if dashboard else {"dashboard_address": "127.0.0.1:0"},
+                env=dict(SINGLE_THREAD_ENV), silence_logs=40)
             self.client = Client(self.cluster)
         else:
             self.client = Client(scheduler, security=security, timeout="30s")
@@ -256,7 +298,8 @@ class DaskExecutor(Executor):
         """Worker address → process id (handy for killing one in tests)."""
         return self.client.run(os.getpid)
 
-    def _execute(self, shards: list[Shard], completed: Callable[[str, Result], None]) -> None:
+    def _execute(self, shards: list[Shard], completed: Callable[[str, Result], None],
+                 failures: dict[str, BaseException]) -> None:
         from distributed import as_completed
 
         token = f"{os.getpid()}-{time.time_ns()}"
@@ -270,8 +313,9 @@ class DaskExecutor(Executor):
             try:
                 result = future.result()
             except Exception as err:
-                raise RuntimeError(f"shard {shard.key!r} failed on the Dask cluster: "
-                                   f"{err!r}") from err
+                failures[shard.key] = RuntimeError(f"failed on the Dask cluster: {err!r}"
+                                                   f"{system_hint(err)}")
+                continue
             completed(shard.key, result)
             future.release()
 
@@ -283,7 +327,7 @@ class DaskExecutor(Executor):
 
 def make_executor(kind: str = "local", *, workers: int | None = None,
                   scheduler: str | None = None, security: Any = None,
-                  retries: int = 2) -> Executor:
+                  retries: int = 2, dashboard: bool = False) -> Executor:
     """``local`` (process pool) or ``dask`` (``scheduler`` address, or an embedded cluster).
 
     Raises:
@@ -295,7 +339,7 @@ def make_executor(kind: str = "local", *, workers: int | None = None,
         return LocalExecutor(workers=workers, retries=retries)
     if kind == "dask":
         return DaskExecutor(scheduler=scheduler, workers=workers or 2, retries=retries,
-                            security=security)
+                            security=security, dashboard=dashboard)
     raise ValueError(f"executor {kind!r} is unknown; choose 'local' or 'dask'")
 
 

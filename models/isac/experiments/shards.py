@@ -13,6 +13,8 @@ import io
 import json
 import os
 import re
+import sys
+import zipfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -88,9 +90,27 @@ class ShardStore:
                 for name in data.files:
                     if name.startswith("a/"):
                         out[name[2:]] = data[name]
-        except (OSError, ValueError, KeyError) as err:
-            raise ValueError(f"shard result {path} is corrupt: {err}") from err
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
+            raise CorruptShardError(f"shard result {path} is corrupt: {err}") from err
         return out
+
+    def set_aside(self, key: str, reason: str) -> Path:
+        """Moves a damaged result out of the way (``KEY.npz.corrupt``, ``.corrupt-2`` …, kept
+        for inspection), saying so on stderr; returns where it went."""
+        path = self.path(key)
+        target = path.with_name(path.name + ".corrupt")
+        n = 1
+        while target.exists():
+            n += 1
+            target = path.with_name(f"{path.name}.corrupt-{n}")
+        os.replace(path, target)
+        print(f"shard {key!r}: {reason}; moved aside to {target.name} and recomputing",
+              file=sys.stderr)
+        return target
+
+
+class CorruptShardError(ValueError):
+    """A stored shard result that cannot be read back (truncated, not an npz, bad JSON)."""
 
 
 class NullStore(ShardStore):
