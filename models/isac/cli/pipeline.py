@@ -1,15 +1,15 @@
-"""``isac reproduce``, ``isac sweep`` and ``isac variance``: the end-to-end pipeline, parameter
-sweeps and the training-seed × closed-loop-seed variance study."""
+"""``isac reproduce`` (the end-to-end pipeline) and the execution options ``isac sweep`` shares."""
 
 from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import sys
 import time
 from pathlib import Path
 from typing import Any
+
+from fgraph_models.isac.experiments.sweep import parse_value
 
 
 def add_executor_arguments(parser: argparse.ArgumentParser) -> None:
@@ -19,10 +19,14 @@ def add_executor_arguments(parser: argparse.ArgumentParser) -> None:
                        help="local process pool (default) or dask.distributed")
     group.add_argument("--scheduler", default=None, metavar="ADDRESS",
                        help="Dask scheduler address (tcp://… or tls://…); without it an "
-                            "embedded LocalCluster starts on 127.0.0.1")
+                            "embedded LocalCluster starts on 127.0.0.1 with temporary TLS "
+                            "credentials")
     group.add_argument("--workers", type=int, default=None,
                        help="local processes / embedded Dask workers (default: CPU count "
                             "for local, 2 for Dask)")
+    group.add_argument("--dashboard", action="store_true",
+                       help="serve the embedded Dask cluster's dashboard on 127.0.0.1 (off by "
+                            "default)")
     group.add_argument("--tls-ca-file", default=None, help="CA certificate (tls:// scheduler)")
     group.add_argument("--tls-cert", default=None, help="client certificate (tls:// scheduler)")
     group.add_argument("--tls-key", default=None, help="client private key (tls:// scheduler)")
@@ -40,15 +44,11 @@ def executor_from_args(args: argparse.Namespace) -> Any:
         if args.executor != "dask" or not args.scheduler:
             raise ValueError("TLS options need --executor dask --scheduler tls://…")
         security = tls_security(*tls)
+    if args.dashboard and (args.executor != "dask" or args.scheduler):
+        raise ValueError("--dashboard is for the embedded Dask cluster (--executor dask "
+                         "without --scheduler)")
     return make_executor(args.executor, workers=args.workers, scheduler=args.scheduler,
-                         security=security)
-
-
-def _parse_value(text: str) -> Any:
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
+                         security=security, dashboard=args.dashboard)
 
 
 def parse_set(items: list[str]) -> dict[str, Any]:
@@ -64,9 +64,9 @@ def parse_set(items: list[str]) -> dict[str, Any]:
         name, value = item.split("=", 1)
         parts = name.strip().split(".")
         if len(parts) == 1:
-            out[parts[0]] = _parse_value(value)
+            out[parts[0]] = parse_value(value)
         elif len(parts) == 2:
-            out.setdefault(parts[0], {})[parts[1]] = _parse_value(value)
+            out.setdefault(parts[0], {})[parts[1]] = parse_value(value)
         else:
             raise ValueError(f"--set {item!r}: use section.key=value (one dot)")
     return out
@@ -116,15 +116,14 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: Any) -> None:
-    """Adds ``reproduce`` and ``sweep`` to the ``isac`` command."""
+    """Adds ``reproduce`` to the ``isac`` command."""
     p = subparsers.add_parser(
         "reproduce", help="run the paper's experiment end to end and write the report",
         description="dataset → training → evaluation → Table I → horizon sweep → trajectory → "
                     "report. Stages whose artifacts are current are skipped; an interrupted "
                     "stage resumes.")
     p.add_argument("--preset", default="quick",
-                   help="tiny (CI), quick (default, ~15 min on 2 cores), medium (<= 90 min), "
-                        "paper, or CONFIG.toml")
+                   help="tiny (CI), quick (default, ~15 min on 2 cores), paper, or CONFIG.toml")
     p.add_argument("--out", required=True, type=Path, help="run folder")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override one configuration field (repeatable)")
@@ -134,13 +133,3 @@ def register(subparsers: Any) -> None:
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     add_executor_arguments(p)
     p.set_defaults(func=cmd_reproduce)
-    try:
-        from fgraph_models.isac.experiments.sweep import register_sweep
-    except ModuleNotFoundError as err:
-        if err.name != "fgraph_models.isac.experiments.sweep":
-            raise
-    else:
-        register_sweep(subparsers)
-    from fgraph_models.isac.experiments.variance import register_variance
-
-    register_variance(subparsers)

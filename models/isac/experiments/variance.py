@@ -23,12 +23,13 @@ chunks, training checkpoints, closed-loop shards). The training seed equal to th
 master seed gives the very model ``isac reproduce`` trains, so a study run into a
 ``reproduce`` folder reuses it. A time budget (``--budget-min``) is checked before each stage
 starts: past it the study stops cleanly, writes what it has (marked incomplete), and the same
-command carries on later. Outputs: ``OUT/variance.json`` and ``OUT/variance.md``.
+command carries on later. Outputs: ``OUT/variance.json`` and ``OUT/variance.md`` (the run
+folder's published ``table.json`` and ``pipeline.json`` are those of the last model run).
+The command line is :mod:`fgraph_models.isac.cli.variance`.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 import time
@@ -38,10 +39,11 @@ from typing import Any
 
 import numpy as np
 
-from fgraph_models.isac.experiments.executors import Executor, atomic_write_json, atomic_write_text
+from fgraph_models.isac.experiments.executors import Executor
+from fgraph_models.isac.store import write_json_atomic, write_text_atomic
 
-__all__ = ["DEFAULT_METHODS", "VarianceStudy", "register_variance", "run_variance",
-           "study_config", "summarize_variance", "variance_markdown"]
+__all__ = ["DEFAULT_METHODS", "VarianceStudy", "run_variance", "study_config",
+           "summarize_variance", "variance_markdown"]
 
 #: AIF, prior-k + AIF-u and every fixed allocation (the verdict is read against these).
 DEFAULT_METHODS = ("aif", "prior_k_aif_u", *(f"fixed_k_{k}" for k in range(50, 401, 50)))
@@ -140,8 +142,8 @@ def run_variance(base: Mapping[str, Any], out: str | Path, study: VarianceStudy,
     summary["stopped"] = stopped
     summary["wall_s_this_invocation"] = time.perf_counter() - started
     summary["preset"] = base.get("name")
-    atomic_write_json(out / "variance.json", summary)
-    atomic_write_text(out / "variance.md", variance_markdown(summary))
+    write_json_atomic(out / "variance.json", summary)
+    write_text_atomic(out / "variance.md", variance_markdown(summary))
     return summary
 
 
@@ -282,70 +284,3 @@ def variance_markdown(summary: Mapping[str, Any]) -> str:
               f"{_f(100 * g['mean'], 1)} %, sd {_f(None if g['sd_between_models'] is None else 100 * g['sd_between_models'], 1)} %, "  # noqa: E501
               f"from {_f(100 * g['min'], 1)} % to {_f(100 * g['max'], 1)} %.", ""]
     return "\n".join(lines) + "\n"
-
-
-# --------------------------------------------------------------------------- CLI
-
-
-def cmd_variance(args: argparse.Namespace) -> int:
-    from fgraph_models.isac.cli.pipeline import executor_from_args, parse_set
-    from fgraph_models.isac.experiments.pipeline import presets
-
-    try:
-        base = presets.load(args.preset)
-        if args.set:
-            base = presets.merge(base, parse_set(args.set), source="--set")
-        first = base["seed"] if args.training_seed_base is None else args.training_seed_base
-        if args.training_seeds < 2:
-            raise ValueError(f"--training-seeds must be at least 2, got {args.training_seeds}")
-        methods = [m for m in args.methods.split(",") if m] if args.methods else \
-            list(DEFAULT_METHODS)
-        study = VarianceStudy(range(first, first + args.training_seeds), args.seeds,
-                              args.n_steps, methods, args.shard_runs)
-        for r in study.training_seeds:
-            study_config(base, study, r)  # every configuration valid before anything runs
-        if args.budget_min is not None and args.budget_min <= 0:
-            raise ValueError(f"--budget-min must be positive, got {args.budget_min}")
-        executor = executor_from_args(args)
-    except ValueError as err:
-        print(f"isac variance: error: {err}", file=sys.stderr)
-        return 2
-    with executor:
-        summary = run_variance(base, args.out, study, executor=executor,
-                               budget_s=None if args.budget_min is None else 60 * args.budget_min,
-                               progress=not args.no_progress)
-    print(variance_markdown(summary))
-    print(f"wrote {Path(args.out) / 'variance.json'} and {Path(args.out) / 'variance.md'}")
-    return 0 if summary["complete"] else 3
-
-
-def register_variance(subparsers: Any) -> None:
-    """Adds ``isac variance``."""
-    from fgraph_models.isac.cli.pipeline import add_executor_arguments
-
-    p = subparsers.add_parser(
-        "variance", help="the closed loop over several trained models × closed-loop seeds",
-        description="Trains --training-seeds F_loc/CKM pairs on one dataset and runs Table I "
-                    "for each over --seeds closed-loop seeds; reports the spread from each "
-                    "source. Resumable: rerun the same command. Example: isac variance "
-                    "--training-seeds 3 --seeds 5 --out runs/variance")
-    p.add_argument("--preset", default="quick", help="tiny, quick (default), medium, paper or "
-                                                     "CONFIG.toml: dataset and training")
-    p.add_argument("--training-seeds", type=int, default=3,
-                   help="trained models (default 3), seeds BASE … BASE+n−1")
-    p.add_argument("--training-seed-base", type=int, default=None,
-                   help="first training seed (default: the preset's master seed)")
-    p.add_argument("--seeds", type=int, default=5, help="closed-loop seeds (default 5)")
-    p.add_argument("--n-steps", type=int, default=1000, help="closed-loop steps N")
-    p.add_argument("--methods", default=None,
-                   help=f"comma-separated (default {','.join(DEFAULT_METHODS)})")
-    p.add_argument("--shard-runs", type=int, default=25,
-                   help="closed-loop runs per shard (default 25: 50 runs in 2 shards)")
-    p.add_argument("--budget-min", type=float, default=60.0,
-                   help="stop before a stage once this many minutes have passed (default 60)")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override one configuration field (repeatable)")
-    p.add_argument("--out", required=True, type=Path, help="study folder")
-    p.add_argument("--no-progress", action="store_true")
-    add_executor_arguments(p)
-    p.set_defaults(func=cmd_variance)

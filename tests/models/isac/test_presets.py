@@ -1,4 +1,4 @@
-"""The pipeline presets: Table I's methods, the ``medium`` preset's sizes, labels for every method."""
+"""Pipeline presets: Table I's methods, the ``medium`` preset's sizes, a label for every method."""
 
 from __future__ import annotations
 
