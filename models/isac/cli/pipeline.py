@@ -123,7 +123,8 @@ def register(subparsers: Any) -> None:
                     "report. Stages whose artifacts are current are skipped; an interrupted "
                     "stage resumes.")
     p.add_argument("--preset", default="quick",
-                   help="tiny (CI), quick (default, ~15 min on 2 cores), paper, or CONFIG.toml")
+                   help="tiny (CI), quick (default, ~15 min on 2 cores), medium (<= 90 min), "
+                        "paper, or CONFIG.toml")
     p.add_argument("--out", required=True, type=Path, help="run folder")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override one configuration field (repeatable)")
