@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import sys
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -21,8 +22,10 @@ import numpy as np
 
 __all__ = [
     "atomic_path",
+    "check_writable_dir",
     "file_mode",
     "json_default",
+    "set_aside",
     "write_bytes_atomic",
     "write_json_atomic",
     "write_text_atomic",
@@ -73,6 +76,42 @@ def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> Path:
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
     """Writes ``text`` (UTF-8) to ``path`` atomically; returns ``path``."""
     return write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def check_writable_dir(path: str | os.PathLike[str], what: str = "--out") -> Path:
+    """Creates folder ``path`` if needed and checks that a file can be written in it, before
+    any work is done; returns it.
+
+    Raises:
+        ValueError: ``path`` (or a parent) is a file, or the folder cannot be created or
+            written, naming ``what`` and the path.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{what} {path} is a file, not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=path, prefix=".write-check.", suffix=".tmp")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as err:
+        raise ValueError(f"{what} {path} cannot be written: {err.strerror or err}") from None
+    return path
+
+
+def set_aside(path: str | os.PathLike[str], what: str, reason: str, action: str) -> Path:
+    """Moves a damaged file out of the way, to ``NAME.corrupt`` (``.corrupt-2``, … if taken; kept
+    for inspection), and says so in one line on stderr naming ``what``, ``reason`` and
+    ``action`` (what happens instead); returns the new path."""
+    path = Path(path)
+    target = path.with_name(path.name + ".corrupt")
+    n = 1
+    while target.exists():
+        n += 1
+        target = path.with_name(f"{path.name}.corrupt-{n}")
+    os.replace(path, target)
+    print(f"{what}: {reason}; moved aside to {target.name}, {action}", file=sys.stderr)
+    return target
 
 
 def json_default(obj: Any) -> Any:

@@ -10,7 +10,14 @@ from __future__ import annotations
 
 import shutil
 
-__all__ = ["SETUP_COMMAND", "SYSTEM_PACKAGES", "require_executable", "system_hint"]
+__all__ = [
+    "SETUP_COMMAND",
+    "SYSTEM_PACKAGES",
+    "SystemDependencyError",
+    "missing_line",
+    "require_executable",
+    "system_hint",
+]
 
 #: The repository's set-up script installs every system package below (Debian/Ubuntu).
 SETUP_COMMAND = "bash scripts/setup.sh"
@@ -20,6 +27,11 @@ SYSTEM_PACKAGES = {
     "dot": ("graphviz", "drawing factor graphs (isac render, fgraph.render)"),
     "chromium": ("chromium", "the HTML report's browser test"),
 }
+
+class SystemDependencyError(RuntimeError):
+    """A missing system package; its message is one line naming the package and the fix (the
+    ``isac`` command prints it without a traceback)."""
+
 
 _LLVM_SIGNS = ("llvm", "libllvm", "drjit", "mitsuba variant", "jit_init")
 
@@ -51,10 +63,10 @@ def require_executable(name: str) -> str:
     """The path of program ``name`` (``dot``, ``chromium``) on ``PATH``.
 
     Raises:
-        RuntimeError: it is not installed, naming the package and the set-up command.
+        SystemDependencyError: it is not installed, naming the package and the set-up command.
     """
     path = shutil.which(name) or (shutil.which("chromium-browser") if name == "chromium"
                                   else None)
     if path is None:
-        raise RuntimeError(missing_line(name))
+        raise SystemDependencyError(missing_line(name))
     return path

@@ -24,6 +24,7 @@ import sys
 from collections.abc import Sequence
 
 from fgraph import allocator
+from fgraph_models.isac.system_deps import SystemDependencyError, missing_line
 
 COMMAND_MODULES = (
     "fgraph_models.isac.cli.sim",
@@ -64,7 +65,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if not args.default_allocator:
         allocator.keep_freed_memory()
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except SystemDependencyError as err:  # one line: the package and the set-up command
+        print(f"isac {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except Exception as err:
+        if type(err).__name__ != "ExecutableNotFound":  # graphviz without its dot program
+            raise
+        print(f"isac {args.command}: error: {missing_line('dot')}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -32,6 +32,14 @@ def add_executor_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--tls-key", default=None, help="client private key (tls:// scheduler)")
 
 
+def add_plugin_argument(parser: argparse.ArgumentParser) -> None:
+    """``--allow-plugins``: let method keys name code to import (``package.module:factory``)."""
+    parser.add_argument("--allow-plugins", action="store_true",
+                        help="allow method keys written as package.module:factory, which import "
+                             "and run that code (a configuration never does otherwise; "
+                             "installed plugins and registered names need no flag)")
+
+
 def executor_from_args(args: argparse.Namespace) -> Any:
     """The executor the arguments ask for (ValueError on inconsistent options)."""
     from fgraph_models.isac.experiments.executors import make_executor, tls_security
@@ -88,13 +96,18 @@ def load_stages(spec: str | None) -> list[Any]:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
+    """``isac reproduce``: the whole configuration is checked first (exit status 2, naming the
+    key), then the stages run."""
     from fgraph_models.isac.experiments.pipeline import presets
     from fgraph_models.isac.experiments.pipeline.runner import run_pipeline
+    from fgraph_models.isac.store import check_writable_dir
 
     try:
-        config = presets.load(args.preset)
+        config = presets.load(args.preset, allow_plugins=args.allow_plugins)
         if args.set:
-            config = presets.merge(config, parse_set(args.set), source="--set")
+            config = presets.merge(config, parse_set(args.set), source="--set",
+                                   allow_plugins=args.allow_plugins)
+        check_writable_dir(args.out, "--out")
         stages = load_stages(args.stages)
         executor = executor_from_args(args)
     except ValueError as err:
@@ -131,5 +144,6 @@ def register(subparsers: Any) -> None:
     p.add_argument("--stages", default=None, metavar="MODULE:NAME",
                    help="use another stage list (see docs/extending.md)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    add_plugin_argument(p)
     add_executor_arguments(p)
     p.set_defaults(func=cmd_reproduce)

@@ -72,6 +72,8 @@ def _common(p: argparse.ArgumentParser, seeds: bool = True) -> None:
         p.add_argument("--shard-size", type=int, default=50,
                        help="runs per batched shard (default 50)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    p.add_argument("--allow-plugins", action="store_true",
+                   help="allow method keys written as package.module:factory (imports it)")
 
 
 def _reporting(func):
@@ -182,6 +184,47 @@ def _seeds_methods(args: argparse.Namespace) -> tuple[list[int], list[str]]:
     return seeds, methods
 
 
+def check_run(args: argparse.Namespace, config: Any, methods: list[str], runs: int,
+              horizon: int) -> Path:
+    """Everything checkable before any work: ``--out`` writable, the methods known (code named
+    as ``module:factory`` only with ``--allow-plugins``), the run's estimated memory against
+    the available memory; returns the output folder.
+
+    Raises:
+        ValueError: naming the option.
+    """
+    from fgraph_models.isac.experiments.pipeline.schema import check_memory, closed_loop_bytes
+    from fgraph_models.isac.model.policies import method_problem
+    from fgraph_models.isac.store import check_writable_dir
+
+    out = check_writable_dir(args.out, "--out")
+    for method in methods:
+        problem = method_problem(method, allow_plugins=getattr(args, "allow_plugins", False))
+        if problem:
+            raise ValueError(f"--methods: {problem}")
+    shard = getattr(args, "shard_size", 1)
+    if shard < 1:
+        raise ValueError(f"--shard-size must be >= 1, got {shard}")
+    check_memory(closed_loop_bytes(runs, shard, config.n_steps, horizon,
+                                   len(config.subcarriers)),
+                 f"{runs} runs of {config.n_steps} steps at horizon {horizon}",
+                 "lower --seeds, --shard-size, --steps or --horizon(s)")
+    return out
+
+
+def _count(args: argparse.Namespace) -> tuple[int, list[str]]:
+    """The number of seeds and the methods, without building the seed list (it may be huge)."""
+    from fgraph_models.isac.model.policies import METHODS
+
+    if args.seeds < 1:
+        raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
+    methods = list(METHODS) if not args.methods else [
+        m.strip() for m in args.methods.split(",") if m.strip()]
+    if not methods:
+        raise ValueError("--methods is empty")
+    return args.seeds, methods
+
+
 def run_table_cmd(args: argparse.Namespace) -> int:
     """``isac table``: writes OUT/table.json and OUT/table.md."""
     from fgraph_models.isac.experiments.paper import (
@@ -194,9 +237,10 @@ def run_table_cmd(args: argparse.Namespace) -> int:
     from fgraph_models.isac.store import write_json_atomic, write_text_atomic
 
     config = build_config(args)
+    n_seeds, methods = _count(args)
+    out = check_run(args, config, methods, n_seeds * len(methods), config.horizon)
     sensor, ckm, info = build_models(args, config)
     seeds, methods = _seeds_methods(args)
-    out = Path(args.out)
     runs = table_runs(seeds, methods, config.horizon)
     records = run_sharded(runs, config, sensor, ckm, out / "shards", shard_size=args.shard_size,
                           sensor_tag=json.dumps(info, sort_keys=True),
@@ -221,10 +265,14 @@ def run_horizon_cmd(args: argparse.Namespace) -> int:
     from fgraph_models.isac.store import write_json_atomic
 
     config = build_config(args)
+    horizons = _int_list(args.horizons, "--horizons")
+    if min(horizons) < 1:
+        raise ValueError(f"--horizons must be >= 1, got {horizons}")
+    n_seeds, methods = _count(args)
+    out = check_run(args, config, methods, n_seeds * len(methods) * len(horizons),
+                    max(horizons))
     sensor, ckm, info = build_models(args, config)
     seeds, methods = _seeds_methods(args)
-    horizons = _int_list(args.horizons, "--horizons")
-    out = Path(args.out)
     runs = horizon_runs(seeds, methods, horizons)
     records = run_sharded(runs, config, sensor, ckm, out / "shards", shard_size=args.shard_size,
                           sensor_tag=json.dumps(info, sort_keys=True),
@@ -249,11 +297,10 @@ def run_trajectory_cmd(args: argparse.Namespace) -> int:
     from fgraph_models.isac.store import atomic_path, write_json_atomic
 
     config = build_config(args)
-    sensor, ckm, info = build_models(args, config)
     if args.map_k not in config.subcarriers:
         raise ValueError(f"--map-k {args.map_k} is outside K = {config.subcarriers}")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_run(args, config, [args.method], 1, config.horizon)
+    sensor, ckm, info = build_models(args, config)
     result = run_trajectory(config, sensor, ckm, seed=args.seed, method=args.method,
                             progress=not args.no_progress)
     states, k = result.states[0], result.k[0]

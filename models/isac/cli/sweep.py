@@ -8,7 +8,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from fgraph_models.isac.cli.pipeline import add_executor_arguments, executor_from_args
+from fgraph_models.isac.cli.pipeline import (
+    add_executor_arguments,
+    add_plugin_argument,
+    executor_from_args,
+)
 from fgraph_models.isac.experiments.pipeline.presets import METHODS
 from fgraph_models.isac.experiments.sweep import (
     SweepSpec,
@@ -17,6 +21,8 @@ from fgraph_models.isac.experiments.sweep import (
     parse_value,
     run_sweep,
 )
+from fgraph_models.isac.model.policies import method_problem
+from fgraph_models.isac.store import check_writable_dir
 
 
 def parse_options(items: Sequence[str], flag: str) -> dict[str, Any]:
@@ -34,21 +40,27 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     """``isac sweep``: runs the grid and writes the tables (exit status 2 on a bad option)."""
     try:
         methods = [m for m in args.methods.split(",") if m]
-        bad = [m for m in methods if m not in METHODS]
-        if bad or not methods:
+        if not methods:
             raise ValueError(f"--methods {args.methods!r}: choose from {list(METHODS)}")
+        for method in methods:
+            problem = method_problem(method, allow_plugins=args.allow_plugins)
+            if problem:
+                raise ValueError(f"--methods: {problem}")
         if args.seeds < 1:
             raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
+        if args.seed_offset < 0:
+            raise ValueError(f"--seed-offset must be >= 0, got {args.seed_offset}")
         spec = SweepSpec(
             grid=parse_grid(args.grid), methods=methods,
-            seeds=list(range(args.seed_offset, args.seed_offset + args.seeds)),
+            seeds=range(args.seed_offset, args.seed_offset + args.seeds),
             n_steps=args.n_steps, base=parse_options(args.set, "--set"), sensor=args.sensor,
             sensor_kw=parse_options(args.sensor_arg, "--sensor-arg"), ckm=args.ckm,
             ckm_kw=parse_options(args.ckm_arg, "--ckm-arg"), shard_runs=args.shard_runs)
         unknown = [k for k in spec.base if k not in isac_fields()]
         if unknown:
             raise ValueError(f"--set fields {unknown} are not IsacConfig fields")
-        spec.shards()
+        spec.check()
+        check_writable_dir(args.out, "--out")
         executor = executor_from_args(args)
     except ValueError as err:
         print(f"isac sweep: error: {err}", file=sys.stderr)
@@ -70,7 +82,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--methods", default="aif,prior_k_aif_u,aif_k_greedy_u")
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--seed-offset", type=int, default=0, help="first seed (default 0)")
-    p.add_argument("--n-steps", type=int, default=1000, help="closed-loop steps N")
+    p.add_argument("--n-steps", type=int, default=None,
+                   help="closed-loop steps N (default 1000; or sweep it: --grid n_steps=…)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="a fixed IsacConfig field for every grid point")
     p.add_argument("--sensor", default="analytic", help="sensor registry name")
@@ -80,5 +93,6 @@ def register(subparsers: Any) -> None:
     p.add_argument("--shard-runs", type=int, default=16, help="runs per shard")
     p.add_argument("--out", required=True, type=Path)
     p.add_argument("--no-progress", action="store_true")
+    add_plugin_argument(p)
     add_executor_arguments(p)
     p.set_defaults(func=cmd_sweep)

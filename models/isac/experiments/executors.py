@@ -37,7 +37,7 @@ from fgraph_models.isac.experiments.shards import (
     ShardStore,
     check_unique_keys,
 )
-from fgraph_models.isac.experiments.system_deps import system_hint
+from fgraph_models.isac.system_deps import SystemDependencyError, system_hint
 
 Progress = Callable[[int, int], None]
 
@@ -124,6 +124,11 @@ class Executor:
         if todo:
             self._execute(todo, completed, failures)
         if failures:
+            hints = {system_hint(err) for err in failures.values()} - {""}
+            if hints:  # the same missing package behind them: say that, in one line
+                raise SystemDependencyError(
+                    f"{len(failures)} of {total} shards failed{sorted(hints)[0]}") \
+                    from next(iter(failures.values()))
             names = "; ".join(f"{key!r} {err}" for key, err in failures.items())
             raise RuntimeError(f"{len(failures)} of {total} shards failed after "
                                f"{self.retries} retries ({names}); the {len(results)} that "

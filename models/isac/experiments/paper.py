@@ -29,7 +29,7 @@ from fgraph_models.isac.model.config import IsacConfig
 from fgraph_models.isac.model.costs import COST_KEYS, mean_std
 from fgraph_models.isac.model.policies import METHODS, make_policy
 from fgraph_models.isac.sensors import Sensor
-from fgraph_models.isac.store import write_json_atomic, write_text_atomic
+from fgraph_models.isac.store import set_aside, write_json_atomic, write_text_atomic
 
 __all__ = [
     "PAPER_FIG4",
@@ -120,22 +120,32 @@ def run_sharded(
     """:func:`run_shard` over consecutive shards of ``shard_size`` runs, resumable.
 
     Each finished shard is written atomically to ``store/shard-<key>.json``, ``key`` a hash of
-    the config, ``sensor_tag`` and the shard's runs; a rerun loads finished shards instead of
-    simulating them again. Returns the records of all runs, in the order of ``runs``.
+    the config, ``sensor_tag``, the shard's runs and the code the runs execute
+    (:func:`~fgraph_models.isac.experiments.fingerprint.code_fingerprint` of this module and of
+    the sensor's and CKM's); a rerun loads finished shards instead of simulating them again,
+    and a changed source recomputes them. A stored shard that cannot be read is moved aside
+    (named on stderr) and recomputed. Returns the records of all runs, in the order of ``runs``.
     """
+    from fgraph_models.isac.experiments.fingerprint import code_fingerprint, own_modules
+
     store = Path(store)
     if shard_size < 1:
         raise ValueError(f"run_sharded: shard_size must be >= 1, got {shard_size}")
     shards = [list(runs[i:i + shard_size]) for i in range(0, len(runs), shard_size)]
-    base = json.dumps(config_dict(config), sort_keys=True) + "|" + sensor_tag
+    code = code_fingerprint([__name__, *own_modules(sensor, ckm)])
+    base = json.dumps(config_dict(config), sort_keys=True) + "|" + sensor_tag + "|" + code
     records: list[dict[str, Any]] = []
     for shard in tqdm(shards, desc="shards", disable=not progress or len(shards) < 2):
         spec = json.dumps([dataclasses.astuple(r) for r in shard])
         key = hashlib.sha256((base + "|" + spec).encode()).hexdigest()[:16]
         path = store / f"shard-{key}.json"
         if path.exists():
-            records.extend(json.loads(path.read_text())["records"])
-            continue
+            try:
+                records.extend(json.loads(path.read_text())["records"])
+                continue
+            except (OSError, ValueError, KeyError, TypeError) as err:
+                set_aside(path, f"shard {path.name}", f"stored result is corrupt ({err})",
+                          "recomputing it")
         shard_records = run_shard(shard, config, sensor, ckm,
                                   progress="closed loop" if progress else False)
         write_json_atomic(path, {"runs": json.loads(spec), "records": shard_records})

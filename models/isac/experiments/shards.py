@@ -13,7 +13,6 @@ import io
 import json
 import os
 import re
-import sys
 import zipfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -22,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from fgraph_models.isac.store import json_default, write_bytes_atomic
+from fgraph_models.isac.store import json_default, set_aside, write_bytes_atomic
 
 Result = dict[str, Any]
 
@@ -95,18 +94,9 @@ class ShardStore:
         return out
 
     def set_aside(self, key: str, reason: str) -> Path:
-        """Moves a damaged result out of the way (``KEY.npz.corrupt``, ``.corrupt-2`` …, kept
-        for inspection), saying so on stderr; returns where it went."""
-        path = self.path(key)
-        target = path.with_name(path.name + ".corrupt")
-        n = 1
-        while target.exists():
-            n += 1
-            target = path.with_name(f"{path.name}.corrupt-{n}")
-        os.replace(path, target)
-        print(f"shard {key!r}: {reason}; moved aside to {target.name} and recomputing",
-              file=sys.stderr)
-        return target
+        """Moves a damaged result out of the way (:func:`fgraph_models.isac.store.set_aside`:
+        ``KEY.npz.corrupt``, named on stderr); returns where it went."""
+        return set_aside(self.path(key), f"shard {key!r}", reason, "recomputing it")
 
 
 class CorruptShardError(ValueError):

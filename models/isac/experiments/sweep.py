@@ -34,6 +34,12 @@ from fgraph_models.isac.store import write_bytes_atomic
 
 COSTS = ("J_est", "J_ctrl", "J_sens", "J", "efe")
 SENSOR_PREFIX = "sensor."
+DEFAULT_N_STEPS = 1000
+#: IsacConfig fields a sweep refuses: changing them would change no result.
+UNVARIED = {
+    "subcarrier_spacing": "the closed loop never reads IsacConfig.subcarrier_spacing (the "
+                          "analytic sensor's spacing is sensor.subcarrier_spacing_hz)",
+}
 
 
 # --------------------------------------------------------------------------- grid
@@ -62,6 +68,8 @@ def parse_grid(items: Sequence[str]) -> dict[str, list[Any]]:
         if name not in fields and not name.startswith(SENSOR_PREFIX):
             raise ValueError(f"--grid field {name!r} is neither an IsacConfig field "
                              f"({', '.join(sorted(fields))}) nor sensor.FIELD")
+        if name in UNVARIED:
+            raise ValueError(f"--grid field {name!r} cannot be swept: {UNVARIED[name]}")
         if text.startswith("["):
             try:
                 values = json.loads(text)
@@ -85,12 +93,16 @@ def parse_value(text: str) -> Any:
 
 @dataclasses.dataclass(frozen=True)
 class SweepSpec:
-    """A sweep: grid × methods × seeds, on one sensor/CKM, with a base IsacConfig."""
+    """A sweep: grid × methods × seeds, on one sensor/CKM, with a base IsacConfig.
+
+    ``n_steps`` and ``horizon`` may be grid fields or ``base`` fields like any other (the grid
+    wins, then ``base``, then ``n_steps`` / the default); ``seeds`` may be a ``range``.
+    """
 
     grid: Mapping[str, Sequence[Any]]
     methods: Sequence[str]
     seeds: Sequence[int]
-    n_steps: int
+    n_steps: int | None = None
     base: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     sensor: str = "analytic"
     sensor_kw: Mapping[str, Any] = dataclasses.field(default_factory=dict)
@@ -103,34 +115,111 @@ class SweepSpec:
         return [dict(zip(names, values))
                 for values in itertools.product(*(self.grid[n] for n in names))]
 
+    def check(self) -> None:
+        """Everything checkable before a shard runs: the fields (none of :data:`UNVARIED`,
+        ``n_steps`` not given twice), each grid point's ``IsacConfig`` and analytic sensor
+        built once, and the estimated memory of a shard and of all records.
+
+        Raises:
+            ValueError: naming the field, grid point or size at fault.
+        """
+        from fgraph_models.isac.experiments.pipeline.schema import (
+            check_memory,
+            closed_loop_bytes,
+        )
+        from fgraph_models.isac.experiments.runs import as_tuples
+        from fgraph_models.isac.model.config import IsacConfig
+
+        if self.shard_runs < 1:
+            raise ValueError(f"--shard-runs must be >= 1, got {self.shard_runs}")
+        if self.n_steps is not None and ("n_steps" in self.grid or "n_steps" in self.base):
+            raise ValueError("n_steps is given twice: as --n-steps and in --grid/--set")
+        for name in self.base:
+            if name in UNVARIED:
+                raise ValueError(f"--set {name}: {UNVARIED[name]}")
+        if len(self.seeds) < 1:
+            raise ValueError("a sweep needs at least one seed")
+        n_k, horizon, n_steps = 1, 1, 1
+        for p, point in enumerate(self.points()):
+            isac, model = self._split(point)
+            where = ", ".join(f"{k}={v!r}" for k, v in point.items()) or "the base"
+            try:
+                config = IsacConfig(**{k: as_tuples(v) for k, v in isac.items()})
+            except (ValueError, TypeError) as err:
+                raise ValueError(f"grid point {p} ({where}): {err}") from None
+            if model or self.sensor == "analytic":
+                sensor_kw, _ = self._model_kw(isac, model)
+                try:
+                    from fgraph_models.isac.sensors import make_sensor
+
+                    make_sensor(self.sensor, **sensor_kw)
+                except (ValueError, TypeError) as err:
+                    raise ValueError(f"grid point {p} ({where}): sensor: {err}") from None
+            n_k = max(n_k, len(config.subcarriers))
+            horizon = max(horizon, config.horizon)
+            n_steps = max(n_steps, config.n_steps)
+        runs = len(self.seeds) * len(self.methods)
+        check_memory(closed_loop_bytes(runs * len(self.points()), self.shard_runs, n_steps,
+                                     horizon, n_k),
+                     f"the sweep ({len(self.points())} grid points × {runs} runs of up to "
+                     f"{n_steps} steps, horizon up to {horizon})",
+                     "lower --seeds, --shard-runs, the steps or the horizon")
+
+    def _split(self, point: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+        """A grid point's IsacConfig fields (on top of ``base``, with the effective
+        ``n_steps``) and its sensor-model fields."""
+        isac = {**self.base, **{k: v for k, v in point.items()
+                                if not k.startswith(SENSOR_PREFIX)}}
+        isac.setdefault("n_steps", DEFAULT_N_STEPS if self.n_steps is None else self.n_steps)
+        model = {k[len(SENSOR_PREFIX):]: v for k, v in point.items()
+                 if k.startswith(SENSOR_PREFIX)}
+        return isac, model
+
+    def _model_kw(self, isac: Mapping[str, Any],
+                  model: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+        sensor_kw, ckm_kw = dict(self.sensor_kw), dict(self.ckm_kw)
+        if model:
+            if self.sensor != "analytic" or self.ckm != "analytic":
+                raise ValueError("sensor.FIELD grids need the analytic sensor and CKM")
+            sensor_kw.update(model)
+            ckm_kw.update(model)
+        if "subcarriers" in isac:
+            sensor_kw["subcarriers"] = isac["subcarriers"]
+            ckm_kw["subcarriers"] = isac["subcarriers"]
+        return sensor_kw, ckm_kw
+
+    def code_fingerprint(self) -> str:
+        """The fingerprint of the code the sweep's shards run (part of every shard key)."""
+        from fgraph_models.isac.experiments.fingerprint import code_fingerprint
+
+        modules = ["fgraph_models.isac.experiments.runs", "fgraph_models.isac.model.ckm"]
+        for name in (f"fgraph_models.isac.sensors.{self.sensor}",):
+            try:
+                code_fingerprint([name])
+                modules.append(name)
+            except ValueError:  # a sensor registered from elsewhere
+                pass
+        return code_fingerprint(modules)
+
     def shards(self) -> list[Shard]:
         """The shards, each at most ``shard_runs`` runs of one grid point."""
         if self.shard_runs < 1:
             raise ValueError(f"shard_runs must be >= 1, got {self.shard_runs}")
+        code = self.code_fingerprint()
         out = []
         for p, point in enumerate(self.points()):
-            isac = {**self.base, **{k: v for k, v in point.items()
-                                    if not k.startswith(SENSOR_PREFIX)}}
-            model = {k[len(SENSOR_PREFIX):]: v for k, v in point.items()
-                     if k.startswith(SENSOR_PREFIX)}
-            horizon = int(isac.pop("horizon", self.base.get("horizon", 10)))
+            isac, model = self._split(point)
+            horizon = int(isac.pop("horizon", 10))
+            n_steps = int(isac.pop("n_steps"))
             runs = [[int(s), m, horizon] for m in self.methods for s in self.seeds]
-            sensor_kw, ckm_kw = dict(self.sensor_kw), dict(self.ckm_kw)
-            if model:
-                if self.sensor != "analytic" or self.ckm != "analytic":
-                    raise ValueError("sensor.FIELD grids need the analytic sensor and CKM")
-                sensor_kw.update(model)
-                ckm_kw.update(model)
-            if "subcarriers" in isac:
-                sensor_kw["subcarriers"] = isac["subcarriers"]
-                ckm_kw["subcarriers"] = isac["subcarriers"]
+            sensor_kw, ckm_kw = self._model_kw(isac, model)
             for c in range(0, len(runs), self.shard_runs):
                 kwargs = {"isac": isac, "runs": runs[c:c + self.shard_runs],
-                          "n_steps": self.n_steps,
+                          "n_steps": n_steps,
                           "sensor": {"name": self.sensor, "kw": sensor_kw},
                           "ckm": {"name": self.ckm, "kw": ckm_kw}}
-                out.append(Shard(f"p{p:04d}-{config_hash(kwargs, 12)}", closed_loop_shard,
-                                 kwargs))
+                key = config_hash({**kwargs, "code": code}, 12)
+                out.append(Shard(f"p{p:04d}-{key}", closed_loop_shard, kwargs))
         return out
 
 
@@ -208,6 +297,7 @@ def write_outputs(frame: Any, spec: SweepSpec, out: Path) -> None:
     write_bytes_atomic(out / "sweep.json", json.dumps(
         {"grid": spec.grid, "methods": list(spec.methods), "seeds": list(spec.seeds),
          "n_steps": spec.n_steps, "base": spec.base, "sensor": spec.sensor,
+         "code": spec.code_fingerprint(),
          "ckm": spec.ckm, "rows": len(frame)}, indent=2).encode())
 
 

@@ -37,6 +37,7 @@ from fgraph_models.isac.learning.nets import LocalizationCkm, Localizer
 from fgraph_models.isac.learning.noise import add_noise
 from fgraph_models.isac.radio.dataset import load_split, noise_variance
 from fgraph_models.isac.radio.features import FeatureConfig, make_features, reference_amplitude
+from fgraph_models.isac.store import set_aside
 
 K_PAPER = (50, 100, 150, 200, 250, 300, 350, 400)
 DEPTHS = {18: (2, 2, 2, 2), 34: (3, 4, 6, 3)}
@@ -166,9 +167,17 @@ def _progress(run: _Run, stage: str, epoch: int, model: torch.nn.Module,
 
 
 def _resume(run: _Run, path: Path, model: torch.nn.Module) -> dict[str, Any] | None:
+    """The checkpoint at ``path`` loaded into ``model`` (and the random streams), or ``None``
+    to start afresh: when there is none, or when it cannot be read (named on stderr and moved
+    aside, so that part is trained again instead of failing)."""
     if not path.is_file():
         return None
-    state = load_state(path)
+    try:
+        state = load_state(path)
+    except ValueError as err:
+        set_aside(path, f"checkpoint {path}", str(err).split(": ", 1)[-1],
+                  "training that part again")
+        return None
     model.load_state_dict(state["model"])
     run.rng.bit_generator.state = json.loads(state["numpy_rng"])
     torch.set_rng_state(state["torch_rng"])

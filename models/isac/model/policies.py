@@ -49,8 +49,13 @@ __all__ = [
     "PriorKPolicy",
     "greedy_control",
     "make_policy",
+    "method_problem",
+    "plugin_methods",
     "register_policy",
 ]
+
+#: Entry-point group of installed method plugins: ``name = "package.module:factory"``.
+ENTRY_POINT_GROUP = "fgraph_models.isac.methods"
 
 METHODS = ("aif", "prior_k_aif_u", "aif_k_greedy_u", "fixed_k_50", "fixed_k_400")
 PAPER_METHODS = ("aif", "prior_k_aif_u", "aif_k_greedy_u")
@@ -171,10 +176,46 @@ def register_policy(key: str, factory: Callable[[], Policy]) -> None:
     _REGISTERED[key] = factory
 
 
+def plugin_methods() -> dict[str, Any]:
+    """Installed method plugins: entry point name → entry point (group
+    :data:`ENTRY_POINT_GROUP`); listing them imports nothing."""
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def method_problem(key: Any, *, allow_plugins: bool = False) -> str | None:
+    """Why ``key`` cannot name a method here, or ``None`` if it can; imports nothing.
+
+    Known keys are :data:`METHODS`, ``fixed_k_<k>``, keys given to :func:`register_policy` and
+    installed plugins (:func:`plugin_methods`). A ``"package.module:factory"`` key would import
+    and run code named by the configuration, so it is refused unless ``allow_plugins`` (the
+    ``--allow-plugins`` option).
+    """
+    if not isinstance(key, str) or not key:
+        return f"a method key must be a non-empty string, got {key!r}"
+    if key in METHODS or key in _REGISTERED or key in plugin_methods():
+        return None
+    if key.startswith("fixed_k_") and key[len("fixed_k_"):].isdigit():
+        return None
+    if ":" in key:
+        if allow_plugins:
+            return None
+        return (f"method {key!r} names code to import and run; pass --allow-plugins to allow "
+                "it (a configuration never imports a module otherwise)")
+    plugins = sorted(plugin_methods())
+    return (f"unknown method {key!r}; known: {', '.join(METHODS)}, fixed_k_<k>"
+            + (f", installed plugins {plugins}" if plugins else "")
+            + (f", registered {sorted(_REGISTERED)}" if _REGISTERED else ""))
+
+
 def make_policy(key: str) -> Policy:
     """The policy for a method key: one of :data:`METHODS`, ``fixed_k_<k>`` for any k in K, a
-    key given to :func:`register_policy`, or ``"package.module:factory"`` (the factory is
-    imported and called with no arguments; it must return an object with ``decide``)."""
+    key given to :func:`register_policy`, an installed plugin (entry point group
+    :data:`ENTRY_POINT_GROUP`), or ``"package.module:factory"`` (the factory is imported and
+    called with no arguments; it must return an object with ``decide``). Configurations are
+    checked with :func:`method_problem` first, which refuses the last form without
+    ``--allow-plugins``."""
     if key == "aif":
         return AifPolicy()
     if key == "prior_k_aif_u":
@@ -185,6 +226,9 @@ def make_policy(key: str) -> Policy:
         return FixedKPolicy(int(key[len("fixed_k_"):]))
     if key in _REGISTERED:
         return _checked(key, _REGISTERED[key]())
+    plugins = plugin_methods()
+    if key in plugins:
+        return _checked(key, plugins[key].load()())
     if ":" in key:
         module, _, name = key.partition(":")
         try:

@@ -119,10 +119,34 @@ class SceneConfig:
         return meta
 
 
+def import_sionna_rt() -> Any:
+    """``sionna.rt``, or one line naming what is missing: the ``raytrace`` extra, or (the CPU
+    backend failing to start) the LLVM library with its set-up command.
+
+    Raises:
+        SystemDependencyError: Sionna RT is not installed or its backend does not start.
+    """
+    from fgraph_models.isac.system_deps import SystemDependencyError, missing_line
+
+    try:
+        import sionna.rt as rt
+    except ModuleNotFoundError as err:
+        if (err.name or "").split(".")[0] not in ("sionna", "mitsuba", "drjit"):
+            raise
+        raise SystemDependencyError(
+            f"Sionna RT is not installed ({err.name}): pip install 'fgraph[raytrace]' or run "
+            "`bash scripts/setup.sh`") from err
+    except (ImportError, RuntimeError, OSError) as err:
+        raise SystemDependencyError(
+            f"Sionna RT did not start ({str(err).splitlines()[0][:160]}); "
+            + missing_line("llvm")) from err
+    return rt
+
+
 def rt_variant() -> str:
     """The Mitsuba variant Sionna RT runs on (``cuda_…`` on a GPU, ``llvm_…`` on the CPU)."""
+    import_sionna_rt()  # selects the variant on import
     import mitsuba as mi
-    import sionna.rt  # noqa: F401  (selects the variant on import)
 
     return str(mi.variant())
 
@@ -134,6 +158,7 @@ def set_rt_threads(threads: int | None) -> int:
     to run (relative differences ~1e-5 in the CFR); with ``threads=1`` tracing is bitwise
     reproducible. No effect on the CUDA variant.
     """
+    import_sionna_rt()
     import drjit as dr
 
     previous = int(dr.thread_count())
@@ -277,7 +302,7 @@ class StreetCanyon:
     """
 
     def __init__(self, config: SceneConfig | None = None) -> None:
-        import sionna.rt as rt
+        rt = import_sionna_rt()
 
         self.config = config or SceneConfig()
         cfg = self.config
@@ -354,7 +379,7 @@ _FOOTPRINTS_CACHE: list[Footprints] = []
 def default_footprints() -> Footprints:
     """Footprints of the canyon, read from its meshes (loads the scene once, no tracing)."""
     if not _FOOTPRINTS_CACHE:
-        import sionna.rt as rt
+        rt = import_sionna_rt()
 
         scene = rt.load_scene(rt.scene.simple_street_canyon, merge_shapes=False)
         _FOOTPRINTS_CACHE.append(Footprints.from_scene(scene))

@@ -185,6 +185,18 @@ def test_corrupted_artifact_reruns_its_stage(tmp_path: Path) -> None:
     assert json.loads((tmp_path / "table.json").read_text())["methods"]
 
 
+def test_an_unreadable_manifest_is_named_moved_aside_and_its_stage_rerun(
+        tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    config = presets.preset("tiny")
+    first = _run(config, tmp_path)
+    manifest = Path(first.records["horizon"].work_dir) / "MANIFEST.json"
+    manifest.write_text(manifest.read_text()[:40])  # truncated
+    again = _run(config, tmp_path)
+    assert again.ran == ["horizon"]
+    assert "manifest" in capsys.readouterr().err
+    assert manifest.with_name("MANIFEST.json.corrupt").is_file()
+
+
 def test_analytic_sensor_disables_learning_stages(tmp_path: Path) -> None:
     config = presets.merge(presets.preset("tiny"), {"sensor": "analytic"})
     result = _run(config, tmp_path)

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from fgraph_models.isac.system_deps import missing_line
 from tests.models.isac.test_report import _build, _fixture
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -122,7 +123,7 @@ def check_in_browser(html: Path, screenshot: Path) -> dict:
     return {"images": images, "headings": headings, "errors": errors, "screenshot": len(shot)}
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (apt-get install chromium)")
+@pytest.mark.skipif(CHROMIUM is None, reason=missing_line("chromium"))
 def test_report_renders_in_headless_chromium(tmp_path: Path) -> None:
     pytest.importorskip("websocket")
     from fgraph_models.isac.experiments.report import SECTIONS
@@ -138,7 +139,7 @@ def test_report_renders_in_headless_chromium(tmp_path: Path) -> None:
     assert shot[:8] == b"\x89PNG\r\n\x1a\n" and result["screenshot"] > 10_000
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (apt-get install chromium)")
+@pytest.mark.skipif(CHROMIUM is None, reason=missing_line("chromium"))
 def test_a_broken_figure_is_caught(tmp_path: Path) -> None:
     """The check can fail: a report whose image data is corrupt is reported as undecoded."""
     pytest.importorskip("websocket")

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import math
+import os
+import shutil
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -167,3 +171,18 @@ def test_receiver_order_follows_positions(los_canyon):
     np.testing.assert_allclose(c, a[:2], rtol=1e-4, atol=1e-4 * np.abs(a).max())
     with pytest.raises(ValueError, match="building"):
         trace_cfr(los_canyon, np.array([[0.0, 20.0]]))
+
+
+@pytest.mark.skipif(shutil.which("nvidia-smi") is not None,
+                    reason="with a GPU Sionna RT runs on CUDA and needs no LLVM")
+def test_a_missing_llvm_is_named_in_one_line(tmp_path):
+    """Before: a missing LLVM surfaced as a worker pool breaking three times. Now the command
+    stops with one line naming the system package and the set-up command."""
+    env = {**os.environ, "DRJIT_LIBLLVM_PATH": str(tmp_path / "no" / "libLLVM.so")}
+    proc = subprocess.run([sys.executable, "-m", "fgraph_models.isac.cli.main", "dataset",
+                           "--preset", "tiny", "--out", str(tmp_path / "data")],
+                          env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert "Traceback" not in proc.stderr
+    assert "libllvm19" in lines[-1] and "bash scripts/setup.sh" in lines[-1]

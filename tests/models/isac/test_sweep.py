@@ -159,3 +159,31 @@ def test_cli_sweep(tmp_path: Path) -> None:
     bad = subprocess.run([*cmd[:4], "--grid", "nope=1", "--out", str(tmp_path)], cwd=REPO,
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "'nope' is neither" in bad.stderr
+
+
+def test_a_grid_over_n_steps_varies_the_run_length(tmp_path: Path) -> None:
+    """Before: ``--grid n_steps=5,50 --n-steps 3`` ran both points for 3 steps and wrote two
+    identical rows labelled n_steps=3. The grid's n_steps is now the run length; giving it
+    twice is refused, and so is a field no result reads."""
+    from fgraph_models.isac.cli.main import main
+
+    out = tmp_path / "sweep"
+    code = main(["sweep", "--grid", "n_steps=2,4", "--seeds", "1", "--methods", "fixed_k_50",
+                 "--workers", "1", "--no-progress", "--out", str(out)])
+    assert code == 0
+    rows = pd.read_csv(out / "sweep.csv")
+    assert sorted(rows["n_steps"]) == [2, 4]
+    short, long = (rows[rows["n_steps"] == n].iloc[0] for n in (2, 4))
+    assert long["J_sens"] == pytest.approx(2 * short["J_sens"])  # fixed k: J_sens per step
+    fixed = main(["sweep", "--grid", "alpha=1e-6", "--set", "n_steps=3", "--seeds", "1",
+                  "--methods", "fixed_k_50", "--workers", "1", "--no-progress",
+                  "--out", str(tmp_path / "set")])
+    assert fixed == 0
+    assert list(pd.read_csv(tmp_path / "set" / "sweep.csv")["n_steps"]) == [3]
+    for bad in (["--grid", "n_steps=2,4", "--n-steps", "3"],
+                ["--grid", "subcarrier_spacing=1e5,2e5"],
+                ["--grid", "alpha=1e-6", "--set", "subcarrier_spacing=1e5"],
+                ["--grid", "sensor.no_such_field=1"],
+                ["--grid", "alpha=abc"]):
+        assert main(["sweep", *bad, "--seeds", "1", "--out", str(tmp_path / "bad")]) == 2
+    assert not (tmp_path / "bad" / "shards").exists()

@@ -110,6 +110,25 @@ def test_resume_equals_an_uninterrupted_run(tmp_path, monkeypatch, k_balanced):
             assert torch.allclose(a[key].float(), b[key].float(), atol=1e-6), (name, key)
 
 
+def test_a_damaged_checkpoint_is_named_moved_aside_and_trained_again(tmp_path, capsys):
+    """Before: a truncated checkpoint stopped training with an error for good. Now it is named,
+    kept as ``.corrupt`` and that part is trained again, to the same weights as a clean run."""
+    data = tiny_dataset()
+    clean = train(data, tmp_path / "clean", tiny_config(epochs=1))
+    out = tmp_path / "m"
+    train(data, out, tiny_config(epochs=1))
+    good = (out / "localizer.pt").read_bytes()
+    (out / "localizer.pt").write_bytes(good[: len(good) // 2])
+    (out / "ckm.pt").unlink()
+    train(data, out, tiny_config(epochs=1))
+    err = capsys.readouterr().err
+    assert f"checkpoint {out / 'localizer.pt'}" in err and "training that part again" in err
+    assert (out / "localizer.pt.corrupt").is_file()
+    a, b = _params(clean / "localizer.pt"), _params(out / "localizer.pt")
+    for key in a:
+        assert torch.allclose(a[key].float(), b[key].float(), atol=1e-6), key
+
+
 def test_resuming_with_a_different_K_is_refused(tmp_path):
     out = tmp_path / "m"
     shutil.copytree(tiny_models(), out)

@@ -158,4 +158,5 @@ def _trace_chunks_on_executor(ctx: StageContext, settings: Mapping[str, Any], sc
 
 DATASET_STAGE = Stage(
     name="dataset", run=run_dataset, sections=("seed", "dataset"), resolve=dataset_settings,
-    outputs=("channels.h5",), weight=3.0, enabled=_raytraced)
+    code=("fgraph_models.isac.radio.dataset",), outputs=("channels.h5",), weight=3.0,
+    enabled=_raytraced)

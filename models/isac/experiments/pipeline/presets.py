@@ -106,15 +106,17 @@ def preset(name: str) -> dict[str, Any]:
 
 
 def merge(base: Mapping[str, Any], overrides: Mapping[str, Any], *,
-          source: str = "overrides") -> dict[str, Any]:
+          source: str = "overrides", allow_plugins: bool = False) -> dict[str, Any]:
     """``base`` with ``overrides`` applied section by section, validated.
 
     Top-level keys must be known (:data:`TOP_LEVEL`); keys inside the stage sections must exist
     in the ``paper`` preset (the full schema), and ``isac`` keys must be
-    :class:`fgraph_models.isac.IsacConfig` fields when that class is importable.
+    :class:`fgraph_models.isac.IsacConfig` fields when that class is importable. The result is
+    then checked value by value (:func:`validate`); ``allow_plugins`` admits method keys that
+    name code (``package.module:factory``), which are never imported here.
 
     Raises:
-        ValueError: an unknown section or key, naming it and ``source``.
+        ValueError: an unknown section or key, or a refused value, naming it and ``source``.
     """
     out = copy.deepcopy(dict(base))
     for key, value in overrides.items():
@@ -138,7 +140,7 @@ def merge(base: Mapping[str, Any], overrides: Mapping[str, Any], *,
             out[key] = {**current, **copy.deepcopy(dict(value))}
         else:
             out[key] = value
-    validate(out, source=source)
+    validate(out, source=source, allow_plugins=allow_plugins)
     return out
 
 
@@ -160,51 +162,29 @@ def _allowed_keys(section: str) -> set[str] | None:
     return set(_PAPER[section])
 
 
-def _known_method(key: Any) -> bool:
-    if key in METHODS:
-        return True
-    try:
-        from fgraph_models.isac.model.policies import make_policy
-    except ImportError:
-        return False
-    try:
-        make_policy(key)
-    except (ValueError, TypeError):
-        return False
-    return True
-
-
-def validate(config: Mapping[str, Any], *, source: str = "config") -> None:
-    """Checks the values every stage relies on.
+def validate(config: Mapping[str, Any], *, source: str = "config",
+             allow_plugins: bool = False) -> None:
+    """Checks every value of ``config`` against the schema
+    (:func:`fgraph_models.isac.experiments.pipeline.schema.check_config`): types, ranges,
+    methods, the stages' resolved settings and the estimated memory.
 
     Raises:
-        ValueError: naming the offending field and ``source``.
+        ValueError: naming the offending key and ``source``.
     """
-    if not isinstance(config.get("seed"), int) or config["seed"] < 0:
-        raise ValueError(f"{source}: seed must be a non-negative integer, "
-                         f"got {config.get('seed')!r}")
-    if config.get("sensor") not in SENSORS:
-        raise ValueError(f"{source}: sensor must be one of {SENSORS}, got {config.get('sensor')!r}")
-    for section in ("table", "horizon"):
-        methods = config[section].get("methods", [])
-        bad = [m for m in methods if not _known_method(m)]
-        if bad or not methods:
-            raise ValueError(f"{source}: {section}.methods {methods!r} must be a non-empty list of "
-                             f"policy keys such as {list(METHODS)}")
-        seeds = config[section].get("seeds")
-        if not isinstance(seeds, int) or seeds < 1:
-            raise ValueError(f"{source}: {section}.seeds must be a positive integer, got {seeds!r}")
-    horizons = config["horizon"].get("horizons", [])
-    if not horizons or any(not isinstance(h, int) or h < 1 for h in horizons):
-        raise ValueError(f"{source}: horizon.horizons must be positive integers, got {horizons!r}")
-    for section in ("dataset", "training"):
-        if config[section].get("preset") not in PRESETS:
-            raise ValueError(f"{source}: {section}.preset must be one of {sorted(PRESETS)}, "
-                             f"got {config[section].get('preset')!r}")
+    from fgraph_models.isac.experiments.pipeline.schema import ConfigError, check_config
+
+    try:
+        check_config(config, sensors=SENSORS, preset_names=sorted(PRESETS),
+                     allow_plugins=allow_plugins)
+    except ConfigError as err:
+        raise ConfigError(f"{source}: {err}") from None
 
 
-def load(spec: str | Path) -> dict[str, Any]:
+def load(spec: str | Path, *, allow_plugins: bool = False) -> dict[str, Any]:
     """The configuration named by ``spec``: a preset name or the path of a ``CONFIG.toml``.
+
+    A configuration file is data: it never imports or runs code. Method keys that name code
+    (``package.module:factory``) are refused unless ``allow_plugins``.
 
     Raises:
         ValueError: an unknown preset, a missing or malformed file, or an invalid field.
@@ -227,9 +207,9 @@ def load(spec: str | Path) -> dict[str, Any]:
     except tomllib.TOMLDecodeError as err:
         raise ValueError(f"configuration file {path} is not valid TOML: {err}") from err
     base = data.get("preset", "quick")
-    if base not in PRESETS:
-        raise ValueError(f"{path}: preset {base!r} is unknown; choose one of {sorted(PRESETS)}")
-    config = merge(preset(base), data, source=str(path))
+    if not isinstance(base, str) or base not in PRESETS:
+        raise ValueError(f"{path}: preset must be one of {sorted(PRESETS)}, got {base!r}")
+    config = merge(preset(base), data, source=str(path), allow_plugins=allow_plugins)
     if "name" not in data:
         config["name"] = f"{base}+{path.stem}"
     return config

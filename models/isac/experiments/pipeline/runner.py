@@ -1,16 +1,22 @@
 """The pipeline runner: content-keyed stage artifacts, skipping, resuming, one progress bar.
 
 Each :class:`Stage` reads some sections of the pipeline configuration and the outputs of the
-stages it depends on. Its **key** is the hash of exactly that: its name and code version, those
-configuration sections and the keys of its upstream stages (so a change anywhere upstream
-invalidates everything downstream, and nothing else). Its outputs live in
+stages it depends on. Its **key** is the hash of exactly that: its name and version, those
+configuration sections, the fingerprint of the code it runs (the source of the stage's own
+module and of the modules named in ``Stage.code`` with everything they import, see
+:mod:`fgraph_models.isac.experiments.fingerprint`) and the keys of its upstream stages (so a
+change anywhere upstream invalidates everything downstream, and nothing else). Its outputs live in
 ``RUN/stages/NAME/KEY/``, and a ``MANIFEST.json`` written last (atomically) marks the stage
 complete. A rerun
 
 - **skips** a stage whose manifest exists with the same key and whose outputs are intact;
 - **resumes** a stage without a manifest in the same folder: the stage keeps its partial work
   there (completed shards in a :class:`~fgraph_models.isac.experiments.executors.ShardStore`, the
-  dataset writer's committed chunks, the trainer's checkpoints) and carries on from it.
+  dataset writer's committed chunks, the trainer's checkpoints) and carries on from it;
+- **recomputes** a stage whose code changed: its key is new, so nothing of the old folder is
+  reused, and a line on stderr names the folder of the earlier (finished or interrupted) run
+  with the same settings and says that its code changed;
+- treats a manifest that cannot be read as missing (named on stderr, moved aside).
 
 Outputs named in ``Stage.publish`` are copied (atomically) into ``RUN/`` under fixed names
 (``table.json``, ``horizon.json``, ``evaluation.json``, ``report.md`` ...). ``RUN/pipeline.json``
@@ -35,10 +41,14 @@ from typing import Any
 from tqdm.auto import tqdm
 
 from fgraph_models.isac.experiments.executors import Executor, LocalExecutor, ShardStore
+from fgraph_models.isac.experiments.fingerprint import code_fingerprint, file_fingerprint
 from fgraph_models.isac.experiments.pipeline.hashing import config_hash, file_sha256
-from fgraph_models.isac.store import atomic_path, write_json_atomic
+from fgraph_models.isac.store import atomic_path, set_aside, write_json_atomic
 
 MANIFEST = "MANIFEST.json"
+#: Written when a stage starts (its key, settings hash and code fingerprint), so that a later
+#: run can tell that an interrupted stage's code has changed since.
+STARTED = "STARTED.json"
 VERSIONED_PACKAGES = ("numpy", "scipy", "torch", "sionna-rt", "mitsuba", "drjit", "h5py",
                       "dask", "distributed", "pandas", "matplotlib", "fgraph")
 
@@ -92,7 +102,11 @@ class Stage:
         sections: the configuration keys it reads (part of its key).
         outputs: files it must leave in ``work_dir`` (checked before the manifest is written).
         publish: outputs copied into the run folder under the same names.
-        version: bump when the stage's code changes its results (part of its key).
+        version: part of its key (the code is fingerprinted, see ``code``; bump it for a change
+            the source does not show, such as a new version of the data it reads).
+        code: the modules whose source (with everything they import) the stage's results
+            depend on, or ``code(config)`` giving them; the source of the module defining
+            ``run`` always counts. Name the modules chosen by name at run time (a sensor).
         weight: its share of the pipeline's progress bar.
         enabled: ``enabled(config)``; a disabled stage is neither run nor reported.
         resolve: ``resolve(config)`` → the fully resolved settings the stage runs with (preset
@@ -110,6 +124,12 @@ class Stage:
     weight: float = 1.0
     enabled: Callable[[Mapping[str, Any]], bool] = field(default=lambda config: True)
     resolve: Callable[[Mapping[str, Any]], Mapping[str, Any]] | None = None
+    code: Sequence[str] | Callable[[Mapping[str, Any]], Sequence[str]] = ()
+
+    def code_fingerprint(self, config: Mapping[str, Any]) -> str:
+        """The fingerprint of the code this stage runs under ``config``."""
+        modules = self.code(config) if callable(self.code) else self.code
+        return code_fingerprint(modules) + file_fingerprint(self.run.__module__)
 
     def settings(self, config: Mapping[str, Any]) -> dict[str, Any]:
         """What the stage's key hashes: its sections, resolved when it has ``resolve``."""
@@ -210,12 +230,35 @@ def stage_keys(stages: Sequence[Stage], config: Mapping[str, Any]) -> dict[str, 
     keys: dict[str, str] = {}
     for stage in order_stages(stages, config):
         keys[stage.name] = config_hash({
-            "stage": stage.name,
-            "version": stage.version,
-            "config": stage.settings(config),
-            "upstream": {d: keys[d] for d in stage.depends if d in keys},
+            **_identity(stage, config, keys),
+            "code": stage.code_fingerprint(config),
         })
     return keys
+
+
+def _identity(stage: Stage, config: Mapping[str, Any], keys: Mapping[str, str]) -> dict:
+    """What a stage's key hashes, less its code."""
+    return {"stage": stage.name, "version": stage.version, "config": stage.settings(config),
+            "upstream": {d: keys[d] for d in stage.depends if d in keys}}
+
+
+def _announce_code_change(stage: Stage, stage_dir: Path, key: str, identity: str,
+                          code: str) -> None:
+    """Says on stderr when an earlier run of ``stage`` with the same settings and upstream
+    ran other code: its results are not reused (its folder has another key)."""
+    if not stage_dir.is_dir():
+        return
+    for folder in sorted(p for p in stage_dir.iterdir() if p.is_dir() and p.name != key):
+        for name, what in ((MANIFEST, "the finished run"), (STARTED, "the interrupted run")):
+            try:
+                info = json.loads((folder / name).read_text())
+            except (OSError, ValueError):
+                continue
+            if info.get("identity") == identity and info.get("code") not in (None, code):
+                print(f"stage {stage.name!r}: code changed since {what} in {folder} (code "
+                      f"{info.get('code')} -> {code}); recomputing, not reusing its results",
+                      file=sys.stderr)
+                return
 
 
 def _manifest_ok(work_dir: Path, key: str, stage: Stage) -> dict[str, Any] | None:
@@ -224,7 +267,11 @@ def _manifest_ok(work_dir: Path, key: str, stage: Stage) -> dict[str, Any] | Non
         return None
     try:
         manifest = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
+        if not isinstance(manifest, dict):
+            raise ValueError(f"holds {type(manifest).__name__}, not an object")
+    except (OSError, ValueError) as err:
+        set_aside(path, f"stage {stage.name!r}: manifest {path}", f"unreadable ({err})",
+                  "running the stage again")
         return None
     if manifest.get("key") != key:
         return None
@@ -317,7 +364,12 @@ def run_pipeline(config: Mapping[str, Any], run_dir: str | os.PathLike[str],
                 continue
             if stage.name in force and work_dir.exists():
                 shutil.rmtree(work_dir)  # forced: no partial work is reused either
+            identity = config_hash(_identity(stage, config, keys))
+            code = stage.code_fingerprint(config)
+            _announce_code_change(stage, work_dir.parent, keys[stage.name], identity, code)
             work_dir.mkdir(parents=True, exist_ok=True)
+            write_json_atomic(work_dir / STARTED, {"stage": stage.name, "key": keys[stage.name],
+                                                   "identity": identity, "code": code})
             ctx = StageContext(
                 name=stage.name, config=config, work_dir=work_dir,
                 inputs={d: run_dir / "stages" / d / keys[d] for d in stage.depends if d in keys},
@@ -338,6 +390,7 @@ def run_pipeline(config: Mapping[str, Any], run_dir: str | os.PathLike[str],
                 outputs[name] = info
             write_json_atomic(work_dir / MANIFEST, {
                 "stage": stage.name, "key": keys[stage.name], "version": stage.version,
+                "identity": identity, "code": code,
                 "config": stage.settings(config),
                 "upstream": {d: keys[d] for d in stage.depends if d in keys},
                 "outputs": outputs, "summary": dict(summary), "wall_s": wall,

@@ -76,7 +76,7 @@ def run_training(ctx: StageContext) -> dict[str, Any]:
 TRAINING_STAGE = Stage(
     name="training", run=run_training, depends=("dataset",), sections=("seed", "isac",
                                                                        "training"),
-    resolve=_training_settings,
+    resolve=_training_settings, code=("fgraph_models.isac.learning.training",),
     outputs=("models/config.json", "models/ckm.safetensors"), weight=4.0, enabled=raytraced)
 
 
@@ -98,6 +98,7 @@ def run_evaluation(ctx: StageContext) -> dict[str, Any]:
 EVALUATION_STAGE = Stage(
     name="evaluation", run=run_evaluation, depends=("dataset", "training"),
     sections=("isac", "evaluation"), outputs=("evaluation.json", "evaluation.md"),
+    code=("fgraph_models.isac.learning.evaluation",),
     publish=("evaluation.json",), weight=0.5, enabled=raytraced)
 
 
@@ -232,19 +233,30 @@ def run_trajectory(ctx: StageContext) -> dict[str, Any]:
     return {"seeds": {"trajectory run seed": int(section["seed"])}}
 
 
+def closed_loop_code(config: Mapping[str, Any]) -> tuple[str, ...]:
+    """The modules the closed-loop stages run: the shard functions, the experiments, the
+    figures, and the sensor and CKM they look up by name."""
+    models = (("fgraph_models.isac.sensors.raytraced", "fgraph_models.isac.learning.callbacks")
+              if raytraced(config) else
+              ("fgraph_models.isac.sensors.analytic", "fgraph_models.isac.model.ckm"))
+    return ("fgraph_models.isac.experiments.runs", "fgraph_models.isac.experiments.paper",
+            "fgraph_models.isac.experiments.figures", *models)
+
+
 _LOOP_SECTIONS = ("seed", "sensor", "isac")
 TABLE_STAGE = Stage(
     name="table", run=run_table, depends=("dataset", "training"),
     sections=(*_LOOP_SECTIONS, "table"), outputs=("table.json", "table.md"),
-    publish=("table.json",), weight=2.0)
+    publish=("table.json",), weight=2.0, code=closed_loop_code)
 HORIZON_STAGE = Stage(
     name="horizon", run=run_horizon, depends=("dataset", "training"),
     sections=(*_LOOP_SECTIONS, "horizon"), outputs=("horizon.json", "horizon.png"),
-    publish=("horizon.json",), weight=2.0)
+    publish=("horizon.json",), weight=2.0, code=closed_loop_code)
 TRAJECTORY_STAGE = Stage(
     name="trajectory", run=run_trajectory, depends=("dataset", "training"),
     sections=(*_LOOP_SECTIONS, "trajectory"),
-    outputs=("trajectory.png", "trajectory.json"), publish=("trajectory.png",), weight=0.5)
+    outputs=("trajectory.png", "trajectory.json"), publish=("trajectory.png",), weight=0.5,
+    code=closed_loop_code)
 
 
 # --------------------------------------------------------------------------- report
@@ -274,7 +286,7 @@ REPORT_STAGE = Stage(
     sections=("name", "seed", "sensor"),
     outputs=("report.md", "report.html", "report_horizon.png", "report_trajectory.png"),
     publish=("report.md", "report.html", "report_horizon.png", "report_trajectory.png"),
-    weight=0.2)
+    weight=0.2, code=("fgraph_models.isac.experiments.report",))
 
 
 def write_summary(ctx: StageContext, name: str, obj: Mapping[str, Any]) -> None:
