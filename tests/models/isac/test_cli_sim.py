@@ -126,3 +126,19 @@ def test_the_script_keeps_freed_memory_unless_told_not_to(tmp_path, monkeypatch,
     assert main([*flag, "render", "--stage", "planning", "--horizon", "1", "--out",
                  str(out)]) == 0
     assert calls == ([1] if kept else [])
+
+
+def test_a_missing_dot_is_named_in_one_line(tmp_path):
+    """Graphviz's ``dot`` not on PATH: one line naming the package and the set-up command."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PATH": str(tmp_path)}  # nothing to execute there
+    proc = subprocess.run([sys.executable, "-m", "fgraph_models.isac.cli.main", "render",
+                           "--out", str(tmp_path / "g.svg")], env=env, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert "graphviz" in last and "bash scripts/setup.sh" in last
