@@ -90,3 +90,31 @@ def test_method_keys_and_bad_input():
     with pytest.raises(ValueError, match="outside K"):
         make_policy("fixed_k_75").decide(_plan(), np.zeros((3, 4)), np.zeros((3, 2)),
                                          _streams(3), CFG)
+
+
+def test_methods_come_from_the_registry_and_installed_plugins(tmp_path, monkeypatch):
+    """An installed plugin (an entry point of ``fgraph_models.isac.methods``) is a method key
+    like a built-in one; a key naming code is refused without ``allow_plugins`` and never
+    imported by the check."""
+    import sys
+
+    from fgraph_models.isac.model.policies import FixedKPolicy, make_policy, method_problem
+
+    (tmp_path / "myplug.py").write_text(
+        "from fgraph_models.isac.model.policies import FixedKPolicy\n"
+        "def make():\n    return FixedKPolicy(100)\n")
+    info = tmp_path / "myplug-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: myplug\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text("[fgraph_models.isac.methods]\ncautious = myplug:make\n")
+    assert "unknown method 'cautious'" in method_problem("cautious")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert method_problem("cautious") is None
+    policy = make_policy("cautious")
+    assert isinstance(policy, FixedKPolicy) and policy.k == 100
+    before = set(sys.modules)
+    assert "--allow-plugins" in method_problem("os:abort")
+    assert method_problem("os:abort", allow_plugins=True) is None
+    assert method_problem("nosuchpkg_xyz:make", allow_plugins=True) is None  # not imported
+    assert "nosuchpkg_xyz" not in set(sys.modules) - before
+    assert method_problem(["aif"]) is not None and method_problem("fixed_k_200") is None
