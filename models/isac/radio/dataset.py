@@ -44,7 +44,7 @@ from fgraph_models.isac.radio.channels import (
 )
 from fgraph_models.isac.radio.dataset_presets import SPLITS
 from fgraph_models.isac.radio.scene import NUM_BS_ANTENNAS, SceneConfig
-from fgraph_models.isac.store import atomic_path, write_text_atomic
+from fgraph_models.isac.store import atomic_path, set_aside, write_text_atomic
 
 FILE_NAME = "channels.h5"
 WORK_DIR_NAME = ".channels.partial"
@@ -80,6 +80,25 @@ def save_npy_atomic(path: Path, array: np.ndarray) -> None:
     """``np.save`` through the atomic store (the work folder's positions and chunks)."""
     with atomic_path(path) as tmp, open(tmp, "wb") as handle:
         np.save(handle, array)
+
+
+def chunk_ok(path: Path, n: int) -> bool:
+    """Whether the committed chunk ``path`` holds ``n`` CFRs ``(n, 16, 400)`` complex64 (read
+    from its header). A chunk that cannot be read or has another shape is named on stderr and
+    moved aside (``.corrupt``), so it is traced again."""
+    if not path.exists():
+        return False
+    try:
+        block = np.load(path, mmap_mode="r")
+        ok = block.shape == (n, NUM_BS_ANTENNAS, NUM_SUBCARRIERS) and block.dtype == np.complex64
+        reason = f"holds {block.shape} {block.dtype}, expected ({n}, {NUM_BS_ANTENNAS}, " \
+                 f"{NUM_SUBCARRIERS}) complex64"
+        del block
+    except (OSError, ValueError, EOFError) as err:
+        ok, reason = False, f"unreadable ({err})"
+    if not ok:
+        set_aside(path, f"dataset chunk {path}", reason, "tracing it again")
+    return ok
 
 
 def dataset_plan(sizes: dict[str, int], seed: int, config: SceneConfig, chunk_size: int,
@@ -178,12 +197,12 @@ def _generate(out_dir: str | os.PathLike, sizes: dict[str, int], seed: int,
     positions = start_or_resume(work, plan, canyon.footprints, config.region)
     total = positions.shape[0]
     starts = range(0, total, chunk_size)
-    done = [j for j, _ in enumerate(starts) if (work / f"chunk_{j:05d}.npy").exists()]
+    done = [j for j, start in enumerate(starts)
+            if chunk_ok(work / f"chunk_{j:05d}.npy", min(chunk_size, total - start))]
     bar = tqdm(total=total, unit="pos", desc="tracing", disable=not progress,
                initial=sum(min(chunk_size, total - j * chunk_size) for j in done))
     for j, start in enumerate(starts):
-        path = work / f"chunk_{j:05d}.npy"
-        if path.exists():
+        if j in done:
             continue
         stop = min(start + chunk_size, total)
         commit_chunk(work, j, trace_cfr(canyon, positions[start:stop]), positions, chunk_size)

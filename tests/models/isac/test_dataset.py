@@ -143,6 +143,19 @@ def test_resume_after_kill_matches_uninterrupted_run(reference, tmp_path):
                           chunk_size=CHUNK)
 
 
+def test_a_damaged_chunk_is_moved_aside_and_traced_again(reference, tmp_path, capsys):
+    out = tmp_path / "killed"
+    _kill_after_first_chunk(out)
+    first = out / WORK_DIR_NAME / "chunk_00000.npy"
+    data = first.read_bytes()
+    first.write_bytes(data[: len(data) // 2])  # truncated
+    path = make_tiny_dataset(out, seed=SEED, sizes=SIZES, samples_per_src=SPP, chunk_size=CHUNK)
+    assert "dataset chunk" in capsys.readouterr().err
+    for split in SPLITS:
+        np.testing.assert_array_equal(load_split(path, split).cfr,
+                                      load_split(reference, split).cfr)
+
+
 def test_partial_work_with_another_plan_is_refused(tmp_path):
     work = tmp_path / WORK_DIR_NAME
     work.mkdir()
