@@ -72,10 +72,12 @@ def _methods(value: Any, where: str, allow_plugins: bool) -> list[str]:
 
 
 #: The memory one closed-loop run holds per step while it runs and per planned step and
-#: subcarrier count while it plans (bytes; the beliefs, records and planning messages of
-#: ``model.closed_loop``, rounded up), and the records every finished run leaves behind.
-BYTES_PER_RUN_STEP = 1024
-BYTES_PER_PLAN_ENTRY = 4096
+#: subcarrier count while it plans (bytes), and the records every finished run leaves behind:
+#: upper bounds, about 3 times the peak-RSS growth of one shard of 50 AIF runs on the
+#: analytic sensor (109 B per run-step at N = 1000, T = 10; 356 B per plan entry at N = 200,
+#: T = 200; measured with ``resource.getrusage`` around ``experiments.runs.closed_loop_shard``).
+BYTES_PER_RUN_STEP = 256
+BYTES_PER_PLAN_ENTRY = 1024
 BYTES_PER_RECORD = 1024
 
 
