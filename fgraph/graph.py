@@ -10,7 +10,7 @@ declared ones, names unique).
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
-from typing import Any
+from typing import Any, NamedTuple
 
 import networkx as nx
 
@@ -18,7 +18,18 @@ from fgraph.factors.base import Factor
 from fgraph.factors.evidence import Evidence
 from fgraph.variables import DiscreteVariable, GaussianVariable, Variable, check_name
 
-__all__ = ["FactorGraph"]
+__all__ = ["FactorGraph", "UnrolledSlice"]
+
+
+class UnrolledSlice(NamedTuple):
+    """What one :meth:`FactorGraph.unroll` slice added (read-only metadata, e.g. for drawings):
+    its index, the names it declared, and the variables carried in and out."""
+
+    t: int
+    variables: tuple[str, ...]
+    factors: tuple[str, ...]
+    carry_in: tuple[str, ...]
+    carry_out: tuple[str, ...]
 
 
 class FactorGraph:
@@ -29,6 +40,7 @@ class FactorGraph:
         self.variables: dict[str, Variable] = {}
         self.factors: dict[str, Factor] = {}
         self._neighbors: dict[str, list[str]] = {}
+        self.slices: list[UnrolledSlice] = []
 
     # ----- declaration ---------------------------------------------------------------------
     def add(self, *items: Variable | Factor) -> FactorGraph:
@@ -91,7 +103,11 @@ class FactorGraph:
         if isinstance(T, bool) or not isinstance(T, int) or T < 0:
             raise ValueError(f"graph '{self.name}': unroll needs an int T >= 0, got {T!r}")
         for t in range(T):
+            nv, nf, carry_in = len(self.variables), len(self.factors), _carried(carry)
             carry = slice_builder(self, t, carry)
+            self.slices.append(UnrolledSlice(
+                len(self.slices), tuple(list(self.variables)[nv:]),
+                tuple(list(self.factors)[nf:]), carry_in, _carried(carry)))
         return carry
 
     # ----- queries -------------------------------------------------------------------------
@@ -175,11 +191,22 @@ class FactorGraph:
         """True if the graph is a forest (sum-product on a chain schedule is then exact)."""
         return nx.is_forest(self.to_networkx())
 
+    def _repr_svg_(self) -> str:
+        from fgraph.render import repr_svg  # Jupyter's rich display; needs Graphviz's dot
+
+        return repr_svg(self)
+
     def __repr__(self) -> str:
         return (
             f"FactorGraph({self.name!r}, {len(self.variables)} variables, "
             f"{len(self.factors)} factors)"
         )
+
+
+def _carried(carry: Any) -> tuple[str, ...]:
+    """Names of the variables in an unroll carry (a variable, or a tuple/list of them)."""
+    items = carry if isinstance(carry, (tuple, list)) else (carry,)
+    return tuple(v.name for v in items if isinstance(v, (GaussianVariable, DiscreteVariable)))
 
 
 def _known(names: Iterable[str]) -> str:
