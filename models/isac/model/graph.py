@@ -28,6 +28,7 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
+from fgraph_models.isac.model.config import IsacConfig
 
 from fgraph import (
     CategoricalPrior,
@@ -43,8 +44,6 @@ from fgraph import (
     SwitchingGaussianObservation,
 )
 from fgraph import compile as compile_schedule
-
-from fgraph_models.isac.model.config import IsacConfig
 
 __all__ = [
     "backward_steps",
@@ -179,3 +178,20 @@ def inference_schedule() -> Schedule:
 def inference_program(config: IsacConfig):
     """The inference schedule compiled on the inference graph, cached per config."""
     return compile_schedule(inference_graph(config), inference_schedule())
+
+
+def planning_passes(T: int) -> list[tuple[str, Schedule]]:
+    """The planning schedule's three parts as Fig. 3 draws them: (a) the backward pass, (b) the
+    forward pass for u (the forward belief on s_t, each transition's message to u_j and the
+    decision u*_j), (c) the forward pass for k (the prediction to s_{j+1}, the observation's
+    message to k_{j+1}, the decision k*_{j+1} and the update of s_{j+1}).
+
+    Together they hold every step of :func:`planning_schedule` exactly once, each part in the
+    schedule's order, so :func:`fgraph.render.render` numbers them as the schedule runs them.
+    """
+    forward = forward_steps(T)
+    for_u = [forward[0]] + [s for j in range(T) for s in forward[1 + 6 * j: 3 + 6 * j]]
+    for_k = [s for j in range(T) for s in forward[3 + 6 * j: 7 + 6 * j]]
+    return [("backward", Schedule(tuple(backward_steps(T)))),
+            ("forward for u", Schedule(tuple(for_u))),
+            ("forward for k", Schedule(tuple(for_k)))]
