@@ -6,6 +6,7 @@ Examples::
     isac horizon --sensor analytic --horizons 1,5,10,15,20 --seeds 10 --out runs/horizon
     isac trajectory --sensor analytic --out runs/trajectory
     isac render --stage planning --horizon 3 --out planning.svg
+    isac render --stage inference --style forney --out inference.pdf
 
 ``--steps`` shortens the runs (default: the config's N = 1000), ``--seed-base`` shifts the seeds
 (seeds are ``seed_base … seed_base + seeds − 1``). ``table`` and ``horizon`` keep finished shards
@@ -117,10 +118,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="output folder (gets trajectory.png, .pdf, .npz, .json)")
     p.set_defaults(func=_reporting(run_trajectory_cmd))
 
-    p = subparsers.add_parser("render", help="draw the agent's factor graph with Fig. 3 numbering")
+    p = subparsers.add_parser("render", help="draw the agent's factor graph with its numbered "
+                              "schedule (Fig. 3: three panels; inference: one)")
     p.add_argument("--stage", default="planning", choices=("planning", "inference"))
     p.add_argument("--horizon", type=int, default=3, help="time slices drawn (default 3)")
-    p.add_argument("--out", required=True, help="output file (.svg, .pdf, .png or .dot)")
+    p.add_argument("--style", default="bipartite", choices=("bipartite", "forney"),
+                   help="bipartite factor graph (default) or Forney-style (variables as edges)")
+    p.add_argument("--one-panel", action="store_true",
+                   help="planning: all three passes in one panel, coloured by pass")
+    p.add_argument("--no-legend", action="store_true", help="leave the legend out")
+    p.add_argument("--out", required=True,
+                   help="output file (.svg, .pdf, .png, .dot, .tex for TikZ, .json layout)")
     p.set_defaults(func=_reporting(run_render_cmd))
 
 
@@ -212,6 +220,7 @@ def run_table_cmd(args: argparse.Namespace) -> int:
 
 def run_horizon_cmd(args: argparse.Namespace) -> int:
     """``isac horizon``: writes OUT/horizon.json and the Fig. 4 plot (PNG, PDF)."""
+    from fgraph_models.isac.experiments.figures import plot_horizon
     from fgraph_models.isac.experiments.paper import (
         config_dict,
         horizon_runs,
@@ -219,7 +228,6 @@ def run_horizon_cmd(args: argparse.Namespace) -> int:
         summarize_horizon,
         write_json_atomic,
     )
-    from fgraph_models.isac.experiments.figures import plot_horizon
 
     config = build_config(args)
     sensor, ckm, info = build_models(args, config)
@@ -244,9 +252,8 @@ def run_horizon_cmd(args: argparse.Namespace) -> int:
 def run_trajectory_cmd(args: argparse.Namespace) -> int:
     """``isac trajectory``: one recorded run drawn over the variance map (Fig. 2)."""
     import numpy as np
-
-    from fgraph_models.isac.experiments.paper import run_trajectory, write_json_atomic
     from fgraph_models.isac.experiments.figures import plot_trajectory
+    from fgraph_models.isac.experiments.paper import run_trajectory, write_json_atomic
 
     config = build_config(args)
     sensor, ckm, info = build_models(args, config)
@@ -274,28 +281,30 @@ def run_trajectory_cmd(args: argparse.Namespace) -> int:
 
 
 def run_render_cmd(args: argparse.Namespace) -> int:
-    """``isac render``: the planning or inference graph with the paper's message numbering."""
-    from fgraph_models.isac.model.agent import AifAgent
-    from fgraph_models.isac.model.ckm import AnalyticCkm
+    """``isac render``: the planning graph with its backward pass, forward pass for u and
+    forward pass for k as three panels (Fig. 3), or the inference slice in one panel."""
     from fgraph_models.isac.model.config import IsacConfig
-    from fgraph_models.isac.experiments.paper import write_text_atomic
+    from fgraph_models.isac.model.graph import (
+        inference_graph,
+        inference_schedule,
+        planning_graph,
+        planning_passes,
+        planning_schedule,
+    )
+
+    from fgraph.render import render
 
     if args.horizon < 1:
         raise ValueError(f"--horizon must be >= 1, got {args.horizon}")
     out = Path(args.out)
-    fmt = out.suffix.lstrip(".").lower() or "svg"
     config = IsacConfig(horizon=args.horizon)
-    agent = AifAgent(config, AnalyticCkm(subcarriers=config.subcarriers))
-    drawing = agent.render(stage=args.stage, horizon=args.horizon)
-    if fmt == "dot":
-        write_text_atomic(out, drawing.source if hasattr(drawing, "source") else str(drawing))
-    elif hasattr(drawing, "pipe"):
-        data = drawing.pipe(format=fmt)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(f".{out.name}.tmp")
-        tmp.write_bytes(data)
-        tmp.replace(out)
+    options = {"style": args.style, "legend": not args.no_legend}
+    if args.stage == "planning":
+        written = render(planning_graph(config, args.horizon), out,
+                         planning_schedule(args.horizon), passes=planning_passes(args.horizon),
+                         panels=not args.one_panel, **options)
     else:
-        write_text_atomic(out, str(drawing))
-    print(f"wrote {out}")
+        written = render(inference_graph(config), out, inference_schedule(),
+                         chain=("s_prev", "s"), **options)
+    print(f"wrote {written}")
     return 0
