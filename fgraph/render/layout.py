@@ -71,9 +71,11 @@ def _chain(graph: FactorGraph, tree: nx.Graph, nodes: set[str], order: dict[str,
         path = [carried[0]]
         for a, b in pairwise(carried):
             path += _path(tree, a, b)[1:]
-        for end in (0, -1):  # a one-edge factor at an end extends the chain
+        in_slices = {f for s in graph.slices for f in s.factors}
+        for end in (0, -1):  # a one-edge factor declared outside the slices extends the chain
             ends = [f for f in graph.neighbors(path[end]) if f in nodes and f not in path
-                    and len(graph.factors[f].edges) == 1 and tree.has_edge(f, path[end])]
+                    and len(graph.factors[f].edges) == 1 and tree.has_edge(f, path[end])
+                    and f not in in_slices]
             if ends:
                 path = [ends[0], *path] if end == 0 else [*path, ends[0]]
         return path

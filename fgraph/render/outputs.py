@@ -44,10 +44,17 @@ def _num(v: float) -> str:
     return "0.0" if text == "-0.0" else text
 
 
+class _Left(str):
+    """A label whose lines are left-justified in their node (Graphviz's ``\\l`` line end)."""
+
+
 def _q(value: str) -> str:
     if isinstance(value, _Html):
         return f"<{value}>"
-    return '"' + str(value).replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
+    text = str(value).replace("\\", "\\\\").replace('"', '\\"')
+    if isinstance(value, _Left):
+        return '"' + text.replace("\n", "\\l") + '\\l"'
+    return '"' + text.replace("\n", "\\n") + '"'
 
 
 def _attrs(attrs: dict[str, str]) -> str:
@@ -78,8 +85,10 @@ def _node_attrs(n: Node) -> dict[str, str]:
         a["color"] = n.line
     if n.double:
         a["peripheries"] = "2"
-    if n.shape == "text":
+    if n.shape == "text" and not n.left:
         a.update(fixedsize="false", width="0", height="0", margin="0")
+    elif n.shape == "text":  # a box of the estimated width, the text from its left edge
+        a["margin"] = "0"
     if n.fontcolor != "black":
         a["fontcolor"] = n.fontcolor
     if n.fontsize != 11.0:
@@ -88,7 +97,7 @@ def _node_attrs(n: Node) -> dict[str, str]:
         note = f'<FONT POINT-SIZE="8" COLOR="{n.note_colour}"><B>{_esc(n.note)}</B></FONT>'
         a["label"] = _Html(f"{_esc(n.text)}<BR/>{note}" if n.text else note)
     else:
-        a["label"] = n.text
+        a["label"] = _Left(n.text) if n.left else n.text
     if n.tooltip:
         a["tooltip"] = n.tooltip
     return a
@@ -235,6 +244,9 @@ def write_atomic(path: Path, data: bytes) -> Path:
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # as a plain open() would (mkstemp makes it private)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -62,6 +62,7 @@ class Node:
     note_colour: str | None = None
     tooltip: str | None = None
     name: str | None = None  # the graph's name for variables and factors
+    left: bool = False  # text: starts at the box's left edge (titles, legend) instead of centred
 
 
 @dataclass
@@ -333,7 +334,7 @@ def _legend(scene: Scene, st: _Style, passes: Sequence[NumberedPass], x0: float,
             items.append((Node("", "legend", "box", "=", 0, 0, 18, 18, fill="white"),
                           "equality node (variable on 3+ factors)"))
         if "discrete" in kinds:
-            items.append((None, "dashed edge: discrete variable"))
+            items.append((None, "discrete variable (dashed edge)"))
         if st.clamped:
             items.append((Node("", "legend", "box", "", 0, 0, 20, 18, fill=CLAMPED_FILL),
                           "evidence (observed variable)"))
@@ -352,15 +353,20 @@ def _legend(scene: Scene, st: _Style, passes: Sequence[NumberedPass], x0: float,
     x, i = x0, 0
     for sample, text in items:
         tw, th = text_width(text, FACTOR_FONT), text_height(text, FACTOR_FONT)
-        sw = sample.w if sample is not None else 0.0
-        if x > x0 and x + sw + 6 + tw > x0 + width:
+        sw = sample.w if sample is not None else 24.0
+        if x > x0 and x + sw + 10 + tw > x0 + width:
             x, y = x0, y - 28
         if sample is not None:
             sample.id, sample.x, sample.y = f"@legend{i}", x + sw / 2, y
             scene.nodes.append(sample)
+        else:  # a dashed stretch of edge
+            ends = [Node(f"@legend{i}{e}", "legend", "point", "", x + dx, y, 1.0, 1.0,
+                         fill="black") for e, dx in (("a", 0.0), ("b", sw))]
+            scene.nodes += ends
+            scene.edges.append(Edge(ends[0].id, ends[1].id, dashed=True))
         scene.nodes.append(Node(f"@legend{i}@label", "legend", "text", text,
-                                x + sw + 6 + tw / 2, y, tw, th, fontsize=FACTOR_FONT))
-        x += sw + 6 + tw + 22
+                                x + sw + 10 + tw / 2, y, tw, th, fontsize=FACTOR_FONT, left=True))
+        x += sw + 10 + tw + 22
         i += 1
 
 
@@ -395,7 +401,8 @@ def build(
             title = f"({chr(ord('a') + i)}) {group[0].name}"
             w, h = text_width(title, TITLE_FONT), text_height(title, TITLE_FONT)
             scene.nodes.append(Node(f"{pid}@title", "title", "text", title, x0 + w / 2,
-                                    dy + spans[0][0] + 60, w, h, fontsize=TITLE_FONT))
+                                    dy + spans[0][0] + 60, w, h, fontsize=TITLE_FONT,
+                                    left=True))
         _panel(scene, st, pos, pid, dy, group)
     if legend:
         bottom = min(n.y - n.h / 2 for n in scene.nodes)

@@ -6,6 +6,7 @@ The geometric tests (Graphviz's laid-out coordinates) are in ``test_render_layou
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import sys
@@ -270,6 +271,9 @@ def test_svg_pdf_png_dot_tex_json_files_are_produced(tmp_path):
     assert render(g, tmp_path / "out.json", format="json").read_text().lstrip()[0] == "{"
     assert sorted(p.name for p in tmp_path.iterdir()) == [
         "out.json", "tiny.dot", "tiny.pdf", "tiny.png", "tiny.svg", "tiny.tex"]
+    umask = os.umask(0)
+    os.umask(umask)
+    assert {p.stat().st_mode & 0o777 for p in tmp_path.iterdir()} == {0o666 & ~umask}
 
 
 @needs_dot
@@ -326,3 +330,15 @@ def test_unroll_records_its_slices_for_drawings():
 
     pair.unroll(two, 1, None)
     assert pair.slices[0].carry_in == () and pair.slices[0].carry_out == ("a0", "b0")
+
+
+def test_only_factors_declared_outside_the_slices_end_the_chain_row():
+    hmm = pytest.importorskip("fgraph_models.hmm")
+    g = hmm.build_graph(3, S=2)  # pi is declared in slice 0: it hangs below z0, as lik0 does
+    node = {n.id: n for n in scene(g).nodes}
+    assert node["pi"].y < node["z0"].y and node["lik0"].y < node["z0"].y
+    assert node["lik2"].y < node["z2"].y
+    assert node["z0"].y == node["trans0"].y == node["z2"].y
+    t = tmaze(2)  # D is declared before the slices: it starts the row
+    node = {n.id: n for n in scene(t).nodes}
+    assert node["D"].y == node["s0"].y and node["D"].x < node["s0"].x
