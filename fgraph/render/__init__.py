@@ -39,7 +39,7 @@ from fgraph.render.passes import PassesLike, number_passes
 from fgraph.render.scene import STYLES, Scene, build
 from fgraph.schedule import Schedule
 
-__all__ = ["FORMATS", "STYLES", "GraphvizNotFound", "layout", "render", "repr_svg", "scene",
+__all__ = ["FORMATS", "STYLES", "GraphvizNotFound", "layout_json", "render", "repr_svg", "scene",
            "to_dot", "to_tikz"]
 
 FORMATS = ("svg", "pdf", "png", "dot", "tex", "json")
@@ -76,7 +76,7 @@ def to_tikz(graph: FactorGraph, schedule: Schedule | None = None, **options: Any
     return tikz_text(scene(graph, schedule, **options))
 
 
-def layout(graph: FactorGraph, schedule: Schedule | None = None, **options: Any) -> dict:
+def layout_json(graph: FactorGraph, schedule: Schedule | None = None, **options: Any) -> dict:
     """Graphviz's laid-out drawing (``dot -Tjson``): every object's position and size."""
     return json.loads(run_dot(to_dot(graph, schedule, **options), "json"))
 

@@ -14,8 +14,9 @@ A factor's first edge is its output (``p(first | rest)``), as every fgraph famil
 
 Branches are packed so that no two nodes' horizontal extents (each node's own drawing and the
 label beside it, given by the caller) overlap in the same column band, and chain neighbours are
-spaced so that their branches never meet. Graphs with cycles are laid out on a spanning tree
-(the remaining edges are drawn straight and may cross); components are stacked.
+spaced so that their branches never meet. Graphs with cycles are laid out on a spanning tree;
+each remaining edge runs up from its factor, across above the component and down into its
+variable (its vertical legs may cross branches above those two); components are stacked.
 """
 
 from __future__ import annotations
@@ -28,7 +29,9 @@ import networkx as nx
 
 from fgraph.graph import FactorGraph
 
-__all__ = ["Component", "place", "structure"]
+__all__ = ["LOOP_CLEAR", "LOOP_GAP", "Component", "place", "structure"]
+
+LOOP_CLEAR, LOOP_GAP = 48.0, 26.0  # an edge closing a cycle runs above the component
 
 
 @dataclass
@@ -39,6 +42,8 @@ class Component:
     parent: dict[str, str] = field(default_factory=dict)
     side: dict[str, str] = field(default_factory=dict)  # "chain", "above" or "below"
     kids: dict[str, list[str]] = field(default_factory=dict)
+    loops: list[tuple[str, str]] = field(default_factory=list)  # (factor, variable) off the tree
+    loop_y: list[float] = field(default_factory=list)  # the height each loop edge runs at
 
     def branch_sides(self, node: str) -> set[str]:
         """The sides on which branches hang off chain node ``node``."""
@@ -108,6 +113,8 @@ def structure(graph: FactorGraph, chain: Sequence[str] | None = None) -> list[Co
         tree = sub if nx.is_tree(sub) else nx.bfs_tree(sub, members[0]).to_undirected()
         path = _chain(graph, tree, nodes, order, chain)
         comp = Component(chain=path)
+        comp.loops = [(f, v) for f in members if f in graph.factors
+                      for v in graph.factors[f].edges if not tree.has_edge(f, v)]
         on_chain = set(path)
         for n in path:
             comp.side[n] = "chain"
@@ -193,7 +200,9 @@ def place(
         up = max((d for _, d, s in local.values() if s == "above"), default=0)
         down = max((d for _, d, s in local.values() if s == "below"), default=0)
         top = y0
-        ychain = top - up * row
+        loops = len(comp.loops)
+        ychain = top - up * row - (LOOP_CLEAR + (loops - 1) * LOOP_GAP if loops else 0.0)
+        comp.loop_y = [ychain + up * row + LOOP_CLEAR + i * LOOP_GAP for i in range(loops)]
         for anchor, xa in zip(comp.chain, xs, strict=True):
             pos[anchor] = (xa, ychain)
         for name, (dx, depth, side) in local.items():

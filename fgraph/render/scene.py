@@ -42,7 +42,8 @@ VAR_FONT, FACTOR_FONT, MARK_FONT, TITLE_FONT = 11.0, 9.0, 8.0, 12.0
 @dataclass
 class Node:
     """One drawn node; ``x``, ``y``, ``w``, ``h`` in points (y up), ``role`` says what it is:
-    "variable", "factor", "marker" (a message), "label", "title" or "legend"."""
+    "variable", "factor", "marker" (a message), "label", "title", "legend" or "via" (a bend
+    of an edge closing a cycle)."""
 
     id: str
     role: str
@@ -148,6 +149,7 @@ class _Style:
                  comps: list[Component], subscripts: bool) -> None:
         self.g, self.style, self.decided, self.collapse = graph, style, decided, collapse
         self.subscripts = subscripts
+        self.comps = comps
         self.comp = {n: c for c in comps for n in c.side}
         self.clamped = graph.clamped
 
@@ -186,6 +188,8 @@ class _Style:
             pad = 8 if name in self.decided and not bip else 4  # a diamond's corner
             return text, nw / 2 + pad + w / 2, 0.0, w, h
         sides = comp.branch_sides(name)
+        if any(name in edge for edge in comp.loops):
+            sides = sides | {"above"}  # a loop edge leaves upwards
         if bip:
             first, second = "above", "below"
         else:
@@ -280,29 +284,35 @@ def _panel(scene: Scene, st: _Style, pos: dict[str, tuple[float, float]], pid: s
             font = FACTOR_FONT if st.style == "bipartite" else VAR_FONT - 1
             scene.nodes.append(Node(f"{node.id}@label", "label", "text", text, node.x + lx,
                                     node.y + ly, w, h, fontsize=font, name=name))
+    loops = {edge: comp.loop_y[i] for comp in st.comps for i, edge in enumerate(comp.loops)}
     for f, fac in st.g.factors.items():
         for v in fac.edges:
             dashed = st.style == "forney" and st.g.variables[v].kind == "discrete"
             steps = sorted(marks.messages.get((f, v), []))
             a, b = nodes[f], nodes[v]
-            if not steps:
-                scene.edges.append(Edge(a.id, b.id, dashed=dashed))
-                continue
-            dx, dy_ = b.x - a.x, b.y - a.y
+            route = [a]
+            if (f, v) in loops:  # closes a cycle: up, across above the component, down
+                for end, x in (("a", a.x), ("b", b.x)):
+                    via = Node(f"{pid}{f}@via@{v}@{end}", "via", "point", "", x,
+                               loops[(f, v)] + dy, 0.5, 0.5, fill="black")
+                    scene.nodes.append(via)
+                    route.append(via)
+            last = route[-1]
+            dx, dy_ = b.x - last.x, b.y - last.y
             length = math.hypot(dx, dy_)
             ux, uy = dx / length, dy_ / length
-            start, end = border(a, ux, uy), length - border(b, ux, uy) - 6  # the arrowhead
-            chain = [a.id]
+            start, end = border(last, ux, uy), length - border(b, ux, uy) - 6  # the arrowhead
             for i, (n, colour) in enumerate(steps):
                 t = start + (i + 1) * (end - start) / (len(steps) + 1)
-                m = marker_node(pid, n, colour, a.x + ux * t, a.y + uy * t)
+                m = marker_node(pid, n, colour, last.x + ux * t, last.y + uy * t)
                 scene.nodes.append(m)
-                chain.append(m.id)
-            chain.append(b.id)
-            for i, (t_id, h_id) in enumerate(pairwise(chain)):
-                last = i == len(chain) - 2
-                scene.edges.append(Edge(t_id, h_id, arrow=last,
-                                        colour=steps[-1][1] if last else "black", dashed=dashed))
+                route.append(m)
+            route.append(b)
+            for i, (t_node, h_node) in enumerate(pairwise(route)):
+                arrow = bool(steps) and i == len(route) - 2
+                scene.edges.append(Edge(t_node.id, h_node.id, arrow=arrow,
+                                        colour=steps[-1][1] if arrow else "black",
+                                        dashed=dashed))
 
 
 def _legend(scene: Scene, st: _Style, passes: Sequence[NumberedPass], x0: float, y: float,

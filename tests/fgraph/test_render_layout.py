@@ -14,7 +14,7 @@ import shutil
 
 import pytest
 
-from fgraph.render import layout, scene
+from fgraph.render import layout_json, scene
 from fgraph.render.outputs import dot_text, run_dot
 from fgraph.render.passes import number_passes
 from fgraph.render.scene import Edge
@@ -154,8 +154,8 @@ def check_steps(drawn: Drawn, graph, passes, schedule=None, panels=True) -> None
             m = drawn.by_name[owner]
             (tail, arrow_in), = in_edges[m]
             (head, arrow_out), = out_edges[m]
-            while drawn.name(tail).startswith(f"{pid}#"):  # earlier discs on the same edge
-                assert not arrow_in
+            while drawn.name(tail).startswith(f"{pid}#") or "@via@" in drawn.name(tail):
+                assert not arrow_in  # earlier discs on the same edge, or bends of a loop edge
                 (tail, arrow_in), = in_edges[tail]
             while drawn.name(head).startswith(f"{pid}#"):  # later discs on the same edge
                 assert not arrow_out
@@ -177,7 +177,7 @@ def check_steps(drawn: Drawn, graph, passes, schedule=None, panels=True) -> None
 def test_isac_planning_figure_reads(T, style):
     g = isac_graph.planning_graph(IsacConfig(), T)
     sched, passes = isac_graph.planning_schedule(T), isac_graph.planning_passes(T)
-    drawn = Drawn(layout(g, sched, passes=passes, style=style))
+    drawn = Drawn(layout_json(g, sched, passes=passes, style=style))
     assert check_geometry(drawn) > len(sched)
     check_steps(drawn, g, passes, sched)
     titles = sorted(t[1] for t in drawn.texts if drawn.name(t[0]).endswith("@title"))
@@ -188,12 +188,12 @@ def test_isac_planning_figure_reads(T, style):
 def test_isac_planning_in_one_panel_and_inference_read(style):
     g = isac_graph.planning_graph(IsacConfig(), 3)
     sched, passes = isac_graph.planning_schedule(3), isac_graph.planning_passes(3)
-    drawn = Drawn(layout(g, sched, passes=passes, style=style, panels=False))
+    drawn = Drawn(layout_json(g, sched, passes=passes, style=style, panels=False))
     check_geometry(drawn)
     check_steps(drawn, g, passes, sched, panels=False)
     g = isac_graph.inference_graph(IsacConfig())
     sched = isac_graph.inference_schedule()
-    drawn = Drawn(layout(g, sched, style=style, chain=("s_prev", "s")))
+    drawn = Drawn(layout_json(g, sched, style=style, chain=("s_prev", "s")))
     check_geometry(drawn)
     check_steps(drawn, g, None, sched)
 
@@ -202,7 +202,7 @@ def test_isac_planning_in_one_panel_and_inference_read(style):
 @pytest.mark.parametrize("T", [3, 10])
 def test_tmaze_planning_figure_reads(T, style):
     g, passes = tmaze(T), tmaze_passes(T)
-    drawn = Drawn(layout(g, passes=passes, style=style))
+    drawn = Drawn(layout_json(g, passes=passes, style=style))
     check_geometry(drawn)
     check_steps(drawn, g, passes)
     # the decided actions: the number sits inside the decided variable, nowhere between two
@@ -215,7 +215,7 @@ def test_tmaze_planning_figure_reads(T, style):
 def test_slices_run_left_to_right_with_observations_above_and_controls_below():
     T = 3
     g = isac_graph.planning_graph(IsacConfig(), T)
-    drawn = Drawn(layout(g, legend=False))
+    drawn = Drawn(layout_json(g, legend=False))
     pos = {o["name"]: _pt(o["pos"]) for o in drawn.objects}
     xs = [pos[f"s{j}"][0] for j in range(T + 1)]
     assert xs == sorted(xs) and len(set(xs)) == T + 1
@@ -260,3 +260,36 @@ def test_the_checks_catch_overlaps_and_wrong_directions():
     drawn = Drawn(json.loads(run_dot(dot_text(sc), "json")))
     with pytest.raises((AssertionError, ValueError)):
         check_steps(drawn, g, passes, sched)
+
+
+def test_a_loopy_graph_and_separate_components_are_drawn_whole():
+    import numpy as np
+
+    from fgraph import (
+        DiscreteTransition,
+        DiscreteVariable,
+        FactorGraph,
+        GaussianPrior,
+        GaussianVariable,
+        flooding_schedule,
+    )
+
+    a, b, c = (DiscreteVariable(n, (0, 1)) for n in "abc")
+    t = np.log(np.array([[0.9, 0.1], [0.2, 0.8]]))
+    g = FactorGraph("loop")
+    g.add(DiscreteTransition("ab", b, a, t), DiscreteTransition("bc", c, b, t),
+          DiscreteTransition("ca", a, c, t), GaussianPrior("px", GaussianVariable("x", 1),
+                                                           [0.0], [[1.0]]))
+    sched = flooding_schedule(g, max_iter=3)
+    drawn = Drawn(layout_json(g, sched))
+    names = {o["name"] for o in drawn.objects}
+    assert {"a", "b", "c", "x", "ab", "bc", "ca", "px"} <= names
+    loops = 1  # the edge ca -- c closes the cycle: two bends, two more edges
+    assert len([e for e in drawn.edges if not drawn.name(e[0]).startswith("@")]) == \
+        len(sched) + sum(len(f.edges) for f in g.factors.values()) + 2 * loops
+    assert len([o for o in drawn.objects if "@via@" in o["name"]]) == 2 * loops
+    check_steps(drawn, g, None, sched)
+    check_geometry(drawn)
+    check_geometry(Drawn(layout_json(g, sched, style="forney")))
+    pos = {o["name"]: _pt(o["pos"]) for o in drawn.objects}
+    assert pos["x"][1] < min(pos[v][1] for v in "abc")  # the second component below the first
