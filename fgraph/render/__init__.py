@@ -15,7 +15,7 @@ program).
   coloured by pass. ``passes`` names the parts of the schedule (a mapping or a list of
   ``(name, Schedule)``); numbers run continuously. With several passes, one panel per pass
   (``panels=False``: all in one). Decisions are written inside the decided variable.
-- **Styles** (:mod:`fgraph.render.scene`): ``"bipartite"`` (variables as circles, factors as
+- **Styles** (:mod:`fgraph.render.styles`): ``"bipartite"`` (variables as circles, factors as
   squares) and ``"forney"`` (factors as boxes, variables as edges, equality nodes).
 """
 
@@ -36,7 +36,7 @@ from fgraph.render.outputs import (
     write_atomic,
 )
 from fgraph.render.passes import PassesLike, number_passes
-from fgraph.render.scene import STYLES, Scene, build
+from fgraph.render.styles import STYLES, Scene, build
 from fgraph.schedule import Schedule
 
 __all__ = ["FORMATS", "STYLES", "GraphvizNotFound", "layout_json", "render", "repr_svg", "scene",

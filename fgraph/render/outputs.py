@@ -16,7 +16,7 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-from fgraph.render.scene import Node, Scene, border
+from fgraph.render.styles import Node, Scene, border
 
 __all__ = [
     "IMAGE_FORMATS",

@@ -26,7 +26,7 @@ from fgraph import (
 )
 from fgraph.render import GraphvizNotFound, render, repr_svg, scene, to_dot, to_tikz
 from fgraph.render.passes import number_passes
-from fgraph.render.scene import display_name
+from fgraph.render.styles import display_name
 from tests.fgraph.render_graphs import tiny, tmaze, tmaze_passes
 
 needs_dot = pytest.mark.skipif(shutil.which("dot") is None, reason="Graphviz 'dot' missing")

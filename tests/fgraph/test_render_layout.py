@@ -17,7 +17,7 @@ import pytest
 from fgraph.render import layout_json, scene
 from fgraph.render.outputs import dot_text, run_dot
 from fgraph.render.passes import number_passes
-from fgraph.render.scene import Edge
+from fgraph.render.styles import Edge
 from fgraph.schedule import Decide, Message
 from tests.fgraph.render_graphs import tmaze, tmaze_passes
 
