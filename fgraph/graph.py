@@ -10,7 +10,7 @@ declared ones, names unique).
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
-from typing import Any, NamedTuple
+from typing import Any
 
 import networkx as nx
 
@@ -18,18 +18,7 @@ from fgraph.factors.base import Factor
 from fgraph.factors.evidence import Evidence
 from fgraph.variables import DiscreteVariable, GaussianVariable, Variable, check_name
 
-__all__ = ["FactorGraph", "UnrolledSlice"]
-
-
-class UnrolledSlice(NamedTuple):
-    """What one :meth:`FactorGraph.unroll` slice added (read-only metadata, e.g. for drawings):
-    its index, the names it declared, and the variables carried in and out."""
-
-    t: int
-    variables: tuple[str, ...]
-    factors: tuple[str, ...]
-    carry_in: tuple[str, ...]
-    carry_out: tuple[str, ...]
+__all__ = ["FactorGraph"]
 
 
 class FactorGraph:
@@ -40,7 +29,11 @@ class FactorGraph:
         self.variables: dict[str, Variable] = {}
         self.factors: dict[str, Factor] = {}
         self._neighbors: dict[str, list[str]] = {}
-        self.slices: list[UnrolledSlice] = []
+        #: name -> (t, position in slice t) for what :meth:`unroll` added in slice t; the
+        #: compiler (:mod:`fgraph.core.program`) turns repeated slices into one loop
+        self.slice_of: dict[str, tuple[int, int]] = {}
+        #: per unrolled slice, the variables carried into it and out of it (for drawings)
+        self.slice_carries: list[tuple[tuple[str, ...], tuple[str, ...]]] = []
 
     # ----- declaration ---------------------------------------------------------------------
     def add(self, *items: Variable | Factor) -> FactorGraph:
@@ -102,12 +95,15 @@ class FactorGraph:
         """
         if isinstance(T, bool) or not isinstance(T, int) or T < 0:
             raise ValueError(f"graph '{self.name}': unroll needs an int T >= 0, got {T!r}")
+        start = 1 + max((t for t, _ in self.slice_of.values()), default=-1)
         for t in range(T):
-            nv, nf, carry_in = len(self.variables), len(self.factors), _carried(carry)
+            before = set(self.variables) | set(self.factors)
+            carry_in = _carried(carry)
             carry = slice_builder(self, t, carry)
-            self.slices.append(UnrolledSlice(
-                len(self.slices), tuple(list(self.variables)[nv:]),
-                tuple(list(self.factors)[nf:]), carry_in, _carried(carry)))
+            added = [n for n in (*self.variables, *self.factors) if n not in before]
+            for i, name in enumerate(added):
+                self.slice_of[name] = (start + t, i)
+            self.slice_carries.append((carry_in, _carried(carry)))
         return carry
 
     # ----- queries -------------------------------------------------------------------------

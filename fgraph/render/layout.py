@@ -1,9 +1,9 @@
 """Where each variable and factor goes: a chain on one row, branches above and below it.
 
-The **chain** is the row that time runs along: for an unrolled graph the variables its slices
-carried (:attr:`fgraph.FactorGraph.slices`), joined through the factors between them, in slice
-order (so slices read as columns, left to right); a caller may name the chain's variables
-instead; otherwise the longest path of the graph. A one-edge factor (a prior, a terminal
+The **chain** is the row that time runs along: for an unrolled graph the variables its
+slices carried (:attr:`fgraph.FactorGraph.slice_carries`), joined through the factors between
+them, in slice order (so slices read as columns, left to right); a caller may name the chain's
+variables instead; otherwise the longest path of the graph. A one-edge factor (a prior, a terminal
 belief) at either end of the chain extends it.
 
 Everything else hangs off a chain node as a **branch** grown away from the chain, one row per
@@ -66,17 +66,17 @@ def _chain(graph: FactorGraph, tree: nx.Graph, nodes: set[str], order: dict[str,
         carried = [v for v in hint if v in nodes]
     else:
         carried = []
-        if graph.slices:
-            carried = list(graph.slices[0].carry_in[:1])
-            for s in graph.slices:
-                carried += list(s.carry_out[:1])
+        if graph.slice_carries:
+            carried = list(graph.slice_carries[0][0][:1])
+            for _, out in graph.slice_carries:
+                carried += list(out[:1])
         carried = [v for v in carried if v in nodes]
     carried = [v for i, v in enumerate(carried) if i == 0 or v != carried[i - 1]]
     if len(carried) >= 2:
         path = [carried[0]]
         for a, b in pairwise(carried):
             path += _path(tree, a, b)[1:]
-        in_slices = {f for s in graph.slices for f in s.factors}
+        in_slices = graph.slice_of
         for end in (0, -1):  # a one-edge factor declared outside the slices extends the chain
             ends = [f for f in graph.neighbors(path[end]) if f in nodes and f not in path
                     and len(graph.factors[f].edges) == 1 and tree.has_edge(f, path[end])

@@ -316,20 +316,24 @@ def test_a_missing_dot_program_in_the_isac_command(tmp_path):
 
 def test_unroll_records_its_slices_for_drawings():
     g = tmaze(2)
-    assert [s.t for s in g.slices] == [0, 1]
-    assert g.slices[0].carry_in == ("s0",) and g.slices[0].carry_out == ("s1",)
-    assert g.slices[1].variables == ("a1", "s2", "o2")
-    assert g.slices[1].factors == ("allowed1", "habit1", "move1", "see2", "C2")
-    assert FactorGraph("plain").slices == []
+    assert g.slice_carries == [(("s0",), ("s1",)), (("s1",), ("s2",))]
+    assert [n for n, (t, _) in g.slice_of.items() if t == 1] == [
+        "a1", "s2", "o2", "allowed1", "habit1", "move1", "see2", "C2"]
+    assert "s0" not in g.slice_of and "D" not in g.slice_of
+    assert FactorGraph("plain").slice_carries == [] and FactorGraph("plain").slice_of == {}
     pair = FactorGraph("pair")
 
-    def two(g, t, carry):
-        a, b = GaussianVariable(f"a{t}", 1), GaussianVariable(f"b{t}", 1)
-        g.add(LinearGaussian(f"f{t}", a, [b], [np.eye(1)], np.eye(1)))
-        return a, b
+    def two(tag):
+        def build(g, t, carry):
+            a, b = GaussianVariable(f"{tag}a{t}", 1), GaussianVariable(f"{tag}b{t}", 1)
+            g.add(LinearGaussian(f"{tag}f{t}", a, [b], [np.eye(1)], np.eye(1)))
+            return a, b
+        return build
 
-    pair.unroll(two, 1, None)
-    assert pair.slices[0].carry_in == () and pair.slices[0].carry_out == ("a0", "b0")
+    carry = pair.unroll(two("p"), 1, None)
+    pair.unroll(two("q"), 1, carry)  # a second unroll continues the slice numbering
+    assert pair.slice_carries == [((), ("pa0", "pb0")), (("pa0", "pb0"), ("qa0", "qb0"))]
+    assert pair.slice_of["pf0"][0] == 0 and pair.slice_of["qf0"][0] == 1
 
 
 def test_only_factors_declared_outside_the_slices_end_the_chain_row():
