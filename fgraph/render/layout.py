@@ -3,8 +3,8 @@
 The **chain** is the row that time runs along: for an unrolled graph the variables its
 slices carried (:attr:`fgraph.FactorGraph.slice_carries`), joined through the factors between
 them, in slice order (so slices read as columns, left to right); a caller may name the chain's
-variables instead; otherwise the longest path of the graph. A one-edge factor (a prior, a terminal
-belief) at either end of the chain extends it.
+variables instead; otherwise the longest path of the graph. A one-edge factor declared before
+or after the slices (an initial belief, a terminal one) at either end of the chain extends it.
 
 Everything else hangs off a chain node as a **branch** grown away from the chain, one row per
 step: *above* when the branch is an effect of the chain node (the chain variable is an input
