@@ -221,7 +221,11 @@ def tikz_text(scene: Scene) -> str:
         elif n.note is not None:
             text = (rf"\shortstack{{{text}\\\textcolor{{{col(n.note_colour)}}}"
                     rf"{{\textbf{{{tex(n.note)}}}}}}}")
-        body.append(f"  \\node[{', '.join(opts)}] at ({_num(n.x)},{_num(n.y)}) {{{text}}};")
+        x = n.x
+        if n.left:  # titles and legend text start at the box's left edge
+            opts.append("anchor=west")
+            x = n.x - n.w / 2
+        body.append(f"  \\node[{', '.join(opts)}] at ({_num(x)},{_num(n.y)}) {{{text}}};")
         if n.shape == "msquare":  # the crossed corners of the collapse mark
             h = n.w / 2
             for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1)):

@@ -252,6 +252,7 @@ def test_tikz_has_every_node_and_edge_and_defines_its_colours():
     assert "\\definecolor{fgc1}{HTML}{D55E00}" in lines
     assert "s$_{1}$" in tex and "a$_{0}$" in tex and "o0=" in tex
     assert tex.count("{") == tex.count("}")
+    assert "anchor=west] at" in tex and "{(a) backward}" in tex  # titles start at their left
     assert "_" not in tex.replace("$_{", "").replace("\\_", "")  # every underscore escaped
     for line in lines:
         if line.startswith("  \\draw[") and "dashed" not in line:
