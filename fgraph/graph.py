@@ -29,6 +29,11 @@ class FactorGraph:
         self.variables: dict[str, Variable] = {}
         self.factors: dict[str, Factor] = {}
         self._neighbors: dict[str, list[str]] = {}
+        #: name -> (t, position in slice t) for what :meth:`unroll` added in slice t; the
+        #: compiler (:mod:`fgraph.core.program`) turns repeated slices into one loop
+        self.slice_of: dict[str, tuple[int, int]] = {}
+        #: per unrolled slice, the variables carried into it and out of it (for drawings)
+        self.slice_carries: list[tuple[tuple[str, ...], tuple[str, ...]]] = []
 
     # ----- declaration ---------------------------------------------------------------------
     def add(self, *items: Variable | Factor) -> FactorGraph:
@@ -90,8 +95,15 @@ class FactorGraph:
         """
         if isinstance(T, bool) or not isinstance(T, int) or T < 0:
             raise ValueError(f"graph '{self.name}': unroll needs an int T >= 0, got {T!r}")
+        start = 1 + max((t for t, _ in self.slice_of.values()), default=-1)
         for t in range(T):
+            before = set(self.variables) | set(self.factors)
+            carry_in = _carried(carry)
             carry = slice_builder(self, t, carry)
+            added = [n for n in (*self.variables, *self.factors) if n not in before]
+            for i, name in enumerate(added):
+                self.slice_of[name] = (start + t, i)
+            self.slice_carries.append((carry_in, _carried(carry)))
         return carry
 
     # ----- queries -------------------------------------------------------------------------
@@ -175,11 +187,22 @@ class FactorGraph:
         """True if the graph is a forest (sum-product on a chain schedule is then exact)."""
         return nx.is_forest(self.to_networkx())
 
+    def _repr_svg_(self) -> str:
+        from fgraph.render import repr_svg  # Jupyter's rich display; needs Graphviz's dot
+
+        return repr_svg(self)
+
     def __repr__(self) -> str:
         return (
             f"FactorGraph({self.name!r}, {len(self.variables)} variables, "
             f"{len(self.factors)} factors)"
         )
+
+
+def _carried(carry: Any) -> tuple[str, ...]:
+    """Names of the variables in an unroll carry (a variable, or a tuple/list of them)."""
+    items = carry if isinstance(carry, (tuple, list)) else (carry,)
+    return tuple(v.name for v in items if isinstance(v, (GaussianVariable, DiscreteVariable)))
 
 
 def _known(names: Iterable[str]) -> str:
