@@ -5,6 +5,7 @@ from __future__ import annotations
 import shutil
 
 import pytest
+
 from fgraph_models.isac.cli.main import main
 
 
