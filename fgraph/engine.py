@@ -82,6 +82,8 @@ class Program:
         graph.validate()
         if not isinstance(schedule, Schedule):
             schedule = Schedule(tuple(schedule))
+        if schedule.damping:
+            raise ValueError("schedule: damping is run by fgraph.core.compile only")
         self.graph = graph
         self.schedule = schedule
         self.factor_names = list(graph.factors)

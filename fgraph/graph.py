@@ -29,6 +29,9 @@ class FactorGraph:
         self.variables: dict[str, Variable] = {}
         self.factors: dict[str, Factor] = {}
         self._neighbors: dict[str, list[str]] = {}
+        #: name -> (t, position in slice t) for what :meth:`unroll` added in slice t; the
+        #: compiler (:mod:`fgraph.core.program`) turns repeated slices into one loop
+        self.slice_of: dict[str, tuple[int, int]] = {}
 
     # ----- declaration ---------------------------------------------------------------------
     def add(self, *items: Variable | Factor) -> FactorGraph:
@@ -90,8 +93,13 @@ class FactorGraph:
         """
         if isinstance(T, bool) or not isinstance(T, int) or T < 0:
             raise ValueError(f"graph '{self.name}': unroll needs an int T >= 0, got {T!r}")
+        start = 1 + max((t for t, _ in self.slice_of.values()), default=-1)
         for t in range(T):
+            before = set(self.variables) | set(self.factors)
             carry = slice_builder(self, t, carry)
+            added = [n for n in (*self.variables, *self.factors) if n not in before]
+            for i, name in enumerate(added):
+                self.slice_of[name] = (start + t, i)
         return carry
 
     # ----- queries -------------------------------------------------------------------------

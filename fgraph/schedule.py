@@ -71,11 +71,14 @@ Step = Message | Decide
 @dataclass(frozen=True)
 class Schedule:
     """An ordered tuple of steps, run once (``max_iter=1``) or repeated as sweeps until the
-    largest message change is below ``tol`` (at most ``max_iter`` sweeps)."""
+    largest message change is below ``tol`` (at most ``max_iter`` sweeps). ``damping`` α
+    (0 ≤ α < 1, iterated schedules of :mod:`fgraph.core` only) replaces each new message by
+    ``(1 − α) new + α old`` in natural parameters (log space for categoricals)."""
 
     steps: tuple[Step, ...]
     max_iter: int = 1
     tol: float | None = None
+    damping: float = 0.0
 
     def __post_init__(self) -> None:
         steps = tuple(self.steps)
@@ -89,6 +92,10 @@ class Schedule:
             raise ValueError(f"schedule: max_iter must be >= 1, got {self.max_iter}")
         if self.tol is not None and not self.tol >= 0:
             raise ValueError(f"schedule: tol must be >= 0, got {self.tol}")
+        if not 0.0 <= self.damping < 1.0:
+            raise ValueError(f"schedule: damping must be in [0, 1), got {self.damping}")
+        if self.damping and not self.iterative:
+            raise ValueError("schedule: damping applies to iterated schedules only")
         if self.iterative and any(isinstance(s, Decide) for s in steps):
             raise ValueError("schedule: Decide steps are not allowed in an iterated schedule")
 
@@ -225,10 +232,13 @@ def tree_schedule(graph: FactorGraph) -> Schedule:
     return Schedule(tuple(out))
 
 
-def flooding_schedule(graph: FactorGraph, max_iter: int = 100, tol: float = 1e-10) -> Schedule:
+def flooding_schedule(
+    graph: FactorGraph, max_iter: int = 100, tol: float = 1e-10, damping: float = 0.0
+) -> Schedule:
     """Loopy sum-product: one sweep updates every factor→variable message (declaration
     order, Evidence excluded); sweeps repeat until the largest change of any message
-    parameter is below ``tol`` or ``max_iter`` sweeps ran. Messages start uniform."""
+    parameter is below ``tol`` or ``max_iter`` sweeps ran. Messages start uniform;
+    ``damping`` as in :class:`Schedule`."""
     graph.validate()
     steps = tuple(
         Message(f.name, v)
@@ -237,4 +247,4 @@ def flooding_schedule(graph: FactorGraph, max_iter: int = 100, tol: float = 1e-1
         for v in f.edges
         if f.role_of(v) in f.rules()  # edges without a rule only receive
     )
-    return Schedule(steps, max_iter=max_iter, tol=tol)
+    return Schedule(steps, max_iter=max_iter, tol=tol, damping=damping)

@@ -14,7 +14,9 @@ Leading batch dimensions on ``y`` (and ``u``) run many chains at once. The matri
 prior covariance are shared across that batch, so the covariance recursion is computed once
 and the returned covariances carry no batch dimensions (they broadcast against the means);
 batch dimensions on A, C, Q, R, P0 are allowed too and then appear in the covariances.
-Compiled programs are cached per chain structure, so repeated calls only re-run them.
+The chain is compiled by :mod:`fgraph.core` (one ``lax.scan`` per pass over the tied
+slices, jitted); programs are cached per chain structure and shapes, so repeated calls only
+re-run them.
 """
 
 from __future__ import annotations
@@ -30,11 +32,10 @@ from fgraph import (
     GaussianPrior,
     GaussianVariable,
     LinearGaussian,
-    Program,
-    compile,
     forward_backward_schedule,
     forward_schedule,
 )
+from fgraph.core import Program, compile
 from fgraph.validation import check_covariance, check_finite, check_shape
 
 __all__ = ["build_graph", "filter", "smooth"]
@@ -42,9 +43,10 @@ __all__ = ["build_graph", "filter", "smooth"]
 
 def build_graph(N: int, d: int, dy: int, du: int | None = None) -> FactorGraph:
     """Declare the N-step chain: variables ``x{t}``, ``y{t}`` (observed) and ``u{t}``
-    (observed controls, if ``du``); factors ``prior``, ``obs{t}``, ``trans{t}`` and the
-    Evidence factors ``y{t}=`` / ``u{t}=``. Parameters are placeholders (set per run), so
-    they are declared without validation (``check=False``)."""
+    (observed controls, if ``du``); factors ``prior``, ``obs{t}`` (tied as ``obs``),
+    ``trans{t}`` (tied as ``trans``) and the Evidence factors ``y{t}=`` / ``u{t}=`` (the
+    parameter series ``y`` and ``u``). Parameters are placeholders (set per run), so they
+    are declared without validation (``check=False``)."""
     g = FactorGraph("lgssm")
     eye, zero = np.eye(d), np.zeros(d)
 
@@ -56,14 +58,14 @@ def build_graph(N: int, d: int, dy: int, du: int | None = None) -> FactorGraph:
             inputs, mats = [x_prev], [eye]
             if du is not None:
                 u = GaussianVariable(f"u{t - 1}", du)
-                g.add(Evidence(f"u{t - 1}=", u, np.zeros(du), check=False))
+                g.add(Evidence(f"u{t - 1}=", u, np.zeros(du), check=False).in_series("u", t - 1))
                 inputs.append(u)
                 mats.append(np.zeros((d, du)))
             g.add(LinearGaussian(f"trans{t - 1}", x, inputs, mats, eye, check=False).tied("trans"))
         y = GaussianVariable(f"y{t}", dy)
         g.add(LinearGaussian(f"obs{t}", y, [x], [np.zeros((dy, d))], np.eye(dy), check=False)
               .tied("obs"))
-        g.add(Evidence(f"y{t}=", y, np.zeros(dy), check=False))
+        g.add(Evidence(f"y{t}=", y, np.zeros(dy), check=False).in_series("y", t))
         return x
 
     g.unroll(time_slice, N)
@@ -120,10 +122,9 @@ def _run(smoothing: bool, y, A, C, Q, R, m0, P0, B, u) -> tuple[np.ndarray, np.n
     }
     if N > 1:
         updates["trans"] = {"matrices": (A,) if B is None else (A, B), "noise_cov": Q}
-    for t in range(N):
-        updates[f"y{t}="] = {"value": y[..., t, :]}
-        if B is not None and t < N - 1:
-            updates[f"u{t}="] = {"value": u[..., t, :]}
+    updates["y"] = {"value": y}
+    if B is not None and N > 1:
+        updates["u"] = {"value": u[..., :N - 1, :]}
     res = prog.run(updates, check=False)
     belief = res.stacked_beliefs([f"x{t}" for t in range(N)])
     return belief.mean, belief.cov

@@ -65,6 +65,7 @@ class Factor:
         # model that every run replaces); they are prepared without validation.
         self.prepared = self.prepare(self.params, check=check)
         self.tie: str | None = None
+        self.series: tuple[str, int] | None = None
 
     # ----- declaration ---------------------------------------------------------------------
     @property
@@ -136,6 +137,15 @@ class Factor:
         program then accepts ``updates={tie: {...}}``, prepares them once and shares the
         prepared parameters (and the kernels the rules cache in them) across the tie."""
         self.tie = check_name(tie, f"factor '{self.name}': tie")
+        return self
+
+    def in_series(self, series: str, index: int) -> Factor:
+        """Declare this factor element ``index`` of the parameter series ``series`` (e.g. the
+        N evidence factors of a chain's observations). A program of :mod:`fgraph.core` then
+        accepts ``updates={series: {param: array}}`` with the series axis just before each
+        parameter's own axes (``(..., N, dy)`` for N observed values), validates it once and
+        hands each slice its element without building N separate updates."""
+        self.series = (check_name(series, f"factor '{self.name}': series"), int(index))
         return self
 
     # ----- evaluation ----------------------------------------------------------------------

@@ -1,0 +1,637 @@
+"""The JAX backend: runs a :class:`~fgraph.core.program.Program` eagerly or under ``jax.jit``.
+
+One Python function (:func:`execute`) walks the program's steps and calls the rules of
+:mod:`fgraph.core.rules`; :func:`run` calls it directly (eager: every rule dispatched one by
+one, for debugging) or through ``jax.jit`` (the same rule source traced once per structure
+and shapes, cached in memory on the program). A :class:`~fgraph.core.program.LoopOp`
+becomes one ``lax.scan`` over the tied slices (the eager path loops in Python), an
+:class:`~fgraph.core.program.IterateOp` a ``lax.while_loop``.
+
+Importing :mod:`fgraph.core` turns on JAX's 64-bit mode (``jax_enable_x64``), which is
+process-wide: every JAX array created afterwards in the process defaults to float64/int64.
+
+Every message a step computes is checked for NaN (and ±inf for Gaussians, +inf for
+categoricals) per batch element inside the compiled run; the first failing step (a
+covariance that lost positive definiteness, an improper message where a proper one was
+needed) is raised afterwards as :class:`NonFiniteMessage`, naming the factor, the edge and
+the batch element. Parameters are validated (named errors) before anything runs.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fgraph.core.families import adapter
+from fgraph.core.messages import (
+    Canonical,
+    Categorical,
+    Discrete,
+    OneHot,
+    PointMass,
+    as_moment,
+    series_to_compiled,
+    to_compiled,
+    to_moment,
+)
+from fgraph.core.products import belief, change, damp, multiply
+from fgraph.core.program import (
+    DecideOp,
+    FreeOp,
+    IterateOp,
+    LoopOp,
+    MessageOp,
+    ProductOp,
+    Program,
+)
+from fgraph.core.rules import lookup
+from fgraph.variables import DiscreteVariable
+
+jax.config.update("jax_enable_x64", True)
+
+__all__ = ["NonFiniteMessage", "execute", "prepare", "run"]
+
+_OK = np.iinfo(np.int32).max
+
+
+class NonFiniteMessage(ValueError):
+    """A message computed inside a run is not finite (a matrix lost positive definiteness,
+    or an improper message reached a rule that needs a proper one)."""
+
+
+# --------------------------------------------------------------------------- parameters
+
+
+def _defaults(program: Program) -> dict[str, dict[str, Any]]:
+    cache = getattr(program, "_default_arrays", None)
+    if cache is not None:
+        return cache
+    g = program.graph
+    tree: dict[str, dict[str, Any]] = {"f": {}, "t": {}, "s": {}}
+    for name, f in g.factors.items():
+        if f.tie is None and f.series is None:
+            tree["f"][name] = adapter(f).arrays(f, f.params)
+    for tie, members in program.ties.items():
+        f = g.factors[members[0]]
+        tree["t"][tie] = adapter(f).arrays(f, f.params)
+    for series, members in program.series.items():
+        ad = adapter(g.factors[members[0]])
+        parts = [ad.arrays(g.factors[m], g.factors[m].params) for m in members]
+        tree["s"][series] = _stack_series(parts, ad.cores, series)
+    program._default_arrays = tree
+    return tree
+
+
+def _stack_series(parts: list[dict[str, Any]], cores: dict[str, int], series: str) -> dict:
+    out: dict[str, Any] = {}
+    for key in parts[0]:
+        vals = [p[key] for p in parts]
+        if isinstance(vals[0], tuple):
+            out[key] = tuple(_stack_one([v[i] for v in vals], cores[key])
+                             for i in range(len(vals[0])))
+        else:
+            out[key] = _stack_one(vals, cores[key])
+    return out
+
+
+def _stack_one(vals: list[np.ndarray], core: int) -> np.ndarray:
+    shape = np.broadcast_shapes(*(v.shape for v in vals))
+    vals = [np.broadcast_to(v, shape) for v in vals]
+    return np.stack(vals, axis=len(shape) - core)
+
+
+def prepare(program: Program, updates: Mapping[str, Mapping[str, Any]] | None,
+            check: bool = True) -> tuple[dict[str, dict[str, Any]], tuple[int, ...]]:
+    """The parameter tree the compiled function takes, and the batch shape: the declared
+    parameters with ``updates`` (by factor, tie or series name) validated and applied."""
+    base = _defaults(program)
+    tree = {k: dict(v) for k, v in base.items()}
+    g = program.graph
+    for name, upd in (updates or {}).items():
+        if name in program.ties:
+            f = g.factors[program.ties[name][0]]
+            slot = ("t", name)
+        elif name in program.series:
+            f = g.factors[program.series[name][0]]
+            slot = ("s", name)
+        elif name in g.factors:
+            f = g.factors[name]
+            if f.tie is not None or f.series is not None:
+                group = f.tie if f.tie is not None else f.series[0]
+                raise ValueError(f"updates: factor '{name}' belongs to tie or series "
+                                 f"'{group}'; update '{group}'")
+            slot = ("f", name)
+        else:
+            raise ValueError(f"updates: graph '{g.name}' has no factor, tie or series "
+                             f"'{name}'")
+        if check:
+            f.with_params(True, **upd)  # named errors before anything runs
+        merged = {**f.params, **upd}
+        if slot[0] == "s" and not set(upd) >= set(_array_keys(f, merged)):
+            missing = sorted(set(_array_keys(f, merged)) - set(upd))
+            raise ValueError(f"updates: series '{name}' needs every parameter at once; "
+                             f"missing {missing}")
+        tree[slot[0]][slot[1]] = adapter(f).arrays(f, merged)
+    return tree, _batch_shape(program, tree)
+
+
+def _array_keys(f: Any, params: Mapping[str, Any]) -> list[str]:
+    return list(adapter(f).arrays(f, params))
+
+
+def _batch_shape(program: Program, tree: dict[str, dict[str, Any]]) -> tuple[int, ...]:
+    shapes = []
+    g = program.graph
+    for kind, group in tree.items():
+        for name, arrays in group.items():
+            member = (name if kind == "f" else program.ties[name][0] if kind == "t"
+                      else program.series[name][0])
+            cores = adapter(g.factors[member]).cores
+            extra = 1 if kind == "s" else 0
+            for key, val in arrays.items():
+                for a in (val if isinstance(val, tuple) else (val,)):
+                    shapes.append(np.shape(a)[:np.ndim(a) - cores[key] - extra])
+    try:
+        return tuple(np.broadcast_shapes(*shapes)) if shapes else ()
+    except ValueError:
+        raise ValueError(f"graph '{g.name}': the parameters' batch shapes {sorted(set(shapes))} "
+                         "do not broadcast") from None
+
+
+# --------------------------------------------------------------------------- execution
+
+
+@dataclass(frozen=True)
+class BlockRef:
+    """Element ``j`` of the stacked outputs ``blocks[block]`` of a loop."""
+
+    block: int
+    j: int
+
+
+def _uniform(var: Any) -> Any:
+    if isinstance(var, DiscreteVariable):
+        S = len(var.support)
+        return Categorical(jnp.full((S, 1), -math.log(S)))
+    return Canonical(jnp.zeros((var.dim, 1)), jnp.zeros((var.dim, var.dim, 1)))
+
+
+def _bad(m: Any) -> Any:
+    """Per batch element: True where the message is not finite."""
+    if isinstance(m, OneHot):
+        return jnp.zeros((1,), bool)
+    if isinstance(m, Discrete):
+        lp = m.log_p
+        return jnp.any(jnp.isnan(lp) | jnp.isposinf(lp) | jnp.all(jnp.isneginf(lp), axis=0,
+                                                                   keepdims=True), axis=0)
+    out = None
+    for leaf in jax.tree_util.tree_leaves(m):
+        b = jnp.any(~jnp.isfinite(leaf), axis=tuple(range(leaf.ndim - 1)))
+        out = b if out is None else out | b
+    return out
+
+
+def _decide(var: Any, msg: Any) -> Any:
+    if isinstance(var, DiscreteVariable):
+        if isinstance(msg, OneHot):
+            return msg
+        return OneHot(jnp.argmax(msg.log_p, axis=0).astype(jnp.int32), msg.size)
+    if isinstance(msg, PointMass):
+        return msg
+    return PointMass(as_moment(msg).mean)
+
+
+class _Run:
+    """The state of one trace (or eager run) of a program."""
+
+    def __init__(self, program: Program, P: dict[str, dict[str, Any]], jit: bool) -> None:
+        self.program = program
+        self.graph = program.graph
+        self.P = P
+        self.jit = jit
+        self.msgs: dict[int, Any] = {}
+        self.blocks: list[Any] = []
+        self.names: list[tuple[str, str]] = []
+        self.status = jnp.full((1,), _OK, jnp.int32)
+        self.iterations = jnp.asarray(1)
+        self.delta = jnp.asarray(0.0)
+
+    # parameters
+    def params(self, factor: str) -> Any:
+        f = self.graph.factors[factor]
+        if f.tie is not None:
+            return self.P["t"][f.tie]
+        if f.series is not None:
+            i = f.series[1]
+            return jax.tree_util.tree_map(lambda a: a[i], self.P["s"][f.series[0]])
+        return self.P["f"][factor]
+
+    def stacked_params(self, names: tuple[str, ...]) -> tuple[str, Any] | None:
+        fs = [self.graph.factors[n] for n in names]
+        if fs[0].tie is not None and all(f.tie == fs[0].tie for f in fs):
+            return ("const", self.P["t"][fs[0].tie])
+        if fs[0].series is not None and all(
+                f.series is not None and f.series[0] == fs[0].series[0] for f in fs):
+            idx = [f.series[1] for f in fs]
+            arr = self.P["s"][fs[0].series[0]]
+            step = idx[1] - idx[0] if len(idx) > 1 else 1
+            if step in (1, -1) and all(b - a == step for a, b in itertools.pairwise(idx)):
+                lo, hi = min(idx), max(idx)
+                sl = jax.tree_util.tree_map(lambda a: a[lo:hi + 1], arr)
+                if step == -1:
+                    sl = jax.tree_util.tree_map(lambda a: a[::-1], sl)
+                return ("xs", sl)
+        return _stack([self.params(n) for n in names])
+
+    # messages
+    def get(self, s: int) -> Any:
+        v = self.msgs[s]
+        if isinstance(v, BlockRef):
+            return jax.tree_util.tree_map(lambda a: a[v.j], self.blocks[v.block])
+        return v
+
+    def gather(self, slots: tuple[int, ...]) -> Any | None:
+        """The messages in ``slots`` stacked along a new leading axis (slices of a loop's
+        stacked outputs where they are consecutive); None if their types differ."""
+        pieces: list[Any] = []
+        i = 0
+        vals = [self.msgs[s] for s in slots]
+        while i < len(vals):
+            v = vals[i]
+            if isinstance(v, BlockRef):
+                j = i + 1
+                step = None
+                while j < len(vals) and isinstance(vals[j], BlockRef) and \
+                        vals[j].block == v.block and vals[j].j - vals[j - 1].j in (1, -1) and \
+                        (step is None or vals[j].j - vals[j - 1].j == step):
+                    step = vals[j].j - vals[j - 1].j
+                    j += 1
+                lo, hi = sorted((v.j, vals[j - 1].j))
+                piece = jax.tree_util.tree_map(lambda a, lo=lo, hi=hi: a[lo:hi + 1],
+                                               self.blocks[v.block])
+                if step == -1:
+                    piece = jax.tree_util.tree_map(lambda a: a[::-1], piece)
+                pieces.append(piece)
+                i = j
+            else:
+                pieces.append(jax.tree_util.tree_map(lambda a: a[None], v))
+                i += 1
+        out = _stack(pieces, concat=True)
+        return None if out is None else out[1]
+
+    def check(self, m: Any, op_id: Any) -> None:
+        self.status = jnp.minimum(self.status, jnp.where(_bad(m), op_id, _OK))
+
+    def apply(self, op: Any, ins: list[Any], p: Any = None) -> Any:
+        if isinstance(op, ProductOp):
+            return multiply(ins)
+        if isinstance(op, DecideOp):
+            return _decide(self.graph.variable(op.variable), ins[0])
+        f = self.graph.factors[op.factor]
+        role = f.role_of(op.variable)
+        ad = adapter(f)
+        fn = lookup(f.family, ad.role(f, role), tuple(ins),
+                    f"factor '{f.name}' ({f.family}) -> '{op.variable}'")
+        return fn(self.params(op.factor) if p is None else p, *ins, **ad.static(f, role))
+
+    def name_of(self, op: Any, factor: str | None = None) -> tuple[str, str]:
+        if isinstance(op, MessageOp):
+            return (factor or op.factor, op.variable)
+        if isinstance(op, ProductOp):
+            return ("(product)", op.variable)
+        return ("(decision)", op.variable)
+
+    # steps
+    def run_ops(self, ops: tuple[Any, ...]) -> None:
+        for op in ops:
+            if isinstance(op, FreeOp):
+                if not self.jit:
+                    for s in op.slots:
+                        self.msgs.pop(s, None)
+            elif isinstance(op, LoopOp):
+                self.run_loop(op)
+            elif isinstance(op, IterateOp):
+                self.run_iterate(op)
+            else:
+                ins = [self.get(s) for s in (op.inputs if not isinstance(op, DecideOp)
+                                             else (op.input,))]
+                out = self.apply(op, ins)
+                self.check(out, len(self.names))
+                self.names.append(self.name_of(op))
+                self.msgs[op.out] = out
+
+    def run_loop(self, op: LoopOp) -> None:
+        L = len(op.body)
+        base = len(self.names)
+        for j in range(op.n):
+            for k, bop in enumerate(op.body):
+                self.names.append(self.name_of(bop, op.factors[k][j] if op.factors[k] else None))
+        xs_m = [self.gather(col) for col in op.xs]
+        xs_p = [None if names is None else self.stacked_params(names) for names in op.factors]
+        carry0 = {k: self.get(s) for k, s in op.carry_init}
+        scan_ok = self.jit and all(x is not None for x in xs_m) and all(
+            x is not None for x, names in zip(xs_p, op.factors) if names is not None)
+
+        def body(carry: tuple[Any, ...], x: tuple[Any, ...]) -> tuple[Any, list[Any]]:
+            cmsgs, status, j = carry
+            xm, xp = x
+            local: dict[int, Any] = {}
+            for k, bop in enumerate(op.body):
+                ins = [local[i] if kind == "local" else cmsgs[i] if kind == "carry" else xm[i]
+                       for kind, i in op.wiring[k]]
+                p = None
+                if isinstance(bop, MessageOp):
+                    kind, val = xs_p[k]
+                    p = val if kind == "const" else xp[k]
+                out = self.apply(bop, ins, p)
+                status = jnp.minimum(status, jnp.where(_bad(out), base + j * L + k, _OK))
+                local[k] = out
+            return ({k: local[k] for k in cmsgs}, status, j + 1), [local[k] for k in range(L)]
+
+        xp_scan = [None if v is None or v[0] == "const" else v[1] for v in xs_p]
+        if scan_ok:
+            carry = (carry0, self.status, jnp.asarray(0))
+            x0 = jax.tree_util.tree_map(lambda a: a[0], (xs_m, xp_scan))
+            for _ in range(4):
+                try:
+                    shapes = jax.eval_shape(body, carry, x0)[0]
+                except (TypeError, ValueError):
+                    shapes = None
+                    break
+                fixed = _broadcast_like(carry, shapes)
+                if fixed is None:
+                    shapes = None
+                    break
+                if fixed[1]:
+                    carry = fixed[0]
+                    continue
+                break
+            if shapes is not None:
+                carry, ys = jax.lax.scan(body, carry, (xs_m, xp_scan))
+                self.status = carry[1]
+                for k in range(L):
+                    self.blocks.append(ys[k])
+                    for j in range(op.n):
+                        self.msgs[op.outs[k][j]] = BlockRef(len(self.blocks) - 1, j)
+                return
+        # unrolled: the eager path, and any loop whose messages change type across slices
+        carry = (carry0, self.status, jnp.asarray(0))
+        xs_iter = [None if x is None else x for x in xs_m]
+        for j in range(op.n):
+            xm = [self.get(col[j]) if x is None else
+                  jax.tree_util.tree_map(lambda a, j=j: a[j], x)
+                  for col, x in zip(op.xs, xs_iter)]
+            xp = [None if v is None or v[0] == "const" else
+                  jax.tree_util.tree_map(lambda a, j=j: a[j], v[1]) for v in xs_p]
+            carry, outs = body(carry, (xm, xp))
+            for k in range(L):
+                self.msgs[op.outs[k][j]] = outs[k]
+        self.status = carry[1]
+
+    def run_iterate(self, op: IterateOp) -> None:
+        for s, var in op.init:
+            self.msgs[s] = _uniform(self.graph.variable(var))
+        base = len(self.names)
+        for bop in op.body:
+            self.names.append(self.name_of(bop))
+        state_slots = tuple(dict.fromkeys(s for s, _ in op.init))
+
+        def sweep(state: dict[int, Any], status: Any) -> tuple[dict[int, Any], Any, Any]:
+            msgs = dict(self.msgs)
+            msgs.update(state)
+            delta = jnp.asarray(0.0)
+            for k, bop in enumerate(op.body):
+                ins = [msgs[s] for s in (bop.inputs if not isinstance(bop, DecideOp)
+                                         else (bop.input,))]
+                out = self.apply(bop, ins)
+                if isinstance(bop, MessageOp) and bop.out in state:
+                    old = msgs[bop.out]
+                    if op.damping:
+                        out = damp(old, out, op.damping)
+                    delta = jnp.maximum(delta, change(old, out))
+                status = jnp.minimum(status, jnp.where(_bad(out), base + k, _OK))
+                msgs[bop.out] = out
+            return {s: msgs[s] for s in state_slots}, status, delta
+
+        state0 = {s: self.msgs[s] for s in state_slots}
+        state, status, delta = sweep(state0, self.status)
+        if op.max_iter == 1:
+            self.msgs.update(state)
+            self.status, self.delta, self.iterations = status, delta, jnp.asarray(1)
+            return
+        if not self.jit:
+            it = 1
+            while it < op.max_iter and float(delta) > op.tol:
+                state, status, delta = sweep(state, status)
+                it += 1
+            self.msgs.update(state)
+            self.status, self.delta, self.iterations = status, delta, jnp.asarray(it)
+            return
+        for _ in range(4):
+            shapes = jax.eval_shape(lambda s, st: sweep(s, st)[0], state, status)
+            fixed = _broadcast_like(state, shapes)
+            if fixed is None:
+                raise ValueError("iterate: a message changes its form between sweeps; "
+                                 "run the schedule with run_eager to see which")
+            state = fixed[0]
+            if not fixed[1]:
+                break
+
+        def cond(c: tuple[Any, ...]) -> Any:
+            _, _, d, it = c
+            return (it < op.max_iter) & (d > op.tol)
+
+        def step(c: tuple[Any, ...]) -> tuple[Any, ...]:
+            s, st, _, it = c
+            s2, st2, d2 = sweep(s, st)
+            return s2, st2, d2, it + 1
+
+        state, status, delta, it = jax.lax.while_loop(cond, step, (state, status, delta,
+                                                                   jnp.asarray(1)))
+        self.msgs.update(state)
+        self.status, self.delta, self.iterations = status, delta, it
+
+
+def _stack(trees: list[Any], concat: bool = False) -> tuple[str, Any] | None:
+    """Stack (or concatenate) same-typed pytrees along a new (or the existing) leading axis,
+    broadcasting their batch axes; None if their structures differ."""
+    structs = {jax.tree_util.tree_structure(t) for t in trees}
+    if len(structs) != 1:
+        return None
+    leaves = [jax.tree_util.tree_leaves(t) for t in trees]
+    out = []
+    for col in zip(*leaves):
+        try:
+            if concat:
+                shape = jnp.broadcast_shapes(*(a.shape[1:] for a in col))
+                out.append(jnp.concatenate([jnp.broadcast_to(a, (a.shape[0], *shape))
+                                            for a in col]))
+            else:
+                shape = jnp.broadcast_shapes(*(jnp.shape(a) for a in col))
+                out.append(jnp.stack([jnp.broadcast_to(a, shape) for a in col]))
+        except ValueError:
+            return None
+    return ("xs", jax.tree_util.tree_unflatten(structs.pop(), out))
+
+
+def _broadcast_like(carry: Any, shapes: Any) -> tuple[Any, bool] | None:
+    """``carry``'s message leaves broadcast to the shapes a step returns for them (a batch
+    axis of size 1 grows to B); None if the structures differ; the flag says if any grew."""
+    try:
+        if jax.tree_util.tree_structure(carry[0] if isinstance(carry, tuple) else carry) != \
+                jax.tree_util.tree_structure(shapes[0] if isinstance(carry, tuple) else shapes):
+            return None
+    except (TypeError, IndexError):
+        return None
+    target = shapes[0] if isinstance(carry, tuple) else shapes
+    msgs = carry[0] if isinstance(carry, tuple) else carry
+    grew = False
+    new_leaves = []
+    for a, s in zip(jax.tree_util.tree_leaves(msgs), jax.tree_util.tree_leaves(target)):
+        if a.shape != s.shape:
+            try:
+                shape = jnp.broadcast_shapes(a.shape, s.shape)
+            except ValueError:
+                return None
+            if shape != a.shape:
+                a = jnp.broadcast_to(a, shape)
+                grew = True
+        new_leaves.append(a)
+    new = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(msgs), new_leaves)
+    return ((new, *carry[1:]) if isinstance(carry, tuple) else new), grew
+
+
+def _compiled_params(program: Program, tree: dict[str, dict[str, Any]],
+                     batch: tuple[int, ...]) -> dict[str, dict[str, Any]]:
+    g = program.graph
+    out: dict[str, dict[str, Any]] = {"f": {}, "t": {}, "s": {}}
+    for kind, group in tree.items():
+        for name, arrays in group.items():
+            member = (name if kind == "f" else program.ties[name][0] if kind == "t"
+                      else program.series[name][0])
+            cores = adapter(g.factors[member]).cores
+            conv: dict[str, Any] = {}
+            to = series_to_compiled if kind == "s" else to_compiled
+            for key, val in arrays.items():
+                c = cores[key]
+                conv[key] = (tuple(to(a, c, batch) for a in val) if isinstance(val, tuple)
+                             else to(val, c, batch))
+            out[kind][name] = conv
+    return out
+
+
+def _belief_groups(r: _Run) -> list[tuple[list[str], list[Any]]]:
+    """Non-clamped variables grouped by the form of their incoming messages (each group's
+    beliefs are computed in one vectorised call)."""
+    program = r.program
+    groups: dict[Any, list[str]] = {}
+    for v, slots in program.incoming.items():
+        if v in program.clamp or not slots or any(s not in r.msgs for s in slots):
+            continue
+        key = []
+        for s in slots:
+            m = r.msgs[s]
+            if isinstance(m, BlockRef):
+                blk = r.blocks[m.block]
+                key.append((jax.tree_util.tree_structure(blk),
+                            tuple(a.shape[1:] for a in jax.tree_util.tree_leaves(blk))))
+            else:
+                key.append((jax.tree_util.tree_structure(m),
+                            tuple(a.shape for a in jax.tree_util.tree_leaves(m))))
+        groups.setdefault(tuple(key), []).append(v)
+    out = []
+    for vs in groups.values():
+        k = len(program.incoming[vs[0]])
+        stacked = [r.gather(tuple(program.incoming[v][j] for v in vs)) for j in range(k)]
+        out.append((vs, stacked))
+    return out
+
+
+def _full_belief(*msgs: Any) -> tuple[Any, Any]:
+    b = belief(list(msgs))
+    if isinstance(b, Canonical):
+        return b, to_moment(b)
+    return b, None
+
+
+def execute(program: Program, batch: tuple[int, ...], tree: dict[str, dict[str, Any]],
+            jit: bool = True) -> dict[str, Any]:
+    """Run ``program`` on the parameter ``tree`` (:func:`prepare`); traceable by JAX."""
+    P = _compiled_params(program, tree, batch)
+    r = _Run(program, P, jit)
+    for s in program.consts:
+        r.msgs[s] = _uniform(program.graph.variable(program.slot_key[s][1]))
+    r.run_ops(program.ops)
+    beliefs = []
+    for vs, stacked in _belief_groups(r):
+        beliefs.append((vs, jax.vmap(_full_belief)(*stacked)))
+    program._op_names = r.names
+    keep = {s: r.msgs[s] for s in (*program.message_slots.values(),
+                                   *(s for _, s in program.decisions)) if s in r.msgs}
+    used = sorted({v.block for v in keep.values() if isinstance(v, BlockRef)})
+    return {
+        "beliefs": [b for _, b in beliefs],
+        "belief_vars": [vs for vs, _ in beliefs],
+        "slots": {s: v for s, v in keep.items() if not isinstance(v, BlockRef)},
+        "refs": {s: (v.block, v.j) for s, v in keep.items() if isinstance(v, BlockRef)},
+        "blocks": {b: r.blocks[b] for b in used},
+        "status": r.status,
+        "iterations": r.iterations,
+        "delta": r.delta,
+    }
+
+
+def run(program: Program, updates: Mapping[str, Mapping[str, Any]] | None = None,
+        check: bool = True, jit: bool = True) -> Any:
+    """Validate ``updates``, run ``program`` (jitted, or eagerly with ``jit=False``), raise
+    :class:`NonFiniteMessage` for a non-finite message, and return a
+    :class:`fgraph.core.result.Result`."""
+    from fgraph.core.result import Result
+
+    tree, batch = prepare(program, updates, check)
+    if jit:
+        cache = program.__dict__.setdefault("_jitted", {})
+        fn = cache.get(batch)
+        if fn is None:
+            fn = cache[batch] = _jitted(program, batch)
+        out, meta = fn(tree)
+    else:
+        out = execute(program, batch, tree, jit=False)
+        meta = {"belief_vars": out.pop("belief_vars"), "refs": out.pop("refs")}
+    status = np.asarray(out["status"])
+    if (status < _OK).any():
+        flat = int(np.argmin(status))
+        op = int(status.reshape(-1)[flat])
+        factor, variable = program._op_names[op]
+        where = np.unravel_index(flat, batch) if batch and status.size > 1 else ()
+        at = f" at batch element {tuple(int(i) for i in where)}" if where else ""
+        raise NonFiniteMessage(
+            f"graph '{program.graph.name}': the message {factor} -> {variable} is not "
+            f"finite{at} (a covariance or precision lost positive definiteness, or an "
+            "improper message reached a rule that needs a proper one)")
+    return Result(program, out, meta, batch)
+
+
+def _jitted(program: Program, batch: tuple[int, ...]) -> Any:
+    meta: dict[str, Any] = {}
+
+    def traced(tree: dict[str, dict[str, Any]]) -> dict[str, Any]:
+        out = execute(program, batch, tree, jit=True)
+        meta["belief_vars"] = out.pop("belief_vars")
+        meta["refs"] = out.pop("refs")
+        return out
+
+    compiled = jax.jit(traced)
+
+    def call(tree: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], dict[str, Any]]:
+        return compiled(tree), meta
+
+    return call
+
