@@ -211,7 +211,8 @@ def _decide(var: Any, msg: Any) -> Any:
 class _Run:
     """The state of one trace (or eager run) of a program."""
 
-    def __init__(self, program: Program, P: dict[str, dict[str, Any]], jit: bool) -> None:
+    def __init__(self, program: Program, P: dict[str, dict[str, Any]], jit: bool,
+                 size: int) -> None:
         self.program = program
         self.graph = program.graph
         self.P = P
@@ -219,7 +220,7 @@ class _Run:
         self.msgs: dict[int, Any] = {}
         self.blocks: list[Any] = []
         self.names: list[tuple[str, str]] = []
-        self.status = jnp.full((1,), _OK, jnp.int32)
+        self.status = jnp.full((size,), _OK, jnp.int32)
         self.iterations = jnp.asarray(1)
         self.delta = jnp.asarray(0.0)
 
@@ -565,7 +566,7 @@ def execute(program: Program, batch: tuple[int, ...], tree: dict[str, dict[str, 
             jit: bool = True) -> dict[str, Any]:
     """Run ``program`` on the parameter ``tree`` (:func:`prepare`); traceable by JAX."""
     P = _compiled_params(program, tree, batch)
-    r = _Run(program, P, jit)
+    r = _Run(program, P, jit, int(np.prod(batch)) if batch else 1)
     for s in program.consts:
         r.msgs[s] = _uniform(program.graph.variable(program.slot_key[s][1]))
     r.run_ops(program.ops)

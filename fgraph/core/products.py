@@ -57,10 +57,9 @@ def fuse(g: Moment, eta: Any, prec: Any) -> Moment:
     """``N(m, P) · exp(−½ xᵀΛx + ηᵀx)`` in moment form, without inverting P: with
     ``M = I + P Λ``, covariance ``M⁻¹ P`` and mean ``M⁻¹ (m + P η)`` (a covariance shared by
     the batch stays shared when only the means are batched)."""
-    d = g.dim
-    M_inv = la.solve(la.eye(d) + la.matmul(g.cov, prec), la.eye(d))
-    cov = la.sym(la.matmul(M_inv, g.cov))
-    return Moment(la.matvec(M_inv, g.mean + la.matvec(g.cov, eta)), cov)
+    M = la.eye(g.dim) + la.matmul(g.cov, prec)
+    cov = la.sym(la.solve(M, g.cov))
+    return Moment(la.solve(M, (g.mean + la.matvec(g.cov, eta))[:, None])[:, 0], cov)
 
 
 def belief(msgs: Sequence[Any]) -> Any:

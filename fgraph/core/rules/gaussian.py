@@ -99,10 +99,9 @@ def to_input(p: dict[str, Any], y: Gaussian, *others: Gaussian, i: int) -> Canon
         lam = y.prec
         M = la.eye(lam.shape[0]) + la.matmul(lam, noise)
         eta = y.eta if offset is None else y.eta - la.matvec(lam, offset)
-        M_inv = la.solve(M, la.eye(lam.shape[0]))
-        W = la.matmul(M_inv, lam)
-        return Canonical(la.matvec(At, la.matvec(M_inv, eta)),
-                         la.sym(la.matmul(la.matmul(At, W), A)))
+        W = la.solve(M, lam)
+        e = la.solve(M, eta[:, None])[:, 0]
+        return Canonical(la.matvec(At, e), la.sym(la.matmul(la.matmul(At, W), A)))
     if isinstance(y, PointMass):
         V, mean = noise, y.value
     else:
