@@ -2,8 +2,8 @@
 
 Model: p(z_0) = π, p(z_{t+1} = j | z_t = i) = A[i, j], and per-step log-likelihoods
 ℓ_t(s) = log p(x_t | z_t = s) entered as unary factors. :func:`posterior_marginals` runs
-:func:`fgraph.forward_backward_schedule` on the chain z_0 … z_{N−1} and returns
-p(z_t | x_0 … x_{N−1}).
+:func:`fgraph.forward_backward_schedule` on the chain z_0 … z_{N−1}, compiled by
+:mod:`fgraph.core` (one ``lax.scan`` per pass), and returns p(z_t | x_0 … x_{N−1}).
 """
 
 from __future__ import annotations
@@ -19,10 +19,9 @@ from fgraph import (
     DiscreteTransition,
     DiscreteVariable,
     FactorGraph,
-    Program,
-    compile,
     forward_backward_schedule,
 )
+from fgraph.core import Program, compile
 from fgraph.validation import check_shape
 
 __all__ = ["build_graph", "posterior_marginals"]
@@ -30,7 +29,8 @@ __all__ = ["build_graph", "posterior_marginals"]
 
 def build_graph(N: int, S: int) -> FactorGraph:
     """Declare the N-step chain: variables ``z{t}`` over states 0 … S−1; factors ``pi``,
-    ``lik{t}`` (unary likelihoods) and ``trans{t}`` (tied as ``trans``)."""
+    ``lik{t}`` (unary likelihoods, the parameter series ``lik``) and ``trans{t}`` (tied as
+    ``trans``)."""
     g = FactorGraph("hmm")
     flat = np.full(S, -np.log(S))
     uniform_T = np.full((S, S), -np.log(S))
@@ -42,7 +42,7 @@ def build_graph(N: int, S: int) -> FactorGraph:
         else:
             g.add(DiscreteTransition(f"trans{t - 1}", z, z_prev, uniform_T, check=False)
                   .tied("trans"))
-        g.add(CategoricalPrior(f"lik{t}", z, np.zeros(S), check=False))
+        g.add(CategoricalPrior(f"lik{t}", z, np.zeros(S), check=False).in_series("lik", t))
         return z
 
     g.unroll(time_slice, N)
@@ -85,7 +85,6 @@ def posterior_marginals(log_pi: Any, log_A: Any, log_lik: Any) -> np.ndarray:
     updates: dict[str, dict[str, Any]] = {"pi": {"log_p": log_pi}}
     if N > 1:
         updates["trans"] = {"log_table": log_A}
-    for t in range(N):
-        updates[f"lik{t}"] = {"log_p": log_lik[..., t, :]}
+    updates["lik"] = {"log_p": log_lik}
     res = prog.run(updates, check=False)
     return res.stacked_beliefs([f"z{t}" for t in range(N)]).probs()

@@ -28,11 +28,10 @@ from fgraph import (
     GaussianVariable,
     LinearGaussian,
     Message,
-    Program,
     Schedule,
     backward_schedule,
-    compile,
 )
+from fgraph.core import Program, compile
 from fgraph.validation import check_covariance, check_finite, check_shape
 
 __all__ = ["Plan", "PointMassConfig", "build_graph", "plan", "planning_schedule", "simulate"]
