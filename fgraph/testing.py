@@ -17,7 +17,9 @@
 - :func:`check_rule_enumeration` is the exact brute force when every edge is discrete.
 
 Each failure raises ``AssertionError`` naming the factor, the edge, the quantity and the
-worst entry.
+worst entry. With ``core=True`` every check tests the rule of the compiled core
+(:mod:`fgraph.core.rules`, evaluated eagerly by :func:`fgraph.core.single.message`) instead
+of the factor's own numpy rule.
 """
 
 from __future__ import annotations
@@ -105,6 +107,20 @@ def assert_close(got: Any, expected: Any, rtol: float = 1e-9, atol: float = 1e-1
     raise AssertionError(f"{what}: cannot compare expected {type(expected).__name__}")
 
 
+def rule_message(factor: Factor, edge: str, incoming: Mapping[str, Any], core: bool = False,
+                 **options: Any) -> Any:
+    """The message toward ``edge``: the factor's own rule, or with ``core=True`` the compiled
+    core's rule for these incoming message types (run eagerly)."""
+    if core:
+        if options:
+            raise ValueError(f"factor '{factor.name}': the core's rules take no options "
+                             f"{sorted(options)}")
+        from fgraph.core.single import message
+
+        return message(factor, edge, incoming)
+    return factor.message(edge, incoming, **options)
+
+
 def assert_rule(
     factor: Factor,
     edge: str,
@@ -112,13 +128,15 @@ def assert_rule(
     expected: Any,
     rtol: float = 1e-9,
     atol: float = 1e-12,
+    core: bool = False,
     **options: Any,
 ) -> Any:
     """Assert that ``factor``'s rule toward ``edge`` maps ``incoming`` to ``expected``.
 
-    Returns the computed message. ``options`` go to the rule (e.g. ``collapse=False``).
+    Returns the computed message. ``options`` go to the rule (e.g. ``collapse=False``);
+    ``core=True`` tests the compiled core's rule.
     """
-    got = factor.message(edge, incoming, **options)
+    got = rule_message(factor, edge, incoming, core, **options)
     assert_close(got, expected, rtol, atol,
                  what=f"factor '{factor.name}' ({factor.family}), rule toward '{edge}'")
     return got
@@ -161,6 +179,7 @@ def check_rule_monte_carlo(
     seed: int = 0,
     n_se: float = 5.0,
     probe: MomentGaussian | None = None,
+    core: bool = False,
     **options: Any,
 ) -> dict[str, float]:
     """Check the rule toward ``edge`` against a Monte Carlo estimate of the sum-product
@@ -170,8 +189,8 @@ def check_rule_monte_carlo(
     """
     rng = np.random.default_rng(seed)
     target = factor.roles[factor.role_of(edge)]
-    msg = factor.message(edge, {k: v for k, v in incoming.items() if k in factor.edges},
-                         **options)
+    msg = rule_message(factor, edge, {k: v for k, v in incoming.items() if k in factor.edges},
+                       core, **options)
     samples = _others(factor, edge, incoming, n_samples, rng)
     what = f"factor '{factor.name}' ({factor.family}), rule toward '{edge}'"
     if isinstance(target, DiscreteVariable):
@@ -224,7 +243,7 @@ def check_rule_monte_carlo(
 
 def check_rule_enumeration(
     factor: Factor, edge: str, incoming: Mapping[str, Any], rtol: float = 1e-9,
-    atol: float = 1e-12,
+    atol: float = 1e-12, core: bool = False,
 ) -> None:
     """Exact brute force for all-discrete factors: sum f · Π incoming over every joint
     assignment of the other edges, and compare with the rule toward ``edge``."""
@@ -243,7 +262,8 @@ def check_rule_enumeration(
             terms.append(t)
         logs.append(logsumexp(terms))
     expected = Categorical(target.support, np.asarray(logs))
-    assert_rule(factor, edge, {v.name: incoming[v.name] for v in others}, expected, rtol, atol)
+    assert_rule(factor, edge, {v.name: incoming[v.name] for v in others}, expected, rtol, atol,
+                core=core)
 
 
 def check_rule_quadrature(
@@ -253,6 +273,7 @@ def check_rule_quadrature(
     points: Any,
     rtol: float = 1e-7,
     atol: float = 1e-9,
+    core: bool = False,
 ) -> None:
     """Brute force by numerical integration over the one other edge, a scalar Gaussian:
     log μ(v) = log ∫ f(v, u) μ_u(u) du at each of ``points`` (values of the target: (n, d)
@@ -271,7 +292,7 @@ def check_rule_quadrature(
     m, sd = float(g.mean[0]), float(np.sqrt(g.cov[0, 0]))
     target = factor.roles[factor.role_of(edge)]
     points = np.asarray(points)
-    msg = factor.message(edge, {other.name: incoming[other.name]})
+    msg = rule_message(factor, edge, {other.name: incoming[other.name]}, core)
 
     def integral(v: Any) -> float:
         def integrand(u: float) -> float:

@@ -56,7 +56,7 @@ from fgraph.variables import DiscreteVariable
 
 jax.config.update("jax_enable_x64", True)
 
-__all__ = ["NonFiniteMessage", "execute", "prepare", "run"]
+__all__ = ["NonFiniteMessage", "batch_shape_of", "compiled_arrays", "execute", "prepare", "run"]
 
 _OK = np.iinfo(np.int32).max
 
@@ -146,6 +146,15 @@ def _array_keys(f: Any, params: Mapping[str, Any]) -> list[str]:
     return list(adapter(f).arrays(f, params))
 
 
+def batch_shape_of(arrays: dict[str, Any], cores: dict[str, int],
+                    extra: int) -> tuple[int, ...]:
+    """The broadcast batch shape of one factor's arrays (``extra``: a series axis)."""
+    shapes = [np.shape(a)[:np.ndim(a) - cores[key] - extra]
+              for key, val in arrays.items()
+              for a in (val if isinstance(val, tuple) else (val,))]
+    return tuple(np.broadcast_shapes(*shapes)) if shapes else ()
+
+
 def _batch_shape(program: Program, tree: dict[str, dict[str, Any]]) -> tuple[int, ...]:
     shapes = []
     g = program.graph
@@ -153,11 +162,12 @@ def _batch_shape(program: Program, tree: dict[str, dict[str, Any]]) -> tuple[int
         for name, arrays in group.items():
             member = (name if kind == "f" else program.ties[name][0] if kind == "t"
                       else program.series[name][0])
-            cores = adapter(g.factors[member]).cores
-            extra = 1 if kind == "s" else 0
-            for key, val in arrays.items():
-                for a in (val if isinstance(val, tuple) else (val,)):
-                    shapes.append(np.shape(a)[:np.ndim(a) - cores[key] - extra])
+            try:
+                shapes.append(batch_shape_of(arrays, adapter(g.factors[member]).cores,
+                                              1 if kind == "s" else 0))
+            except ValueError:
+                raise ValueError(f"factor or group '{name}': its parameters' batch shapes "
+                                 "do not broadcast") from None
     try:
         return tuple(np.broadcast_shapes(*shapes)) if shapes else ()
     except ValueError:
@@ -517,15 +527,17 @@ def _compiled_params(program: Program, tree: dict[str, dict[str, Any]],
         for name, arrays in group.items():
             member = (name if kind == "f" else program.ties[name][0] if kind == "t"
                       else program.series[name][0])
-            cores = adapter(g.factors[member]).cores
-            conv: dict[str, Any] = {}
-            to = series_to_compiled if kind == "s" else to_compiled
-            for key, val in arrays.items():
-                c = cores[key]
-                conv[key] = (tuple(to(a, c, batch) for a in val) if isinstance(val, tuple)
-                             else to(val, c, batch))
-            out[kind][name] = conv
+            out[kind][name] = compiled_arrays(arrays, adapter(g.factors[member]).cores, batch,
+                                              series=kind == "s")
     return out
+
+
+def compiled_arrays(arrays: dict[str, Any], cores: dict[str, int], batch: tuple[int, ...],
+                    series: bool = False) -> dict[str, Any]:
+    """One factor's public arrays in the compiled layout (a series: ``(N, *core, B)``)."""
+    to = series_to_compiled if series else to_compiled
+    return {key: (tuple(to(a, cores[key], batch) for a in val) if isinstance(val, tuple)
+                  else to(val, cores[key], batch)) for key, val in arrays.items()}
 
 
 def _belief_groups(r: _Run) -> list[tuple[list[str], list[Any]]]:

@@ -20,7 +20,7 @@ from fgraph.factors.evidence import PointMass as PublicPointMass
 from fgraph.factors.evidence import one_hot
 from fgraph.gaussian import CanonicalGaussian, MomentGaussian
 
-__all__ = ["Result"]
+__all__ = ["Result", "to_public_message"]
 
 
 def _public_array(a: Any, batch: tuple[int, ...]) -> np.ndarray:
@@ -33,7 +33,7 @@ def _public_array(a: Any, batch: tuple[int, ...]) -> np.ndarray:
     return a.reshape((*batch, *a.shape[1:])) if batch else a[0]
 
 
-def _to_public(var: Any, m: Any, batch: tuple[int, ...]) -> Any:
+def to_public_message(var: Any, m: Any, batch: tuple[int, ...]) -> Any:
     """A compiled-layout message (or a stack of them) in fgraph's public containers."""
 
     def arr(a: Any, core: int) -> np.ndarray:
@@ -89,7 +89,7 @@ class Result:
 
     def _public(self, slot: int, variable: str) -> Any:
         m = self._compiled(slot)
-        return None if m is None else _to_public(self._program.graph.variable(variable), m,
+        return None if m is None else to_public_message(self._program.graph.variable(variable), m,
                                                  self._batch)
 
     def message(self, factor: str, variable: str) -> Any:
@@ -152,7 +152,7 @@ class Result:
         return hit
 
     def _make_public(self, gi: int, var: Any) -> Any:
-        out = _to_public(var, self._group(gi), self._batch)
+        out = to_public_message(var, self._group(gi), self._batch)
         if isinstance(out, MomentGaussian):
             return MomentGaussian(out.mean, _sym(out.cov))
         return out
