@@ -8,16 +8,24 @@ free, loop over tied slices, iterate); ``program.run(updates)`` runs it under ``
 the pytrees of :mod:`fgraph.core.messages`; small-matrix algebra is :mod:`fgraph.core.linalg`.
 
 Importing this package enables JAX's 64-bit mode for the whole process (see
-:mod:`fgraph.core.backend`).
+:mod:`fgraph.core.backend`); :func:`enable_persistent_cache` keeps compiled programs on disk
+(:mod:`fgraph.core.cache`).
 """
 
+from collections.abc import Mapping
+from typing import Any
+
 from fgraph.core.backend import NonFiniteMessage
+from fgraph.core.cache import enable_persistent_cache
 from fgraph.core.program import Program, compile
 from fgraph.core.result import Result
+from fgraph.graph import FactorGraph
+from fgraph.schedule import Schedule
 
-__all__ = ["NonFiniteMessage", "Program", "Result", "compile", "run"]
+__all__ = ["NonFiniteMessage", "Program", "Result", "compile", "enable_persistent_cache", "run"]
 
 
-def run(graph, schedule, updates=None):
+def run(graph: FactorGraph, schedule: Schedule,
+        updates: Mapping[str, Mapping[str, Any]] | None = None) -> Result:
     """Compile and run ``schedule`` once (jitted)."""
     return compile(graph, schedule).run(updates)
