@@ -9,6 +9,7 @@ nav:
       - Messages: concepts/messages.md
       - Factors: concepts/factors.md
       - Schedules and decisions: concepts/schedules.md
+      - The compiled core: concepts/core.md
   - Declaring a model: declaring-a-model.md
   - Testing a rule: testing-rules.md
   - Rendering: rendering.md
