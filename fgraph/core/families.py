@@ -85,6 +85,26 @@ def _evidence_static(f: Factor, role: str) -> dict[str, Any]:
     return {"size": len(x.support)} if isinstance(x, DiscreteVariable) else {}
 
 
+def _switching_arrays(f: Factor, p: Mapping[str, Any]) -> dict[str, Any]:
+    k = f.roles["k"]
+    cov = p["covariance"]
+    table = _f64(cov(np.asarray(k.support.labels)) if callable(cov) else cov)
+    if p.get("diagonal"):
+        dense = np.zeros((*table.shape, table.shape[-1]))
+        idx = np.arange(table.shape[-1])
+        dense[..., idx, idx] = table
+        table = dense
+    C = _f64(p["C"])
+    out = {"C": C, "table": table}
+    s2 = p.get("nullspace_variance")
+    if s2 is not None:
+        null = (np.eye(C.shape[-1]) - np.linalg.pinv(C) @ C) / float(s2)
+        out["null_prec"] = 0.5 * (null + null.T)
+    return out
+
+
+register("SwitchingGaussianObservation", Adapter(
+    _switching_arrays, {"C": 2, "table": 3, "null_prec": 2}))
 register("GaussianPrior", Adapter(_prior_arrays, {"mean": 1, "cov": 2, "precision": 2}))
 register("Evidence", Adapter(_evidence_arrays, {"value": 1, "index": 0}, _evidence_role,
                              _evidence_static))

@@ -272,6 +272,9 @@ class Program:
                 continue
             factor = g.factor(st.factor)
             factor.rule(st.variable)  # raises for an unknown edge or a missing rule
+            if not st.collapse:
+                raise ValueError(f"{where}: fgraph.core moment-matches mixtures; it has no "
+                                 "uncollapsed (collapse=False) messages yet")
             sl = self._slice(st.factor)
             t = None if sl is None else sl[0]
             specs = []

@@ -316,14 +316,71 @@ def test_hmm_batch_jit_equals_eager_and_enumeration():
 
 
 def test_a_family_without_rules_is_named():
+    from fgraph.factors import Factor
+
+    class Custom(Factor):
+        family = "Custom"
+
+    x = GaussianVariable("x", 2)
+    g = FactorGraph("g").add(Custom("c", {"x": x}), GaussianPrior("p", x, np.zeros(2), np.eye(2)))
+    with pytest.raises(ValueError, match=r"factor 'c'.*no rules for this family"):
+        core.compile(g, Schedule((Message("p", "x"),)))
+
+
+def _switching(null=None):
     from fgraph import SwitchingGaussianObservation
 
-    x, y, k = GaussianVariable("x", 2), GaussianVariable("y", 2), DiscreteVariable("k", (1, 2))
-    f = SwitchingGaussianObservation("sw", y, x, k, np.eye(2), np.stack([np.eye(2)] * 2))
-    g = FactorGraph("g").add(f, GaussianPrior("p", x, np.zeros(2), np.eye(2)),
-                             CategoricalPrior("pk", k, np.zeros(2)), Evidence("y=", y, np.zeros(2)))
-    with pytest.raises(ValueError, match=r"factor 'sw'.*no rules for this family"):
-        core.compile(g, Schedule((Message("sw", "x"),)))
+    rng = np.random.default_rng(10)
+    x, y, k = GaussianVariable("x", 3), GaussianVariable("y", 2), DiscreteVariable("k", (1, 2, 4))
+    C = rng.standard_normal((2, 3))
+    table = random_spd(rng, 2, (3,))
+    f = SwitchingGaussianObservation("sw", y, x, k, C, lambda labels: table * 1.0,
+                                     nullspace_variance=null)
+    return f, C, table, rng
+
+
+def test_switching_rules_closed_forms():
+    f, C, table, rng = _switching()
+    w = np.array([0.2, 0.5, 0.3])
+    msg_k = Categorical(f.roles["k"].support, np.log(w) + 3.0)  # unnormalised on purpose
+    my, Py = rng.standard_normal(2), random_spd(rng, 2)
+    mx, Px = rng.standard_normal(3), random_spd(rng, 3)
+    mix = np.einsum("k,kij->ij", w, table)
+    Li = np.linalg.inv(Py + mix)
+    assert_rule(f, "x", {"y": MomentGaussian(my, Py), "k": msg_k},
+                CanonicalGaussian(C.T @ Li @ my, C.T @ Li @ C), core=True)
+    assert_rule(f, "y", {"x": MomentGaussian(mx, Px), "k": msg_k},
+                MomentGaussian(C @ mx, C @ Px @ C.T + mix), core=True)
+    from scipy.stats import multivariate_normal
+
+    ev = [multivariate_normal(my, Py + table[i] + C @ Px @ C.T).logpdf(C @ mx) for i in range(3)]
+    assert_rule(f, "k", {"y": MomentGaussian(my, Py), "x": MomentGaussian(mx, Px)},
+                Categorical(f.roles["k"].support, np.array(ev)), core=True)
+    check_rule_monte_carlo(f, "k", {"y": MomentGaussian(my, Py), "x": MomentGaussian(mx, Px)},
+                           core=True)
+
+
+def test_switching_decided_k_and_nullspace_prior():
+    f, C, table, rng = _switching(null=4.0)
+    from fgraph.factors.evidence import one_hot
+
+    my, Py = rng.standard_normal(2), random_spd(rng, 2)
+    got = core.single.message(f, "x", {"y": MomentGaussian(my, Py),
+                                       "k": one_hot(f.roles["k"], 2)})
+    Li = np.linalg.inv(Py + table[2])
+    null = (np.eye(3) - np.linalg.pinv(C) @ C) / 4.0
+    np.testing.assert_allclose(got.prec, C.T @ Li @ C + null, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(got.eta, C.T @ Li @ my, rtol=1e-10, atol=1e-12)
+
+
+def test_uncollapsed_messages_are_refused_by_name():
+    f = _switching()[0]
+    x, y, k = f.roles["x"], f.roles["y"], f.roles["k"]
+    g = FactorGraph("g").add(f, CategoricalPrior("pk", k, np.zeros(3)),
+                             Evidence("y=", y, np.zeros(2)), GaussianPrior("px", x, np.zeros(3),
+                                                                           np.eye(3)))
+    with pytest.raises(ValueError, match="collapse=False"):
+        core.compile(g, Schedule((Message("pk", "k"), Message("sw", "x", collapse=False))))
 
 
 def test_beliefs_of_canonical_products_come_back_in_moment_form():
@@ -337,3 +394,26 @@ def test_beliefs_of_canonical_products_come_back_in_moment_form():
     assert isinstance(b, MomentGaussian)
     np.testing.assert_allclose(b.mean, [1.0, 0.5])
     np.testing.assert_allclose(as_moment(b).cov, 0.5 * np.eye(2))
+
+
+def test_switching_program_posterior_on_k_is_exact():
+    """p(k | y) ∝ p(k) N(y; C m_x, C P_x Cᵀ + Σₖ): the message to k in a compiled program,
+    batched over observations, equals the closed form; jit equals eager."""
+    from scipy.stats import multivariate_normal
+
+    f, C, table, rng = _switching()
+    x, y, k = f.roles["x"], f.roles["y"], f.roles["k"]
+    mx, Px = rng.standard_normal(3), random_spd(rng, 3)
+    lp = np.log([0.5, 0.3, 0.2])
+    g = FactorGraph("g").add(GaussianPrior("px", x, mx, Px), f, CategoricalPrior("pk", k, lp),
+                             Evidence("y=", y, np.zeros(2)))
+    prog = core.compile(g, Schedule((Message("px", "x"), Message("pk", "k"),
+                                     Message("sw", "k"))))
+    ys = rng.standard_normal((4, 2))
+    a = prog.run({"y=": {"value": ys}}).belief("k").probs()
+    b = prog.run_eager({"y=": {"value": ys}}).belief("k").probs()
+    np.testing.assert_allclose(a, b, atol=1e-14)
+    for i, yv in enumerate(ys):
+        post = np.array([lp[j] + multivariate_normal(C @ mx, C @ Px @ C.T + table[j]).logpdf(yv)
+                         for j in range(3)])
+        np.testing.assert_allclose(a[i], np.exp(post - logsumexp(post)), atol=1e-12)
