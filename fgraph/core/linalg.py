@@ -27,7 +27,9 @@ __all__ = [
     "matmul",
     "matvec",
     "outer",
+    "sandwich",
     "solve",
+    "solve_pair",
     "spd_inverse",
     "spd_solve",
     "sym",
@@ -72,6 +74,11 @@ def matvec(A: jnp.ndarray, x: jnp.ndarray) -> jnp.ndarray:
     for k in range(1, A.shape[1]):
         out = out + A[:, k] * x[k][None]
     return out
+
+
+def sandwich(A: jnp.ndarray, P: jnp.ndarray) -> jnp.ndarray:
+    """``A P Aᵀ``, symmetrised (a covariance pushed through a linear map)."""
+    return sym(matmul(matmul(A, P), transpose(A)))
 
 
 def outer(x: jnp.ndarray, y: jnp.ndarray) -> jnp.ndarray:
@@ -153,3 +160,14 @@ def solve(M: jnp.ndarray, B: jnp.ndarray) -> jnp.ndarray:
         A = jnp.where(rows == j, ra[None], A - fa * ra[None])
         X = jnp.where(rows == j, rx[None], X - fa * rx[None])
     return X
+
+
+def solve_pair(M: jnp.ndarray, B: jnp.ndarray, v: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """``(M⁻¹ B, M⁻¹ v)`` for a matrix ``B (d, n, B)`` and a vector ``v (d, B)``, as one
+    elimination when B and v have the same batch axis (a matrix shared by the batch is not
+    widened to the vector's batch: then two eliminations)."""
+    if B.shape[-1] == v.shape[-1]:
+        X = solve(M, jnp.concatenate([B, v[:, None]], axis=1))
+        return X[:, :-1], X[:, -1]
+    return solve(M, B), solve(M, v[:, None])[:, 0]
+

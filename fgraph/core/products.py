@@ -58,8 +58,8 @@ def fuse(g: Moment, eta: Any, prec: Any) -> Moment:
     ``M = I + P Λ``, covariance ``M⁻¹ P`` and mean ``M⁻¹ (m + P η)`` (a covariance shared by
     the batch stays shared when only the means are batched)."""
     M = la.eye(g.dim) + la.matmul(g.cov, prec)
-    cov = la.sym(la.solve(M, g.cov))
-    return Moment(la.solve(M, (g.mean + la.matvec(g.cov, eta))[:, None])[:, 0], cov)
+    cov, mean = la.solve_pair(M, g.cov, g.mean + la.matvec(g.cov, eta))
+    return Moment(mean, la.sym(cov))
 
 
 def belief(msgs: Sequence[Any]) -> Any:

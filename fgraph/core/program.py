@@ -318,50 +318,65 @@ class Program:
             return ("p", tuple(self._rel(s, t) for s in op.inputs), self._rel(op.out, t))
         return ("d", self._rel(op.input, t), self._rel(op.out, t))
 
+    def _period(self, flat: list[Any], slices: list[int | None], i: int
+                ) -> tuple[int, int] | None:
+        """``(L, step)`` if the L steps from ``i`` repeat right after, every step moved by one
+        slice (``step`` = ±1) with the same signature; the shortest such L. A period may span
+        slices (e.g. a backward pass whose slice reads the next slice's observation)."""
+        t0 = slices[i]
+        sig = self._rel_signature
+        L = 1
+        while i + 2 * L <= len(flat):
+            t = slices[i + L]
+            if t is None or abs(t - t0) > 2:
+                break
+            step = t - t0
+            if abs(step) == 1 and sig(flat[i + L], t0 + step) == sig(flat[i], t0) and all(
+                    slices[i + L + k] is not None and slices[i + k] is not None
+                    and slices[i + L + k] - slices[i + k] == step
+                    and sig(flat[i + L + k], t0 + step) == sig(flat[i + k], t0)
+                    for k in range(L)):
+                return L, step
+            L += 1
+        return None
+
+    def _rel_signature(self, op: Any, t_ref: int) -> tuple[Any, ...]:
+        t = self._op_slice(op)
+        return (t - t_ref, self._signature(op, t_ref))
+
     def _loops(self, flat: list[Any]) -> tuple[Any, ...]:
-        """Replace each run of repeated slices by a :class:`LoopOp`: from step i, the steps
-        of i's slice that follow it form a candidate body of length L; the run extends while
-        the next L steps belong to the next slice (t ± 1, the same direction throughout) and
-        have the same signatures."""
+        """Replace each run of repeated slices by a :class:`LoopOp`: the steps from i that
+        repeat (:meth:`_period`) form the body, and the run extends while the next L steps
+        are the body moved by one more slice in the same direction."""
         slices = [self._op_slice(op) for op in flat]
         out: list[Any] = []
         before: set[int] = set(self.consts)
+        sig = self._rel_signature
         i = 0
         while i < len(flat):
-            t0 = slices[i]
             loop, end = None, i + 1
-            if t0 is not None:
-                L = 1
-                while i + L < len(flat) and slices[i + L] == t0:
-                    L += 1
-                sig0 = tuple(self._signature(op, t0) for op in flat[i:i + L])
+            found = None if slices[i] is None else self._period(flat, slices, i)
+            if found is not None:
+                L, step = found
+                t0 = slices[i]
                 iters = [flat[i:i + L]]
-                step = None
                 j = i + L
-                while j + L <= len(flat):
-                    t = slices[j]
-                    if t is None or abs(t - t0 - (len(iters) - 1) * (step or 0)) > len(flat):
-                        break
-                    if step is None:
-                        if abs(t - t0) != 1:
-                            break
-                        step = t - t0
-                    if t != t0 + len(iters) * step or any(slices[j + k] != t for k in range(L)):
-                        break
-                    if tuple(self._signature(op, t) for op in flat[j:j + L]) != sig0:
-                        break
+                while j + L <= len(flat) and all(
+                        slices[j + k] is not None
+                        and slices[j + k] == slices[i + k] + len(iters) * step
+                        and sig(flat[j + k], t0 + len(iters) * step) == sig(flat[i + k], t0)
+                        for k in range(L)):
                     iters.append(flat[j:j + L])
                     j += L
-                if len(iters) > 1:
-                    loop = self._make_loop(iters, before)
-                    if loop is None and len(iters) > 2:  # the first slice may differ in wiring
-                        first = {op.out for op in iters[0]}
-                        loop = self._make_loop(iters[1:], before | first)
-                        if loop is not None:
-                            out.extend(iters[0])
-                            before |= first
+                loop = self._make_loop(iters, before)
+                if loop is None and len(iters) > 2:  # the first slice may differ in wiring
+                    first = {op.out for op in iters[0]}
+                    loop = self._make_loop(iters[1:], before | first)
                     if loop is not None:
-                        end = j
+                        out.extend(iters[0])
+                        before |= first
+                if loop is not None:
+                    end = j
             if loop is not None:
                 out.append(loop)
                 for op in flat[i:end]:

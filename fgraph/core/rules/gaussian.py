@@ -54,7 +54,7 @@ def _absorb(p: dict[str, Any], others: dict[int, Gaussian]) -> tuple[Any, Any]:
         else:
             g = as_moment(msg)
             shift = la.matvec(A, g.mean)
-            noise = noise + la.sym(la.matmul(la.matmul(A, g.cov), la.transpose(A)))
+            noise = noise + la.sandwich(A, g.cov)
         offset = shift if offset is None else offset + shift
     return offset, noise
 
@@ -99,9 +99,8 @@ def to_input(p: dict[str, Any], y: Gaussian, *others: Gaussian, i: int) -> Canon
         lam = y.prec
         M = la.eye(lam.shape[0]) + la.matmul(lam, noise)
         eta = y.eta if offset is None else y.eta - la.matvec(lam, offset)
-        W = la.solve(M, lam)
-        e = la.solve(M, eta[:, None])[:, 0]
-        return Canonical(la.matvec(At, e), la.sym(la.matmul(la.matmul(At, W), A)))
+        W, e = la.solve_pair(M, lam, eta)
+        return Canonical(la.matvec(At, e), la.sandwich(At, W))
     if isinstance(y, PointMass):
         V, mean = noise, y.value
     else:

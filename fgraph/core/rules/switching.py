@@ -51,10 +51,6 @@ def _mixed(p: dict[str, Any], k: Discrete) -> Any:
     return jnp.sum(w[:, None, None] * table, axis=0)
 
 
-def _pushed_cov(C: Any, P: Any) -> Any:
-    return la.sym(la.matmul(la.matmul(C, P), la.transpose(C)))
-
-
 @rule("SwitchingGaussianObservation", "x", Gaussian, Discrete)
 def to_x(p: dict[str, Any], y: Gaussian, k: Discrete) -> Canonical:
     """The collapsed backward message to x, lifted by Cᵀ … C."""
@@ -74,7 +70,7 @@ def to_k(p: dict[str, Any], y: Gaussian, x: Gaussian) -> Categorical:
     gx, gy = as_moment(x), as_moment(y)
     C = p["C"]
     diff = la.matvec(C, gx.mean) - gy.mean
-    S = gy.cov + _pushed_cov(C, gx.cov)
+    S = gy.cov + la.sandwich(C, gx.cov)
     dy = diff.shape[0]
 
     def log_normal(table_k: Any) -> Any:
@@ -90,4 +86,4 @@ def to_y(p: dict[str, Any], x: Gaussian, k: Discrete) -> Moment:
     """The collapsed message to y."""
     gx = as_moment(x)
     C = p["C"]
-    return Moment(la.matvec(C, gx.mean), la.sym(_pushed_cov(C, gx.cov) + _mixed(p, k)))
+    return Moment(la.matvec(C, gx.mean), la.sandwich(C, gx.cov) + la.sym(_mixed(p, k)))
