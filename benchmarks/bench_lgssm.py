@@ -175,7 +175,7 @@ def main() -> None:
     ov = engine_overhead(2000, args.repeats)
     print(f"[4] engine overhead per compiled step (identity rules): {ov * 1e6:.2f} us")
     T = 10
-    n_steps = len(point_mass._program(T, point_mass.PointMassConfig()).steps)
+    n_steps = len(point_mass._program(T, point_mass.PointMassConfig()).schedule)
     mean, cov = np.array([0.0, 0.0]), 1e-4 * np.eye(2)
     means = np.random.default_rng(2).standard_normal((1000, 2))
     t_one, t_many = interleaved([lambda: point_mass.plan(mean, cov, 1.0, T=T),

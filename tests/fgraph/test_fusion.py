@@ -25,6 +25,7 @@ from fgraph import (
     Message,
     Schedule,
     SwitchingGaussianObservation,
+    forward_backward_schedule,
     kernels,
 )
 from fgraph import compile as compile_schedule
@@ -265,7 +266,9 @@ def test_a_shared_matrix_that_is_not_positive_definite_returns_none():
 
 
 def test_a_schedule_without_a_lowering_is_named():
-    program = hmm._program(4, 3)
+    graph = hmm.build_graph(4, 3)  # on the older engine, which FusedProgram lowers
+    program = compile_schedule(graph,
+                               forward_backward_schedule(graph, [f"z{t}" for t in range(4)]))
     with pytest.raises(FusionError,
                        match=r"graph 'hmm', step 3 \(factor 'trans0'\): rule 'to_y' has no fused"):
         FusedProgram(program)
