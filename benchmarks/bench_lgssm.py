@@ -161,6 +161,7 @@ def main() -> None:
 
     yb = problem(N, seed=1, chains=args.chains)[0]
     n_loop = min(args.loop_chains, args.chains)
+    lgssm.smooth(yb, A, C, Q, R, m0, P0)  # warm-up: a new batch shape compiles once
     t_loop, t_batch = interleaved(
         [lambda: [lgssm.smooth(yb[i], A, C, Q, R, m0, P0) for i in range(n_loop)],
          lambda: lgssm.smooth(yb, A, C, Q, R, m0, P0)], max(1, args.repeats // 3))
@@ -178,6 +179,8 @@ def main() -> None:
     n_steps = len(point_mass._program(T, point_mass.PointMassConfig()).schedule)
     mean, cov = np.array([0.0, 0.0]), 1e-4 * np.eye(2)
     means = np.random.default_rng(2).standard_normal((1000, 2))
+    point_mass.plan(mean, cov, 1.0, T=T)  # warm-up: each batch shape compiles once
+    point_mass.plan(means, cov, 1.0, T=T)
     t_one, t_many = interleaved([lambda: point_mass.plan(mean, cov, 1.0, T=T),
                                  lambda: point_mass.plan(means, cov, 1.0, T=T)], args.repeats)
     print(f"[5] point-mass AIF plan, T={T} ({n_steps} message/decision steps): "
