@@ -60,8 +60,7 @@ def sym(M: jnp.ndarray) -> jnp.ndarray:
 
 def matmul(A: jnp.ndarray, B: jnp.ndarray) -> jnp.ndarray:
     """``A B`` for ``A (m, k, B)`` and ``B (k, n, B)``: the sum over k of the outer products
-    of A's columns and B's rows (unrolled over k; about 3x faster under XLA on CPU than one
-    broadcast multiply-and-reduce over an (m, k, n, B) array)."""
+    of A's columns and B's rows (unrolled over k, so no (m, k, n, B) intermediate is formed)."""
     out = A[:, 0][:, None] * B[0][None]
     for k in range(1, A.shape[1]):
         out = out + A[:, k][:, None] * B[k][None]
