@@ -1,0 +1,31 @@
+"""fgraph.core: every message rule written once, compiled by JAX for any declared model.
+
+``compile(graph, schedule)`` turns a :class:`fgraph.FactorGraph` and a
+:class:`fgraph.Schedule` into a :class:`Program` (typed steps: message, product, decide,
+free, loop over tied slices, iterate); ``program.run(updates)`` runs it under ``jax.jit``
+(``run_eager`` without), returning a :class:`Result`. Rules live in
+:mod:`fgraph.core.rules`, dispatched by the types of the incoming messages; messages are
+the pytrees of :mod:`fgraph.core.messages`; small-matrix algebra is :mod:`fgraph.core.linalg`.
+
+Importing this package enables JAX's 64-bit mode for the whole process (see
+:mod:`fgraph.core.backend`); :func:`enable_persistent_cache` keeps compiled programs on disk
+(:mod:`fgraph.core.cache`).
+"""
+
+from collections.abc import Mapping
+from typing import Any
+
+from fgraph.core.backend import NonFiniteMessage
+from fgraph.core.cache import enable_persistent_cache
+from fgraph.core.program import Program, compile
+from fgraph.core.result import Result
+from fgraph.graph import FactorGraph
+from fgraph.schedule import Schedule
+
+__all__ = ["NonFiniteMessage", "Program", "Result", "compile", "enable_persistent_cache", "run"]
+
+
+def run(graph: FactorGraph, schedule: Schedule,
+        updates: Mapping[str, Mapping[str, Any]] | None = None) -> Result:
+    """Compile and run ``schedule`` once (jitted)."""
+    return compile(graph, schedule).run(updates)
