@@ -1,4 +1,5 @@
-"""Package discovery: ``fgraph`` as it is, and the repository's ``models/`` folder installed under the
+"""Package discovery: ``fgraph`` as it is, and the repository's ``models/`` folder installed under
+the
 import name ``fgraph_models`` (metadata lives in pyproject.toml)."""
 
 from setuptools import find_packages, setup

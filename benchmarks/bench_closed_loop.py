@@ -21,10 +21,10 @@ import warnings
 
 import numpy as np
 
+from fgraph_models.isac.experiments.paper import table_runs
 from fgraph_models.isac.model.ckm import AnalyticCkm
 from fgraph_models.isac.model.closed_loop import simulate
 from fgraph_models.isac.model.config import IsacConfig
-from fgraph_models.isac.experiments.paper import table_runs
 from fgraph_models.isac.model.policies import METHODS
 from fgraph_models.isac.sensors.analytic import AnalyticSensor
 

@@ -1,7 +1,8 @@
 """Timing of the learned callbacks: numpy CKM vs torch CKM, and F_loc's batched predict.
 
 The CKM (3 → 128 → 128 → 2) runs inside every plan, once over all horizon steps and candidate
-k; this compares :class:`fgraph_models.isac.learning.callbacks.NumpyCkm` (float32 numpy) with the same weights in
+k; this compares :class:`fgraph_models.isac.learning.callbacks.NumpyCkm` (float32 numpy) with the
+same weights in
 torch (the baseline), measured in the same run, at batch sizes 8, 80 and 800. It also times
 ``LearnedLocalizer.predict`` for 30 simultaneous runs (one closed-loop step).
 
@@ -16,8 +17,8 @@ import time
 import numpy as np
 import torch
 
-from fgraph_models.isac.learning.checkpoints import load_state
 from fgraph_models.isac.learning.callbacks import load_ckm, load_localizer
+from fgraph_models.isac.learning.checkpoints import load_state
 from fgraph_models.isac.learning.nets import LocalizationCkm
 from fgraph_models.isac.learning.training import ckm_inputs
 

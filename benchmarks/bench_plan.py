@@ -1,6 +1,8 @@
-"""Benchmark of the ISAC planning stage: ``fgraph_models.isac.plan`` (the compiled planning schedule on
+"""Benchmark of the ISAC planning stage: ``fgraph_models.isac.plan`` (the compiled planning
+schedule on
 the declared graph, run as one fused compiled pass for small batches and by fgraph's engine for
-large ones) against the numpy transcriptions of ``fgraph_models.isac.model.reference``, measured in the
+large ones) against the numpy transcriptions of ``fgraph_models.isac.model.reference``, measured in
+the
 same run.
 
 Targets (issue 3): one plan (T = 10, |K| = 8, one agent) <= 0.5 ms; 1000 agents in one call

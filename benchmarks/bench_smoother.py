@@ -19,8 +19,9 @@ import platform
 import time
 
 import numpy as np
-from fgraph_models import lgssm
 from machine import cpu_model  # benchmarks/machine.py (run as a script)
+
+from fgraph_models import lgssm
 
 
 def problem(chains: int, steps: int, seed: int = 0):

@@ -18,8 +18,8 @@ import glob
 import numpy as np
 
 from fgraph_models.isac import IsacConfig
-from fgraph_models.isac.model.closed_loop import RunSpec, simulate
 from fgraph_models.isac.learning.callbacks import load_ckm
+from fgraph_models.isac.model.closed_loop import RunSpec, simulate
 from fgraph_models.isac.sensors import make_sensor
 
 

@@ -19,7 +19,13 @@ import numpy as np
 import torch
 
 from fgraph_models.isac.learning.data import load_split, noise_variance
-from fgraph_models.isac.learning.training import TrainConfig, _prepare, _stage1, build_localizer, frozen_outputs
+from fgraph_models.isac.learning.training import (
+    TrainConfig,
+    _prepare,
+    _stage1,
+    build_localizer,
+    frozen_outputs,
+)
 
 VARIANTS = {
     "angle_delay (shared backbone)": dict(representation="angle_delay"),

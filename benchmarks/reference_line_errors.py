@@ -19,9 +19,9 @@ import argparse
 import numpy as np
 import torch
 
+from fgraph_models.isac.learning.callbacks import load_localizer
 from fgraph_models.isac.radio.channels import NoiseModel, add_noise, trace_cfr
 from fgraph_models.isac.radio.dataset import scene_config_from_metadata
-from fgraph_models.isac.learning.callbacks import load_localizer
 from fgraph_models.isac.radio.scene import StreetCanyon, set_rt_threads
 
 

@@ -18,8 +18,8 @@ import itertools
 import numpy as np
 import torch
 
-from fgraph_models.isac.learning.data import add_noise, load_split, noise_variance
 from fgraph_models.isac.learning.callbacks import load_localizer
+from fgraph_models.isac.learning.data import add_noise, load_split, noise_variance
 
 
 def main(argv=None) -> None:

@@ -10,10 +10,9 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from fgraph_models.isac.cli.main import main as isac
-
 from fgraph import Decide, Message, Schedule
 from fgraph.render import render
+from fgraph_models.isac.cli.main import main as isac
 
 ROOT = Path(__file__).resolve().parents[3]
 OUT = Path(__file__).resolve().parent

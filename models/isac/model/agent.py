@@ -2,7 +2,8 @@
 
 At each slot t the agent (i) receives the measurement (y_t, Σ̂_t) taken with k_t, (ii) updates
 its belief q(s_t) with the executed u_{t−1} (:func:`fgraph_models.isac.infer`, the inference
-schedule), (iii) plans (:func:`fgraph_models.isac.plan`, the planning schedule), and (iv) returns the
+schedule), (iii) plans (:func:`fgraph_models.isac.plan`, the planning schedule), and (iv) returns
+the
 plan whose ``u`` (u*_t) is sent to the ME and whose ``k`` (k*_{t+1}) configures the next
 measurement. It keeps no hidden randomness: the belief and the time index are its only state.
 """
@@ -112,7 +113,6 @@ def render_stage(config: IsacConfig, stage: str = "planning", horizon: int = 3, 
     import graphviz
 
     from fgraph.render import to_dot
-
     from fgraph_models.isac.model.graph import inference_graph, inference_schedule, planning_graph
 
     if stage == "planning":

@@ -4,10 +4,12 @@ A CKM is any callable ``ckm(positions (n, 2), k (n,)) -> variances (n, 2)``: the
 (σ_x², σ_y²) of Σ̂^ckm(l_x, l_y, k). The planner calls it once per plan over all horizon steps
 and all candidate k, so implementations must be vectorised.
 
-- :class:`AnalyticCkm`: the analytic sensor's own map (``fgraph_models.isac.sensors.analytic``), i.e. a
+- :class:`AnalyticCkm`: the analytic sensor's own map (``fgraph_models.isac.sensors.analytic``),
+  i.e. a
   perfectly calibrated CKM. With it, planning and sensing share one observation model.
 - The learned CKM (the paper's MLP, eq. ``cov_mlp``) is created through :func:`make_ckm` as
-  ``"learned"`` (from ``fgraph_models.isac.ckm_learned`` or ``fgraph_models.isac.learning.callbacks.load_ckm``).
+  ``"learned"`` (from ``fgraph_models.isac.ckm_learned`` or
+  ``fgraph_models.isac.learning.callbacks.load_ckm``).
 
 :func:`check_ckm_output` is the shared check of a callback's answer (shape, finite, > 0).
 """
@@ -31,7 +33,8 @@ class AnalyticCkm:
     """The analytic localization-variance map as a CKM callback.
 
     ``AnalyticCkm(sensor)`` answers with exactly the variances that ``sensor`` (an
-    :class:`~fgraph_models.isac.sensors.analytic.AnalyticSensor`) reports; ``AnalyticCkm()`` builds the
+    :class:`~fgraph_models.isac.sensors.analytic.AnalyticSensor`) reports; ``AnalyticCkm()`` builds
+    the
     default sensor model. Keyword fields go to :class:`AnalyticSensorModel`.
     """
 
@@ -95,7 +98,8 @@ def make_ckm(name: str, **kw: Any) -> Ckm:
     """Create the CKM registered as ``name``: ``"analytic"``, or ``"learned"`` (trained MLP).
 
     ``"learned"`` comes from ``fgraph_models.isac.ckm_learned.make`` or, failing that,
-    ``fgraph_models.isac.learning.callbacks.load_ckm`` (e.g. ``make_ckm("learned", models_dir="runs/models")``).
+    ``fgraph_models.isac.learning.callbacks.load_ckm`` (e.g.
+    ``make_ckm("learned", models_dir="runs/models")``).
     """
     if name == "learned" and name not in _REGISTRY:
         factory = _learned_factory()

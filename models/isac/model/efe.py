@@ -23,7 +23,6 @@ import numpy as np
 
 from fgraph import kernels
 from fgraph.linalg import matvec, sandwich
-
 from fgraph_models.isac.model.config import IsacConfig
 from fgraph_models.isac.model.efe_kernels import efe_kernel, log_det_arg
 
@@ -194,7 +193,8 @@ def _efe_numpy(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
 def _efe_compiled(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
                   config: IsacConfig, q_k: np.ndarray | None = None) -> np.ndarray:
     """:func:`efe_steps` by one compiled pass over the batch
-    (:func:`fgraph_models.isac.model.efe_kernels.efe_kernel`); inputs that are shared by the batch (a
+    (:func:`fgraph_models.isac.model.efe_kernels.efe_kernel`); inputs that are shared by the batch
+    (a
     shared desired window and its CKM tables) stay shared."""
     c = _constants(config)
     items = ((mean, 1), (cov, 2), (u_mean, 2), (u_cov, 3), (log_q_k, 2), (desired, 2),

@@ -1,11 +1,13 @@
 """Compiled kernels of the expected free energy (eq. ``efe``) and of a plan's read-out.
 
-:func:`efe_kernel` is G_τ of :mod:`fgraph_models.isac.model.efe` for every batch element. For a plan,
+:func:`efe_kernel` is G_τ of :mod:`fgraph_models.isac.model.efe` for every batch element. For a
+plan,
 :func:`readout_kernel` reads a fused run's kept columns (:class:`fgraph.FusedResult`: the
 transitions' messages toward u_τ, the evidence toward k_{τ+1}, the decisions) into q(u_τ),
 u*_τ, k*_{τ+1} and the log weights of q(k_{τ+1}) in one pass over the batch, and
 :func:`normalise_efe_kernel` normalises q(k_{τ+1}) and computes G_τ of the actions in a second
-(the read-out of :mod:`fgraph_models.isac.model.plan_readout` and then :func:`efe_kernel`, without the
+(the read-out of :mod:`fgraph_models.isac.model.plan_readout` and then :func:`efe_kernel`, without
+the
 intermediate gathers and passes; numpy's vectorised exp and log run between the two). Both
 compute G_τ by one function, :func:`_efe_agent`, so their results are the same to the bit.
 The open-loop chain of the risk term enters through its linear functionals
@@ -26,7 +28,8 @@ __all__ = ["efe_kernel", "log_det_arg", "normalise_efe_kernel", "readout_kernel"
 def _efe_agent(out, mean, cov, u_mean, u_cov, log_det_u, log_q_k, q_k, desired, ckm_var, Qg, R,
                log_pk, logdet_R, log_Zy, F, G, H, K, c):  # pragma: no cover - compiled
     """``out[j]`` ← G_τ (τ = t + j) of one batch element: KL[q(u) ‖ p_u] + KL[q(k) ‖ p_k] + the
-    risk (the formulas of :func:`fgraph_models.isac.model.efe._efe_numpy`, term by term), the open-loop
+    risk (the formulas of :func:`fgraph_models.isac.model.efe._efe_numpy`, term by term), the
+    open-loop
     chain's position moments from its linear functionals ``F, G, H, K, c``
     (:class:`fgraph_models.isac.model.efe._OpenLoop`). ``log_det_u (T,)`` is log det P^u_τ (numpy's
     vectorised log of :func:`log_det_arg`, outside the kernel)."""
@@ -107,7 +110,8 @@ def readout_kernel(table, prec_cols, u_cols, k_cols, prior_prec, log_p_cols, pri
 
     Returns u*_τ ``(n, T, 2)``; P^u_τ = (Λ_τ + R_goal)⁻¹ ``(n, T, 2, 2)`` (``prior_prec (T, 2,
     2)`` = R_goal; the 2 × 2 inverse in closed form, as
-    :func:`fgraph_models.isac.model.plan_readout._control_covariance`) and det P^u_τ ``(n, T)``; the indices
+    :func:`fgraph_models.isac.model.plan_readout._control_covariance`) and det P^u_τ ``(n, T)``;
+    the indices
     of k*_{τ+1} ``(n, T)``; and log μ⑧ + log p_k minus its maximum over K ``(n, T, |K|)``
     (``prior_log_p (T, |K|)``; the unnormalised log q(k_{τ+1}), shifted for a stable exp).
     """

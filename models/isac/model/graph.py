@@ -19,7 +19,8 @@ terminal backward belief ``terminal`` = N(0, σ₀² I) (zero precision when ``s
 (clamped), ``s`` through the transition, and the measured ``y`` (clamped) through
 ``observation`` = N(y; C s, Σ̂^loc).
 
-The schedules are built here; :mod:`fgraph_models.isac.model.planning` and :mod:`fgraph_models.isac.model.inference`
+The schedules are built here; :mod:`fgraph_models.isac.model.planning` and
+:mod:`fgraph_models.isac.model.inference`
 compile them once per (config, T) and run them with fgraph's engine.
 """
 
@@ -28,7 +29,6 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
-from fgraph_models.isac.model.config import IsacConfig
 
 from fgraph import (
     CategoricalPrior,
@@ -44,6 +44,7 @@ from fgraph import (
     SwitchingGaussianObservation,
 )
 from fgraph import compile as compile_schedule
+from fgraph_models.isac.model.config import IsacConfig
 
 __all__ = [
     "backward_steps",

@@ -10,7 +10,6 @@ import numpy as np
 
 from fgraph import kernels
 from fgraph.gaussian import as_moment
-
 from fgraph_models.isac.model.config import IsacConfig
 from fgraph_models.isac.model.graph import inference_program
 
@@ -151,7 +150,8 @@ def infer(mean, cov, u, y, obs_cov, config: IsacConfig) -> tuple[np.ndarray, np.
 
     Notes
     -----
-    Runs the inference schedule of :func:`fgraph_models.isac.model.graph.inference_schedule` (compiled once
+    Runs the inference schedule of :func:`fgraph_models.isac.model.graph.inference_schedule`
+    (compiled once
     per config): the transition's message to s_t is the prediction N(A m + B u, A P Aᵀ + Q),
     the observation's message is Cᵀ Σ⁻¹ (y, C) in canonical form, and their product (fgraph's
     ``multiply``) is the update in the algebraically identical form

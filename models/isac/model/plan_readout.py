@@ -17,7 +17,6 @@ import numpy as np
 from fgraph import kernels, multiply
 from fgraph.fusion import FusedResult
 from fgraph.gaussian import as_canonical, as_moment
-
 from fgraph_models.isac.model.config import IsacConfig
 from fgraph_models.isac.model.efe import _constants, _open_loop
 from fgraph_models.isac.model.efe_kernels import normalise_efe_kernel, readout_kernel
@@ -61,7 +60,8 @@ def extract_actions(result, T: int, batch: tuple) -> dict:
 def extract_actions_with_efe(result, T: int, batch: tuple, mean: np.ndarray, cov: np.ndarray,
                              desired: np.ndarray, var: np.ndarray, config: IsacConfig
                              ) -> tuple[dict, np.ndarray] | None:
-    """:func:`extract_actions` and the EFE of the actions (:func:`fgraph_models.isac.model.efe.efe_steps`)
+    """:func:`extract_actions` and the EFE of the actions
+    (:func:`fgraph_models.isac.model.efe.efe_steps`)
     in one compiled pass over the kept columns of a fused run (:meth:`FusedResult.columns`),
     the same numbers to the bit: no gathered copies of the messages, no pass per quantity.
 

@@ -17,7 +17,6 @@ import numpy as np
 
 from fgraph import Result, kernels
 from fgraph.fusion import FusedProgram, FusionError
-
 from fgraph_models.isac.model.config import IsacConfig
 from fgraph_models.isac.model.efe import efe_unchecked
 from fgraph_models.isac.model.graph import planning_program
@@ -215,7 +214,8 @@ def plan(mean, cov, desired, ckm, config: IsacConfig) -> Plan:
 
     Notes
     -----
-    Runs :func:`fgraph_models.isac.model.graph.planning_schedule` (backward pass, then the forward pass with
+    Runs :func:`fgraph_models.isac.model.graph.planning_schedule` (backward pass, then the forward
+    pass with
     ``Decide(u_τ)`` and ``Decide(k_{τ+1})``) on the planning graph, compiled once per
     (config, T) and run by fgraph's engine with this call's belief, desired positions and CKM
     tables as parameters. Every number comes from the factors' sum-product rules.
