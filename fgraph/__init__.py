@@ -20,6 +20,7 @@ from fgraph.factors import (
 )
 from fgraph.fusion import FusedProgram, FusionError
 from fgraph.graph import FactorGraph
+from fgraph.render import repr_svg
 from fgraph.schedule import (
     Decide,
     Message,
@@ -31,6 +32,10 @@ from fgraph.schedule import (
     tree_schedule,
 )
 from fgraph.variables import DiscreteVariable, GaussianVariable
+
+# Jupyter's rich display of a graph (needs Graphviz's dot). Attached here, where the package is
+# put together, because the drawing code depends on the graph, not the other way round.
+FactorGraph._repr_svg_ = repr_svg
 
 __version__ = "0.1.0"
 

@@ -187,11 +187,6 @@ class FactorGraph:
         """True if the graph is a forest (sum-product on a chain schedule is then exact)."""
         return nx.is_forest(self.to_networkx())
 
-    def _repr_svg_(self) -> str:
-        from fgraph.render import repr_svg  # Jupyter's rich display; needs Graphviz's dot
-
-        return repr_svg(self)
-
     def __repr__(self) -> str:
         return (
             f"FactorGraph({self.name!r}, {len(self.variables)} variables, "

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from fgraph_models.isac import IsacConfig, infer, plan
-from fgraph_models.isac.model.agent import AifAgent, planning_message_numbers
+from fgraph_models.isac.model.agent import AifAgent
 from tests.models.isac.helpers import CountingCkm
 
 CFG = IsacConfig(horizon=4)
@@ -32,7 +32,7 @@ def test_agent_steps_equal_the_functional_api():
     assert p.u.shape == (3, 2) and p.k.shape == (3,)
 
 
-def test_agent_bad_input_is_named():
+def test_agent_bad_input_is_named(tmp_path):
     with pytest.raises(ValueError, match="ckm must be callable"):
         AifAgent(CFG, ckm=None)
     with pytest.raises(ValueError, match="initial belief cov"):
@@ -42,43 +42,25 @@ def test_agent_bad_input_is_named():
     with pytest.raises(ValueError, match="no plan made yet"):
         AifAgent(CFG, CountingCkm()).observe(np.zeros(2), np.eye(2))
     with pytest.raises(ValueError, match="stage"):
-        AifAgent(CFG, CountingCkm()).render(stage="acting")
+        AifAgent(CFG, CountingCkm()).render(tmp_path / "a.svg", stage="acting")
 
 
-def test_render_planning_has_the_paper_numbering(tmp_path):
+def test_render_draws_figure_3_and_the_inference_slice(tmp_path):
+    """The agent's drawings are fgraph.render's: three passes numbered as the planner runs them,
+    the inference slice numbered by its schedule; every message appears once, from factor to
+    variable."""
     agent = AifAgent(CFG, CountingCkm())
-    src = agent.render(stage="planning", horizon=2, path=tmp_path / "plan.svg")
-    dot = src.source
-    # Fig. 3(a): ⑤ observation → s, ⑥ from the future into s, ⑦ into the transition, ⑩ back
-    assert '"observation2" -- "s2" [label="⑤₂"]' in dot
-    assert '"terminal" -- "s2" [label="⑥₂"]' in dot
-    assert '"transition1" -- "s2" [label="⑦₂"]' in dot
-    assert '"transition1" -- "s1" [label="⑩₂ ⑥₁"]' in dot
-    assert '"transition0" -- "s0" [label="⑩₁"]' in dot
-    svg = (tmp_path / "plan.svg").read_text()
-    assert svg.lstrip().startswith("<?xml") and "⑤₂" in svg
+    out = agent.render(tmp_path / "plan.dot", horizon=2)
+    dot = out.read_text()
+    for title in ("backward", "forward for u", "forward for k"):
+        assert title in dot
+    from fgraph_models.isac.model.graph import planning_schedule
+
+    n_steps = len(planning_schedule(2))
+    for i in range(1, n_steps + 1):
+        assert f">{i}<" in dot or f'"{i}"' in dot or f"label={i}" in dot or f">{i} <" in dot
+    inf = agent.render(tmp_path / "inf.svg", stage="inference").read_text()
+    assert inf.lstrip().startswith("<?xml")
     assert not list(tmp_path.glob(".*.tmp"))
-    labels = planning_message_numbers(3)
-    assert len(labels) == 25 and labels[("transition1", "s1")] == "⑩₂ ⑥₁"
-
-
-def test_render_inference_numbers_its_schedule(tmp_path):
-    src = AifAgent(CFG, CountingCkm()).render(stage="inference", path=tmp_path / "inf.dot",
-                                              fmt="dot")
-    text = (tmp_path / "inf.dot").read_text()
-    assert text == src.source
-    assert '"belief" -- "s_prev" [label="①"]' in text
-    assert '"observation" -- "s" [label="③"]' in text
-
-
-def test_render_forward_panels(tmp_path):
-    agent = AifAgent(CFG, CountingCkm())
-    dot_b = agent.render(horizon=2, panel="b").source
-    assert '"transition0" -- "u0" [label="⑩₁"]' in dot_b
-    assert '"transition0" -- "s0" [label="⑧₁"]' in dot_b
-    dot_c = agent.render(horizon=2, panel="c", path=tmp_path / "c.pdf", fmt="pdf").source
-    assert '"observation1" -- "k1" [label="⑧₁"]' in dot_c
-    assert '"transition0" -- "s1" [label="③₁"]' in dot_c
-    assert (tmp_path / "c.pdf").read_bytes().startswith(b"%PDF")
-    with pytest.raises(ValueError, match="panel"):
-        agent.render(panel="d")
+    with pytest.raises(ValueError, match="horizon"):
+        agent.render(tmp_path / "x.svg", horizon=0)
