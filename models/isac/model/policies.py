@@ -219,8 +219,8 @@ def plugin_methods() -> dict[str, Any]:
 def method_problem(key: Any, *, allow_plugins: bool = False) -> str | None:
     """Why ``key`` cannot name a method here, or ``None`` if it can; imports nothing.
 
-    Known keys are :data:`METHODS`, :data:`GREEDY_U_H1`, ``fixed_k_<k>``, keys given to :func:`register_policy` and
-    installed plugins (:func:`plugin_methods`). A ``"package.module:factory"`` key would import
+    Known keys are :data:`METHODS`, :data:`GREEDY_U_H1`, ``fixed_k_<k>``, keys given to
+    :func:`register_policy` and installed plugins (:func:`plugin_methods`). A ``"package.module:factory"`` key would import
     and run code named by the configuration, so it is refused unless ``allow_plugins`` (the
     ``--allow-plugins`` option).
     """
