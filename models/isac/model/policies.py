@@ -220,9 +220,9 @@ def method_problem(key: Any, *, allow_plugins: bool = False) -> str | None:
     """Why ``key`` cannot name a method here, or ``None`` if it can; imports nothing.
 
     Known keys are :data:`METHODS`, :data:`GREEDY_U_H1`, ``fixed_k_<k>``, keys given to
-    :func:`register_policy` and installed plugins (:func:`plugin_methods`). A ``"package.module:factory"`` key would import
-    and run code named by the configuration, so it is refused unless ``allow_plugins`` (the
-    ``--allow-plugins`` option).
+    :func:`register_policy` and installed plugins (:func:`plugin_methods`). A
+    ``"package.module:factory"`` key would import and run code named by the configuration, so
+    it is refused unless ``allow_plugins`` (the ``--allow-plugins`` option).
     """
     if not isinstance(key, str) or not key:
         return f"a method key must be a non-empty string, got {key!r}"
