@@ -9,6 +9,7 @@ compiled schedule as one compiled pass over the batch.
 from fgraph.engine import Program, Result, compile, multiply, run
 from fgraph.factors import (
     CategoricalPrior,
+    DiscreteFactor,
     DiscreteTransition,
     Evidence,
     Factor,
@@ -37,6 +38,7 @@ __version__ = "0.1.0"
 __all__ = [
     "CategoricalPrior",
     "Decide",
+    "DiscreteFactor",
     "DiscreteTransition",
     "DiscreteVariable",
     "Evidence",

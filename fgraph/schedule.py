@@ -22,7 +22,7 @@ until the largest change is below ``tol`` or ``max_iter`` sweeps; for loopy grap
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from fgraph.factors.evidence import Evidence
 from fgraph.graph import FactorGraph
@@ -72,13 +72,22 @@ Step = Message | Decide
 class Schedule:
     """An ordered tuple of steps, run once (``max_iter=1``) or repeated as sweeps until the
     largest message change is below ``tol`` (at most ``max_iter`` sweeps). ``damping`` α
-    (0 ≤ α < 1, iterated schedules of :mod:`fgraph.core` only) replaces each new message by
-    ``(1 − α) new + α old`` in natural parameters (log space for categoricals)."""
+    (0 ≤ α < 1, iterated schedules of :mod:`fgraph.core` only) replaces each new normalised
+    message by ``(1 − α) new + α old``: in probabilities for categoricals, in canonical
+    (natural) parameters for Gaussians."""
 
     steps: tuple[Step, ...]
     max_iter: int = 1
     tol: float | None = None
     damping: float = 0.0
+    #: max-product (MAP) rules instead of sum-product (discrete graphs, :mod:`fgraph.core`)
+    max_product: bool = False
+    #: iterated schedules: every message of a sweep computed from the previous sweep's
+    #: messages (parallel / Jacobi updates, as pgmpy and PGMax do) instead of in order
+    parallel: bool = False
+    #: variables whose beliefs this schedule leaves partial on purpose (a filter's); reading
+    #: the belief of any other variable that a factor never sent to is refused
+    partial: frozenset[str] = frozenset()
 
     def __post_init__(self) -> None:
         steps = tuple(self.steps)
@@ -86,6 +95,9 @@ class Schedule:
             if not isinstance(s, (Message, Decide)):
                 raise ValueError(f"schedule step {i}: expected Message or Decide, got {s!r}")
         object.__setattr__(self, "steps", steps)
+        object.__setattr__(self, "partial", frozenset(self.partial))
+        if self.parallel and not self.iterative:
+            raise ValueError("schedule: parallel applies to iterated schedules only")
         if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int):
             raise ValueError(f"schedule: max_iter must be an int, got {self.max_iter!r}")
         if self.max_iter < 1:
@@ -117,8 +129,21 @@ class Schedule:
         if isinstance(other, Schedule):
             if self.iterative or other.iterative:
                 raise ValueError("schedule: iterated schedules cannot be concatenated")
-            other = other.steps
-        return Schedule((*self.steps, *tuple(other)))
+            if self.max_product != other.max_product:
+                raise ValueError("schedule: a max-product and a sum-product schedule cannot "
+                                 "be concatenated")
+            return Schedule((*self.steps, *other.steps), max_product=self.max_product,
+                            partial=self.partial | other.partial)
+        return Schedule((*self.steps, *tuple(other)), max_product=self.max_product,
+                        partial=self.partial)
+
+    def as_max_product(self) -> Schedule:
+        """The same steps with max-product (MAP) rules: beliefs are max-marginals."""
+        return replace(self, max_product=True)
+
+    def with_partial(self, variables: Sequence[str]) -> Schedule:
+        """The same schedule declaring ``variables``' beliefs partial (see ``partial``)."""
+        return replace(self, partial=self.partial | frozenset(variables))
 
     def messages(self) -> tuple[Message, ...]:
         """The message steps, in order."""
@@ -200,12 +225,14 @@ def forward_schedule(graph: FactorGraph, chain: Sequence[str]) -> Schedule:
     """Filtering order on the chain ``chain`` (variable names, in time order): at each t,
     every message into ``chain[t]`` except the one from the next link (a Kalman filter or
     HMM forward pass on a tree-structured slice)."""
-    return Schedule(tuple(_chain_pass(graph, chain, set(), reverse=False)))
+    return Schedule(tuple(_chain_pass(graph, chain, set(), reverse=False)),
+                    partial=frozenset(chain))
 
 
 def backward_schedule(graph: FactorGraph, chain: Sequence[str]) -> Schedule:
     """The mirror of :func:`forward_schedule`: from the chain's end back to its start."""
-    return Schedule(tuple(_chain_pass(graph, chain, set(), reverse=True)))
+    return Schedule(tuple(_chain_pass(graph, chain, set(), reverse=True)),
+                    partial=frozenset(chain))
 
 
 def forward_backward_schedule(graph: FactorGraph, chain: Sequence[str]) -> Schedule:
@@ -233,12 +260,14 @@ def tree_schedule(graph: FactorGraph) -> Schedule:
 
 
 def flooding_schedule(
-    graph: FactorGraph, max_iter: int = 100, tol: float = 1e-10, damping: float = 0.0
+    graph: FactorGraph, max_iter: int = 100, tol: float = 1e-10, damping: float = 0.0,
+    *, parallel: bool = False, max_product: bool = False,
 ) -> Schedule:
-    """Loopy sum-product: one sweep updates every factor→variable message (declaration
-    order, Evidence excluded); sweeps repeat until the largest change of any message
-    parameter is below ``tol`` or ``max_iter`` sweeps ran. Messages start uniform;
-    ``damping`` as in :class:`Schedule`."""
+    """Loopy belief propagation: one sweep updates every factor→variable message
+    (declaration order, Evidence excluded); sweeps repeat until the largest change of any
+    normalised message is at most ``tol`` or ``max_iter`` sweeps ran (then the run warns and
+    reports ``converged=False``). Messages start uniform; ``damping``, ``parallel`` and
+    ``max_product`` as in :class:`Schedule`."""
     graph.validate()
     steps = tuple(
         Message(f.name, v)
@@ -247,4 +276,5 @@ def flooding_schedule(
         for v in f.edges
         if f.role_of(v) in f.rules()  # edges without a rule only receive
     )
-    return Schedule(steps, max_iter=max_iter, tol=tol, damping=damping)
+    return Schedule(steps, max_iter=max_iter, tol=tol, damping=damping, parallel=parallel,
+                    max_product=max_product)

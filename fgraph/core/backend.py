@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fgraph.core import parallel
 from fgraph.core.families import adapter
 from fgraph.core.messages import (
     Canonical,
@@ -52,6 +53,7 @@ from fgraph.core.program import (
     Program,
 )
 from fgraph.core.rules import lookup
+from fgraph.core.rules.discrete_factor import MAX_SUFFIX
 from fgraph.variables import DiscreteVariable
 
 jax.config.update("jax_enable_x64", True)
@@ -264,6 +266,10 @@ class _Run:
         pieces: list[Any] = []
         i = 0
         vals = [self.msgs[s] for s in slots]
+        if len(vals) > 1 and all(isinstance(v, BlockRef) and v.block == vals[0].block
+                                 for v in vals):  # one gather from one block
+            idx = np.asarray([v.j for v in vals])
+            return jax.tree_util.tree_map(lambda a: a[idx], self.blocks[vals[0].block])
         while i < len(vals):
             v = vals[i]
             if isinstance(v, BlockRef):
@@ -298,7 +304,8 @@ class _Run:
         f = self.graph.factors[op.factor]
         role = f.role_of(op.variable)
         ad = adapter(f)
-        fn = lookup(f.family, ad.role(f, role), tuple(ins),
+        key = ad.role(f, role) + (MAX_SUFFIX if self.program.schedule.max_product else "")
+        fn = lookup(f.family, key, tuple(ins),
                     f"factor '{f.name}' ({f.family}) -> '{op.variable}'")
         return fn(self.params(op.factor) if p is None else p, *ins, **ad.static(f, role))
 
@@ -402,6 +409,20 @@ class _Run:
         base = len(self.names)
         for bop in op.body:
             self.names.append(self.name_of(bop))
+        sp = parallel.plan(self.program, op) if self.jit else None
+        if sp is not None:  # vectorised over edges (fgraph.core.parallel)
+            blocks, self.status, self.delta, self.iterations = parallel.run(
+                self, op, sp, damp, _bad, _OK, base)
+            for rows, stacked in blocks:
+                for s, row in rows.items():
+                    self.msgs[s] = BlockRef(len(self.blocks), row)
+                self.blocks.append(stacked)
+            return
+        for k in op.once:
+            bop = op.body[k]
+            out = self.apply(bop, [])
+            self.check(out, base + k)
+            self.msgs[bop.out] = out
         state_slots = tuple(dict.fromkeys(s for s, _ in op.init))
 
         def sweep(state: dict[int, Any], status: Any) -> tuple[dict[int, Any], Any, Any]:
@@ -409,8 +430,11 @@ class _Run:
             msgs.update(state)
             delta = jnp.asarray(0.0)
             for k, bop in enumerate(op.body):
-                ins = [msgs[s] for s in (bop.inputs if not isinstance(bop, DecideOp)
-                                         else (bop.input,))]
+                if k in op.once:
+                    continue
+                # parallel: the iterated messages are read as the previous sweep left them
+                ins = [state[s] if op.parallel and s in state else msgs[s]
+                       for s in (bop.inputs if not isinstance(bop, DecideOp) else (bop.input,))]
                 out = self.apply(bop, ins)
                 if isinstance(bop, MessageOp) and bop.out in state:
                     old = msgs[bop.out]

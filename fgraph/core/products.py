@@ -95,10 +95,12 @@ def change(old: Any, new: Any) -> Any:
 
 
 def damp(old: Any, new: Any, alpha: float) -> Any:
-    """``(1 − α) new + α old`` in the comparison parameters (log space for categoricals,
-    renormalised; natural parameters for Gaussians)."""
+    """``(1 − α) new + α old`` of two normalised messages: a convex combination of the
+    probabilities for categoricals (in log space, ``logaddexp``), of the canonical
+    parameters for Gaussians."""
     if isinstance(new, Discrete):
-        return categorical_from_log((1.0 - alpha) * log_probs(new) + alpha * log_probs(old))
+        return categorical_from_log(jnp.logaddexp(jnp.log1p(-alpha) + log_probs(new),
+                                                  jnp.log(alpha) + log_probs(old)))
     a, b = as_canonical(new), as_canonical(old)
     out = Canonical((1.0 - alpha) * a.eta + alpha * b.eta, (1.0 - alpha) * a.prec + alpha * b.prec)
     return to_moment(out) if isinstance(new, Moment) else out

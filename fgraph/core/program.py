@@ -27,6 +27,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from fgraph.core.checks import check_schedule
 from fgraph.core.families import adapter
 from fgraph.factors.evidence import Evidence
 from fgraph.graph import FactorGraph
@@ -111,6 +112,8 @@ class IterateOp:
     tol: float
     max_iter: int
     damping: float
+    parallel: bool = False
+    once: tuple[int, ...] = ()  # body steps that read nothing: computed before the sweeps
 
 
 def _walk(ops: tuple[Any, ...]):
@@ -160,6 +163,7 @@ class Program:
                 raise ValueError(f"series '{name}': indices must be 0..{len(members) - 1} "
                                  f"once each, got {idx}")
             self.series[name] = sorted(members, key=lambda m: graph.factors[m].series[1])
+        self.incomplete = check_schedule(graph, schedule)  # named errors before anything runs
         self.slot_key: list[tuple[Any, ...]] = []
         self._slot_index: dict[tuple[Any, ...], int] = {}
         self.home: list[tuple[int, Any] | None] = []
@@ -172,10 +176,17 @@ class Program:
         }
         if schedule.iterative:
             n_ev = len(self._evidence)
+            once: tuple[int, ...] = ()
+            if schedule.parallel:  # messages that read nothing (priors) are computed once
+                once = tuple(k for k, op in enumerate(flat[n_ev:])
+                             if isinstance(op, MessageOp) and not op.inputs)
+                fixed = {flat[n_ev + k].out for k in once}
+                self._iter_init = [s for s in self._iter_init if s not in fixed]
             init = tuple((s, self.slot_key[s][2]) for s in self._iter_init)
             self.ops = (*flat[:n_ev], IterateOp(tuple(flat[n_ev:]), init,
                                                 float(schedule.tol or 0.0),
-                                                schedule.max_iter, schedule.damping))
+                                                schedule.max_iter, schedule.damping,
+                                                schedule.parallel, once))
         else:
             self.ops = _with_frees(self._loops(flat), self._products)
         self.n_slots = len(self.slot_key)

@@ -10,17 +10,23 @@ Gaussian beliefs are in moment form when proper, canonical form otherwise.
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
 
 from fgraph.categorical import Categorical as PublicCategorical
 from fgraph.core import messages as M
+from fgraph.core.checks import incomplete_belief
 from fgraph.factors.evidence import PointMass as PublicPointMass
 from fgraph.factors.evidence import one_hot
 from fgraph.gaussian import CanonicalGaussian, MomentGaussian
 
-__all__ = ["Result"]
+__all__ = ["NotConverged", "Result"]
+
+
+class NotConverged(UserWarning):
+    """An iterated schedule stopped at ``max_iter`` sweeps before its messages converged."""
 
 
 def _public_array(a: Any, batch: tuple[int, ...]) -> np.ndarray:
@@ -65,6 +71,13 @@ class Result:
         if program.schedule.iterative:
             self.converged: bool | None = bool(float(np.asarray(out["delta"]))
                                                <= (program.schedule.tol or 0.0))
+            if not self.converged and program.schedule.tol is not None \
+                    and program.schedule.tol > 0:
+                warnings.warn(NotConverged(
+                    f"graph '{program.graph.name}': belief propagation stopped after "
+                    f"{self.iterations} sweeps without converging (last largest message "
+                    f"change {float(np.asarray(out['delta'])):.3g} > tol "
+                    f"{program.schedule.tol:g}); try damping"), stacklevel=3)
         else:
             self.converged = None
         self._group_of: dict[str, tuple[int, int]] = {}
@@ -162,6 +175,7 @@ class Result:
         var = self._program.graph.variable(variable)
         if variable in self._program.clamp:
             return self.clamp(variable)
+        incomplete_belief(self._program, variable)
         hit = self._group_of.get(variable)
         if hit is None:
             raise ValueError(f"no message reached variable '{variable}' in this schedule")
@@ -181,6 +195,7 @@ class Result:
         parts, order, singles = [], [], []
         by_group: dict[int, list[tuple[int, int]]] = {}
         for pos, v in enumerate(variables):
+            incomplete_belief(self._program, v)
             hit = self._group_of.get(v)
             if hit is None:
                 singles.append(pos)

@@ -2,6 +2,7 @@
 
 from fgraph.factors.base import Factor, Rule
 from fgraph.factors.categorical_prior import CategoricalPrior
+from fgraph.factors.discrete_factor import DiscreteFactor
 from fgraph.factors.discrete_transition import DiscreteTransition
 from fgraph.factors.evidence import Evidence
 from fgraph.factors.gaussian_prior import GaussianPrior
@@ -10,6 +11,7 @@ from fgraph.factors.switching_observation import PulledBackMixture, SwitchingGau
 
 __all__ = [
     "CategoricalPrior",
+    "DiscreteFactor",
     "DiscreteTransition",
     "Evidence",
     "Factor",
