@@ -2,10 +2,10 @@
 
 Model: p(z_0) = π, p(z_{t+1} = j | z_t = i) = A[i, j], and per-step log-likelihoods
 ℓ_t(s) = log p(x_t | z_t = s) entered as unary factors. :func:`posterior_marginals` runs
-:func:`fgraph.forward_backward_schedule` on the chain z_0 … z_{N−1} and returns
-p(z_t | x_0 … x_{N−1}); :func:`viterbi` runs the forward pass in max-product and
-backtracks by decisions (one program of :mod:`fgraph.core`), returning the most probable
-state sequence.
+:func:`fgraph.forward_backward_schedule` on the chain z_0 … z_{N−1}, compiled by
+:mod:`fgraph.core` (one ``lax.scan`` per pass), and returns p(z_t | x_0 … x_{N−1});
+:func:`viterbi` runs the forward pass in max-product and backtracks by decisions (one
+program of :mod:`fgraph.core`), returning the most probable state sequence.
 """
 
 from __future__ import annotations
@@ -23,11 +23,10 @@ from fgraph import (
     DiscreteVariable,
     FactorGraph,
     Message,
-    Program,
-    compile,
     forward_backward_schedule,
     forward_schedule,
 )
+from fgraph.core import Program, compile
 from fgraph.validation import check_shape
 
 __all__ = ["build_graph", "posterior_marginals", "viterbi"]
@@ -35,7 +34,8 @@ __all__ = ["build_graph", "posterior_marginals", "viterbi"]
 
 def build_graph(N: int, S: int) -> FactorGraph:
     """Declare the N-step chain: variables ``z{t}`` over states 0 … S−1; factors ``pi``,
-    ``lik{t}`` (unary likelihoods) and ``trans{t}`` (tied as ``trans``)."""
+    ``lik{t}`` (unary likelihoods, the parameter series ``lik``) and ``trans{t}`` (tied as
+    ``trans``)."""
     g = FactorGraph("hmm")
     flat = np.full(S, -np.log(S))
     uniform_T = np.full((S, S), -np.log(S))
@@ -47,7 +47,7 @@ def build_graph(N: int, S: int) -> FactorGraph:
         else:
             g.add(DiscreteTransition(f"trans{t - 1}", z, z_prev, uniform_T, check=False)
                   .tied("trans"))
-        g.add(CategoricalPrior(f"lik{t}", z, np.zeros(S), check=False))
+        g.add(CategoricalPrior(f"lik{t}", z, np.zeros(S), check=False).in_series("lik", t))
         return z
 
     g.unroll(time_slice, N)
@@ -68,15 +68,13 @@ def _check_log(x: Any, name: str) -> np.ndarray:
 
 
 @lru_cache(maxsize=16)
-def _viterbi_program(N: int, S: int) -> Any:
-    from fgraph import core
-
+def _viterbi_program(N: int, S: int) -> Program:
     g = build_graph(N, S)
     chain = [f"z{t}" for t in range(N)]
     back = [Decide(chain[-1])]
     for t in range(N - 2, -1, -1):
         back += [Message(f"trans{t}", chain[t]), Decide(chain[t])]
-    return core.compile(g, (forward_schedule(g, chain) + back).as_max_product())
+    return compile(g, (forward_schedule(g, chain) + back).as_max_product())
 
 
 def _checked(log_pi: Any, log_A: Any, log_lik: Any) -> tuple[Any, ...]:
