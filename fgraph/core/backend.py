@@ -414,8 +414,6 @@ class _Run:
         self.status = carry[1]
 
     def run_iterate(self, op: IterateOp) -> None:
-        for s, var in op.init:
-            self.msgs[s] = _uniform(self.graph.variable(var))
         base = len(self.names)
         for bop in op.body:
             self.names.append(self.name_of(bop))
@@ -428,6 +426,8 @@ class _Run:
                     self.msgs[s] = BlockRef(len(self.blocks), row)
                 self.blocks.append(stacked)
             return
+        for s, var in op.init:
+            self.msgs[s] = _uniform(self.graph.variable(var))
         for k in op.once:
             bop = op.body[k]
             out = self.apply(bop, [])
@@ -653,7 +653,9 @@ def run(program: Program, updates: Mapping[str, Mapping[str, Any]] | None = None
             f"graph '{program.graph.name}': the message {factor} -> {variable} is not "
             f"finite{at} (a covariance or precision lost positive definiteness, or an "
             "improper message reached a rule that needs a proper one)")
-    return Result(program, out, meta, batch)
+    result = Result(program, out, meta, batch)
+    result.params_tree = tree  # the parameters this run used (for Result.free_energy)
+    return result
 
 
 def _jitted(program: Program, batch: tuple[int, ...]) -> Any:

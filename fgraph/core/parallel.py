@@ -229,17 +229,17 @@ def run(r: Any, op: IterateOp, sp: SweepPlan, damp: Any, bad: Any,
             new[g.size] = new[g.size].at[np.asarray(g.out_rows)].set(lp)
         return new, status, delta
 
-    state, status, delta = sweep(state0, status)
-    it = jnp.asarray(1)
-    if op.max_iter > 1:
-        def cond(c: tuple[Any, ...]) -> Any:
-            return (c[3] < op.max_iter) & (c[2] > op.tol)
+    # every sweep, the first included, inside the loop: a sweep outside it would start from
+    # constants, which XLA constant-folds (slowly, for large graphs)
+    def cond(c: tuple[Any, ...]) -> Any:
+        return (c[3] == 0) | ((c[3] < op.max_iter) & (c[2] > op.tol))
 
-        def step(c: tuple[Any, ...]) -> tuple[Any, ...]:
-            s2, st2, d2 = sweep(c[0], c[1])
-            return s2, st2, d2, c[3] + 1
+    def step(c: tuple[Any, ...]) -> tuple[Any, ...]:
+        s2, st2, d2 = sweep(c[0], c[1])
+        return s2, st2, d2, c[3] + 1
 
-        state, status, delta, it = jax.lax.while_loop(cond, step, (state, status, delta, it))
+    state, status, delta, it = jax.lax.while_loop(
+        cond, step, (state0, status, jnp.asarray(np.inf), jnp.asarray(0)))
     blocks = []
     for S in sizes:
         rows = {s: row for s, (S2, row) in sp.state_rows.items() if S2 == S}

@@ -88,6 +88,21 @@ class Result:
         self._stacked: dict[int, Any] = {}
         self._public_groups: dict[int, Any] = {}
 
+    @property
+    def program(self) -> Any:
+        """The compiled program this result came from."""
+        return self._program
+
+    def free_energy(self) -> np.ndarray:
+        """The Bethe free energy of this run's beliefs: exactly ``−log Z`` on a tree at the
+        fixed point (the negative log evidence when variables are observed), the Bethe
+        approximation on loopy graphs; see :mod:`fgraph.core.free_energy`.
+        :class:`~fgraph.core.free_energy.FreeEnergyUndefined` names the factor where it is
+        undefined."""
+        from fgraph.core.free_energy import bethe_free_energy
+
+        return bethe_free_energy(self)
+
     # ----- messages ------------------------------------------------------------------------
     def _compiled(self, slot: int) -> Any:
         if slot in self._out["slots"]:

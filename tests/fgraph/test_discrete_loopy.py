@@ -100,7 +100,7 @@ def reference_bp(n: int, h: np.ndarray, J: float, damping: float, sweeps: int = 
             converged = True
             break
     b = phi.copy()
-    for (i, j), m in msg.items():
+    for (_, j), m in msg.items():
         b[j] = b[j] * m
     return b / b.sum(1, keepdims=True), converged
 

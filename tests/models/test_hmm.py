@@ -58,3 +58,17 @@ def test_bad_input():
         hmm.posterior_marginals(log_pi[:2], log_A, lik)
     with pytest.raises(ValueError, match=r"hmm: log_lik contains NaN"):
         hmm.posterior_marginals(log_pi, log_A, np.full((4, 3), np.nan))
+
+
+def test_viterbi_matches_enumeration():
+    rng = np.random.default_rng(21)
+    log_pi, log_A, _ = _random_hmm(rng, 3, 5)
+    lik = rng.standard_normal((4, 5, 3))
+    z = hmm.viterbi(log_pi, log_A, lik)
+    assert z.shape == (4, 5)
+    for b in range(4):
+        def score(seq, b=b):
+            return (log_pi[seq[0]] + sum(log_A[i, j] for i, j in itertools.pairwise(seq))
+                    + sum(lik[b, t, s] for t, s in enumerate(seq)))
+        best = max(itertools.product(range(3), repeat=5), key=score)
+        assert tuple(z[b]) == best
