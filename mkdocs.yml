@@ -10,6 +10,7 @@ nav:
       - Factors: concepts/factors.md
       - Schedules and decisions: concepts/schedules.md
       - The compiled core: concepts/core.md
+      - Loopy graphs and free energy: concepts/loopy.md
   - Declaring a model: declaring-a-model.md
   - Testing a rule: testing-rules.md
   - Rendering: rendering.md

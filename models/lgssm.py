@@ -41,12 +41,14 @@ from fgraph.validation import check_covariance, check_finite, check_shape
 __all__ = ["build_graph", "filter", "smooth"]
 
 
-def build_graph(N: int, d: int, dy: int, du: int | None = None) -> FactorGraph:
+def build_graph(N: int, d: int, dy: int, du: int | None = None,
+                missing: str = "refuse") -> FactorGraph:
     """Declare the N-step chain: variables ``x{t}``, ``y{t}`` (observed) and ``u{t}``
     (observed controls, if ``du``); factors ``prior``, ``obs{t}`` (tied as ``obs``),
     ``trans{t}`` (tied as ``trans``) and the Evidence factors ``y{t}=`` / ``u{t}=`` (the
-    parameter series ``y`` and ``u``). Parameters are placeholders (set per run), so they
-    are declared without validation (``check=False``)."""
+    parameter series ``y`` and ``u``; ``missing="skip"``: NaN entries of y are missing).
+    Parameters are placeholders (set per run), so they are declared without validation
+    (``check=False``)."""
     g = FactorGraph("lgssm")
     eye, zero = np.eye(d), np.zeros(d)
 
@@ -65,7 +67,8 @@ def build_graph(N: int, d: int, dy: int, du: int | None = None) -> FactorGraph:
         y = GaussianVariable(f"y{t}", dy)
         g.add(LinearGaussian(f"obs{t}", y, [x], [np.zeros((dy, d))], np.eye(dy), check=False)
               .tied("obs"))
-        g.add(Evidence(f"y{t}=", y, np.zeros(dy), check=False).in_series("y", t))
+        g.add(Evidence(f"y{t}=", y, np.zeros(dy), check=False, missing=missing)
+              .in_series("y", t))
         return x
 
     g.unroll(time_slice, N)
@@ -73,15 +76,23 @@ def build_graph(N: int, d: int, dy: int, du: int | None = None) -> FactorGraph:
 
 
 @lru_cache(maxsize=16)
-def _program(N: int, d: int, dy: int, du: int | None, smoothing: bool) -> Program:
-    g = build_graph(N, d, dy, du)
+def _program(N: int, d: int, dy: int, du: int | None, smoothing: bool,
+             missing: str = "refuse") -> Program:
+    g = build_graph(N, d, dy, du, missing)
     chain = [f"x{t}" for t in range(N)]
     sched = forward_backward_schedule(g, chain) if smoothing else forward_schedule(g, chain)
     return compile(g, sched)
 
 
-def _checked(y, A, C, Q, R, m0, P0, B, u) -> tuple[Any, ...]:
-    y = check_finite(y, "lgssm: y")
+def _checked(y, A, C, Q, R, m0, P0, B, u, missing: str = "refuse") -> tuple[Any, ...]:
+    if missing not in ("refuse", "skip"):
+        raise ValueError(f"lgssm: missing must be 'refuse' or 'skip', got {missing!r}")
+    if missing == "skip":  # NaN entries are missing observations
+        y = np.asarray(y, dtype=np.float64)
+        if np.isinf(y).any():
+            raise ValueError("lgssm: y contains inf")
+    else:
+        y = check_finite(y, "lgssm: y")
     sizes = check_shape(y, (..., "N", "dy"), "lgssm: y (..., N, dy)")
     A = check_finite(A, "lgssm: A")
     sizes = check_shape(A, (..., "d", "d"), "lgssm: A (d, d)", sizes)
@@ -111,11 +122,12 @@ def _checked(y, A, C, Q, R, m0, P0, B, u) -> tuple[Any, ...]:
     return y, A, C, Q, R, m0, P0, B, u, sizes
 
 
-def _run(smoothing: bool, y, A, C, Q, R, m0, P0, B, u) -> tuple[np.ndarray, np.ndarray]:
-    y, A, C, Q, R, m0, P0, B, u, sizes = _checked(y, A, C, Q, R, m0, P0, B, u)
+def _run(smoothing: bool, y, A, C, Q, R, m0, P0, B, u,
+         missing: str = "refuse") -> tuple[np.ndarray, np.ndarray]:
+    y, A, C, Q, R, m0, P0, B, u, sizes = _checked(y, A, C, Q, R, m0, P0, B, u, missing)
     N, d, dy = sizes["N"], sizes["d"], sizes["dy"]
     du = sizes.get("du")
-    prog = _program(N, d, dy, du, smoothing)
+    prog = _program(N, d, dy, du, smoothing, missing)
     updates: dict[str, dict[str, Any]] = {
         "prior": {"mean": m0, "cov": P0},
         "obs": {"matrices": (C,), "noise_cov": R},
@@ -131,21 +143,25 @@ def _run(smoothing: bool, y, A, C, Q, R, m0, P0, B, u) -> tuple[np.ndarray, np.n
 
 
 def filter(
-    y: Any, A: Any, C: Any, Q: Any, R: Any, m0: Any, P0: Any, B: Any = None, u: Any = None
+    y: Any, A: Any, C: Any, Q: Any, R: Any, m0: Any, P0: Any, B: Any = None, u: Any = None,
+    missing: str = "refuse",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Kalman filter by the forward schedule: p(x_t | y_0..y_t) for t = 0 … N−1.
 
     Returns means (..., N, d) and covariances (N, d, d) (with batch dimensions only if the
-    parameters carry them; they broadcast against the means).
+    parameters carry them; they broadcast against the means). ``missing="skip"``: NaN
+    entries of ``y`` are missing; a step conditions on its observed components only (a
+    fully missing step is a pure prediction); covariances then vary per batch element.
     """
-    return _run(False, y, A, C, Q, R, m0, P0, B, u)
+    return _run(False, y, A, C, Q, R, m0, P0, B, u, missing)
 
 
 def smooth(
-    y: Any, A: Any, C: Any, Q: Any, R: Any, m0: Any, P0: Any, B: Any = None, u: Any = None
+    y: Any, A: Any, C: Any, Q: Any, R: Any, m0: Any, P0: Any, B: Any = None, u: Any = None,
+    missing: str = "refuse",
 ) -> tuple[np.ndarray, np.ndarray]:
     """RTS smoother by the forward–backward schedule: p(x_t | y_0..y_{N−1}).
 
-    Same shapes as :func:`filter`.
+    Same shapes and ``missing`` as :func:`filter`.
     """
-    return _run(True, y, A, C, Q, R, m0, P0, B, u)
+    return _run(True, y, A, C, Q, R, m0, P0, B, u, missing)

@@ -136,8 +136,9 @@ def prepare(program: Program, updates: Mapping[str, Mapping[str, Any]] | None,
         if check:
             f.with_params(True, **upd)  # named errors before anything runs
         merged = {**f.params, **upd}
-        if slot[0] == "s" and not set(upd) >= set(_array_keys(f, merged)):
-            missing = sorted(set(_array_keys(f, merged)) - set(upd))
+        needed = set(_array_keys(f, merged)) & set(f.params)  # not arrays derived from them
+        if slot[0] == "s" and not set(upd) >= needed:
+            missing = sorted(needed - set(upd))
             raise ValueError(f"updates: series '{name}' needs every parameter at once; "
                              f"missing {missing}")
         tree[slot[0]][slot[1]] = adapter(f).arrays(f, merged)

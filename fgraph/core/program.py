@@ -29,6 +29,7 @@ from typing import Any
 
 from fgraph.core.checks import check_schedule
 from fgraph.core.families import adapter
+from fgraph.core.missing import check_missing
 from fgraph.factors.evidence import Evidence
 from fgraph.graph import FactorGraph
 from fgraph.schedule import Decide, Schedule
@@ -164,6 +165,7 @@ class Program:
                                  f"once each, got {idx}")
             self.series[name] = sorted(members, key=lambda m: graph.factors[m].series[1])
         self.incomplete = check_schedule(graph, schedule)  # named errors before anything runs
+        check_missing(graph)
         self.slot_key: list[tuple[Any, ...]] = []
         self._slot_index: dict[tuple[Any, ...], int] = {}
         self.home: list[tuple[int, Any] | None] = []

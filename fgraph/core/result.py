@@ -18,6 +18,7 @@ import numpy as np
 from fgraph.categorical import Categorical as PublicCategorical
 from fgraph.core import messages as M
 from fgraph.core.checks import incomplete_belief
+from fgraph.core.missing import PartialPointMass
 from fgraph.factors.evidence import PointMass as PublicPointMass
 from fgraph.factors.evidence import one_hot
 from fgraph.gaussian import CanonicalGaussian, MomentGaussian
@@ -51,6 +52,9 @@ def to_public_message(var: Any, m: Any, batch: tuple[int, ...]) -> Any:
         return CanonicalGaussian(arr(m.eta, 1), arr(m.prec, 2))
     if isinstance(m, M.PointMass):
         v = arr(m.value, 1)
+        return PublicPointMass(v, np.zeros((v.shape[-1], v.shape[-1])))
+    if isinstance(m, PartialPointMass):  # missing entries back as NaN
+        v = np.where(arr(m.observed, 1) > 0, arr(m.value, 1), np.nan)
         return PublicPointMass(v, np.zeros((v.shape[-1], v.shape[-1])))
     if isinstance(m, M.OneHot):
         return one_hot(var, arr(m.index, 0))

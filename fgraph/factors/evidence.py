@@ -78,7 +78,15 @@ class Evidence(Factor):
 
     family = "Evidence"
 
-    def __init__(self, name: str, x: Variable, value: Any, *, check: bool = True) -> None:
+    def __init__(self, name: str, x: Variable, value: Any, *, check: bool = True,
+                 missing: str = "refuse") -> None:
+        if missing not in ("refuse", "skip"):
+            raise ValueError(f"factor '{name}': missing must be 'refuse' or 'skip', got "
+                             f"{missing!r}")
+        if missing == "skip" and isinstance(x, DiscreteVariable):
+            raise ValueError(f"factor '{name}': missing='skip' applies to Gaussian variables")
+        #: "skip": NaN entries of the value are missing (fgraph.core.missing)
+        self.missing = missing
         super().__init__(name, {"x": x}, check=check, value=value)
 
     def rules(self) -> dict[str, Rule]:
@@ -92,6 +100,11 @@ class Evidence(Factor):
             return SimpleNamespace(message=one_hot(x, index))
         if not check:
             value = np.asarray(params["value"], dtype=np.float64)
+        elif self.missing == "skip":  # NaN marks a missing entry; ±inf is still refused
+            value = np.asarray(params["value"], dtype=np.float64)
+            if np.isinf(value).any():
+                raise ValueError(f"{where}: value of '{x.name}' contains inf")
+            check_shape(value, (..., x.dim), f"{where}: value of '{x.name}'")
         else:
             value = check_finite(params["value"], f"{where}: value of '{x.name}'")
             check_shape(value, (..., x.dim), f"{where}: value of '{x.name}'")

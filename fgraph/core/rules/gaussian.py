@@ -24,7 +24,7 @@ from fgraph.core import linalg as la
 from fgraph.core.messages import Canonical, Gaussian, Moment, PointMass, as_moment
 from fgraph.core.rules import rule
 
-__all__ = ["evidence", "prior", "to_input", "to_output", "to_output_improper"]
+__all__ = ["absorb", "evidence", "prior", "to_input", "to_output", "to_output_improper"]
 
 
 @rule("GaussianPrior", "x")
@@ -57,6 +57,10 @@ def _absorb(p: dict[str, Any], others: dict[int, Gaussian]) -> tuple[Any, Any]:
             noise = noise + la.sandwich(A, g.cov)
         offset = shift if offset is None else offset + shift
     return offset, noise
+
+
+#: public name of the absorption (the missing-observation rule uses it)
+absorb = _absorb
 
 
 @rule("LinearGaussian", "y", Gaussian)
