@@ -8,6 +8,11 @@
 - :mod:`fgraph.aif.policy`: every policy of a depth, the policy posterior
   q(pi) = softmax(-gamma G + log E), first-action marginals and action selection
   (deterministic with ties reported, or alpha-sharpened draws from a seeded key).
+- :mod:`fgraph.aif.inference`: the state posterior after one observation per modality.
+- :mod:`fgraph.aif.graph`: the model declared as an fgraph planning graph over a horizon
+  (``planning_graph``, renderable, its decision step :class:`~fgraph.aif.graph.DecideByEFE`),
+  and :class:`~fgraph.aif.graph.GraphPlanner`, which rolls it forward under every policy with
+  the compiled core and decides by EFE.
 - :mod:`fgraph.aif.pymdp`: pymdp's A, B, C, D conventions (``evaluate_policies``,
   ``from_arrays``), with inputs checked by name before anything runs.
 
@@ -43,5 +48,6 @@ __all__ = [
     "policy_posterior",
     "predict_observations",
     "predict_states",
+    "rollout",
     "select_action",
 ]

@@ -30,7 +30,8 @@ from fgraph.aif.categorical import (
 )
 from fgraph.aif.policy import policy_posterior
 
-__all__ = ["ModelArrays", "as_list", "check_model", "evaluate_policies"]
+__all__ = ["ModelArrays", "as_list", "check_model", "check_policies", "evaluate_policies",
+           "from_arrays"]
 
 SUM_TOL = 1e-8
 
@@ -180,3 +181,11 @@ def evaluate_policies(A: Any, B: Any, C: Any, qs: Any, policies: Any, gamma: flo
     result, q_pi = _evaluate(model.A, model.B, model.C, qs_, pol, float(gamma), E_,
                              info_gain=info_gain, preferences=preferences, numerics=numerics)
     return (result if terms else result.efe), q_pi
+
+
+def from_arrays(A: Any, B: Any, C: Any, D: Any, horizon: int = 1, gamma: float = 16.0) -> Any:
+    """The pymdp model declared as an fgraph planning graph over ``horizon`` steps: a
+    :class:`~fgraph.aif.graph.GraphPlanner` (``.graph`` and ``.schedule`` render with
+    :func:`fgraph.render.to_dot`; ``.plan(qs, policies)`` decides by EFE)."""
+    from fgraph.aif.graph import GraphPlanner
+    return GraphPlanner(A, B, C, D, horizon, gamma=gamma)
