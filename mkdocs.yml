@@ -13,6 +13,7 @@ nav:
   - Declaring a model: declaring-a-model.md
   - Testing a rule: testing-rules.md
   - Rendering: rendering.md
+  - Active inference (EFE planning): active-inference.md
   - The ISAC agent:
       - Generative model and schedules: isac/model.md
       - Expected free energy: isac/efe.md

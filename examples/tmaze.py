@@ -16,7 +16,13 @@ import argparse
 import jax
 import numpy as np
 
-from fgraph.aif import action_marginals, all_policies, predict_states, select_action
+from fgraph.aif import (
+    action_marginals,
+    all_policies,
+    policy_posterior,
+    predict_states,
+    select_action,
+)
 from fgraph.aif.inference import infer_states
 from fgraph.aif.pymdp import evaluate_policies
 
@@ -50,8 +56,11 @@ def tmaze_arrays(reward_prob: float = 0.98) -> tuple[list, list, list, list]:
     return [A_loc, A_rew, A_cue], [B_loc, B_cond], C, D
 
 
-def run_trials(trials: int, mode: str, alpha: float = 16.0, seed: int = 0) -> dict:
-    """Closed-loop runs of ``trials`` agents; returns success rate and the actions taken."""
+def run_trials(trials: int, mode: str, alpha: float = 16.0, seed: int = 0,
+               epistemic: bool = True) -> dict:
+    """Closed-loop runs of ``trials`` agents; returns the success rate, how often the cue came
+    first and how many ties deterministic selection met. ``epistemic=False`` plans by
+    utility alone (the state information gain left out)."""
     A, B, C, D = tmaze_arrays()
     rng = np.random.default_rng(seed)
     key = jax.random.PRNGKey(seed)
@@ -63,7 +72,9 @@ def run_trials(trials: int, mode: str, alpha: float = 16.0, seed: int = 0) -> di
     for _step in range(2):
         obs = [_sample(A_m, loc, cond, rng) for A_m in A]
         qs = infer_states(A, obs, prior)
-        _, q_pi = evaluate_policies(A, B, C, qs, policies, gamma=16.0)
+        terms, _ = evaluate_policies(A, B, C, qs, policies, gamma=16.0, terms=True)
+        G = terms.efe if epistemic else -terms.utility
+        q_pi = policy_posterior(G, 16.0)
         marg = action_marginals(q_pi, policies, [4, 1])
         key, sub = jax.random.split(key)
         choice = select_action(marg, mode, alpha=alpha, key=sub)

@@ -164,21 +164,46 @@ def categorical_efe(A: Sequence[Any], C: Sequence[Any], qs: Sequence[Any], *, t:
     """The EFE terms of one planning step, for predicted state marginals ``qs[f]``
     ``(*batch, s_f)``; ``t`` picks the row of time-indexed preferences."""
     check_options(info_gain, preferences, numerics)
+    if info_gain == "per_modality":
+        return _per_modality_efe(A, C, qs, t, preferences, numerics)
     qo = predict_observations(A, qs)
     utility = sum((q_m * _log_preference(C_m, t, preferences, numerics)).sum(-1)
                   for q_m, C_m in zip(qo, C, strict=True))
-    if info_gain == "per_modality" or numerics == "exact":
+    if numerics == "exact":
         ambiguity = sum(_expect_over_states(-_xlogx(jnp.asarray(A_m), numerics).sum(0), qs)
                         for A_m in A)
-        if info_gain == "per_modality":
-            entropy = sum(-_xlogx(q_m, numerics).sum(-1) for q_m in qo)
-        else:
-            joint = _joint_observations(A, qs)
-            axes = tuple(range(joint.ndim - len(A), joint.ndim))
-            entropy = -_xlogx(joint, numerics).sum(axes)
-        gain = entropy - ambiguity
+        joint = _joint_observations(A, qs)
+        axes = tuple(range(joint.ndim - len(A), joint.ndim))
+        gain = -_xlogx(joint, numerics).sum(axes) - ambiguity
     else:
         gain, ambiguity = _legacy_joint_gain(A, qs)
+    efe = -utility - gain
+    return EFETerms(efe=efe, risk=efe - ambiguity, ambiguity=ambiguity, utility=utility,
+                    info_gain=gain)
+
+
+def _joint_states(qs: Sequence[Any]) -> Any:
+    """``prod_f q(s_f)`` flattened over the joint state, ``(*batch, s_1 * ... * s_F)``."""
+    joint = qs[0]
+    for q in qs[1:]:
+        joint = (joint[..., :, None] * q[..., None, :]).reshape(
+            *jnp.broadcast_shapes(joint.shape[:-1], q.shape[:-1]), -1)
+    return joint
+
+
+def _per_modality_efe(A: Sequence[Any], C: Sequence[Any], qs: Sequence[Any], t: int,
+                      preferences: str, numerics: str) -> EFETerms:
+    """The per-modality definition as two matrix products over the flattened joint state:
+    every modality's ``q(o_m)`` at once (A stacked along outcomes) and the summed ambiguity."""
+    joint = _joint_states([jnp.asarray(q) for q in qs])
+    S = joint.shape[-1]
+    stacked = jnp.concatenate([jnp.asarray(A_m).reshape(A_m.shape[0], S) for A_m in A], 0)
+    ln_c = jnp.concatenate([_log_preference(C_m, t, preferences, numerics) for C_m in C])
+    h_a = sum(-_xlogx(jnp.asarray(A_m), numerics).sum(0).reshape(S) for A_m in A)
+    qo = joint @ stacked.T  # (*batch, sum_m o_m)
+    utility = qo @ ln_c
+    ambiguity = joint @ h_a
+    gain = -_xlogx(qo, numerics).sum(-1) - ambiguity
     efe = -utility - gain
     return EFETerms(efe=efe, risk=efe - ambiguity, ambiguity=ambiguity, utility=utility,
                     info_gain=gain)

@@ -31,7 +31,7 @@ from fgraph.aif.categorical import (
 from fgraph.aif.policy import policy_posterior
 
 __all__ = ["ModelArrays", "as_list", "check_model", "check_policies", "evaluate_policies",
-           "from_arrays"]
+           "from_arrays", "policy_evaluator"]
 
 SUM_TOL = 1e-8
 
@@ -181,6 +181,27 @@ def evaluate_policies(A: Any, B: Any, C: Any, qs: Any, policies: Any, gamma: flo
     result, q_pi = _evaluate(model.A, model.B, model.C, qs_, pol, float(gamma), E_,
                              info_gain=info_gain, preferences=preferences, numerics=numerics)
     return (result if terms else result.efe), q_pi
+
+
+def policy_evaluator(A: Any, B: Any, C: Any, policies: Any, gamma: float = 16.0,
+                     numerics: str = "exact", *, E: Any | None = None,
+                     info_gain: str = "per_modality", preferences: str = "raw") -> Any:
+    """The model and policies checked once; returns ``evaluate(qs) -> (EFETerms, q_pi)``,
+    jitted, for repeated calls on beliefs ``qs[f]`` ``(*agents, s_f)`` (not re-checked)."""
+    check_options(info_gain, preferences, numerics)
+    model = check_model(A, B, C)
+    pol = check_policies(policies, model.num_controls)
+    P = pol.shape[0]
+    E_ = np.full(P, 1.0 / P) if E is None else np.asarray(E, dtype=np.float64)
+    A_ = [jnp.asarray(a) for a in model.A]
+    B_ = [jnp.asarray(b) for b in model.B]
+    C_ = [jnp.asarray(c) for c in model.C]
+    pol_, E_j = jnp.asarray(pol), jnp.asarray(E_)
+
+    def evaluate(qs: Sequence[Any]) -> tuple[EFETerms, Any]:
+        return _evaluate(A_, B_, C_, [jnp.asarray(q) for q in qs], pol_, float(gamma), E_j,
+                         info_gain=info_gain, preferences=preferences, numerics=numerics)
+    return evaluate
 
 
 def from_arrays(A: Any, B: Any, C: Any, D: Any, horizon: int = 1, gamma: float = 16.0) -> Any:

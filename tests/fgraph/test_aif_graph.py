@@ -43,3 +43,25 @@ def test_tmaze_planning_graph_decides_the_cue_and_renders_the_decision():
     assert int(choice.action[0]) == 3 and not bool(choice.tied[0])
     with pytest.raises(ValueError, match=r"D\[1\]: the distribution"):
         from_arrays(A, B, C, [D[0], np.array([0.5, 0.6])])
+
+
+def _example(name):
+    import importlib.util
+    from pathlib import Path
+    path = Path(__file__).resolve().parents[2] / "examples" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"example_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_tmaze_closed_loop_success_rates():
+    """The issue's criteria on 60 seeded trials (the example prints all 200): every trial
+    deterministic, at least 90 % stochastic (alpha = 16), visit the cue then the rewarded arm."""
+    tm = _example("tmaze")
+    det = tm.run_trials(60, "deterministic", seed=1)
+    sto = tm.run_trials(60, "stochastic", alpha=16.0, seed=1)
+    assert det["success"] == 1.0 and det["ties"] == 0
+    assert sto["success"] >= 0.9
+    # without the epistemic term the agent has no reason to visit the cue: it fails often
+    assert tm.run_trials(60, "deterministic", seed=1, epistemic=False)["success"] < 0.9
