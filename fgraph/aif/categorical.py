@@ -197,9 +197,10 @@ def _per_modality_efe(A: Sequence[Any], C: Sequence[Any], qs: Sequence[Any], t: 
     every modality's ``q(o_m)`` at once (A stacked along outcomes) and the summed ambiguity."""
     joint = _joint_states([jnp.asarray(q) for q in qs])
     S = joint.shape[-1]
-    stacked = jnp.concatenate([jnp.asarray(A_m).reshape(A_m.shape[0], S) for A_m in A], 0)
+    A = [jnp.asarray(A_m) for A_m in A]
+    stacked = jnp.concatenate([A_m.reshape(A_m.shape[0], S) for A_m in A], 0)
     ln_c = jnp.concatenate([_log_preference(C_m, t, preferences, numerics) for C_m in C])
-    h_a = sum(-_xlogx(jnp.asarray(A_m), numerics).sum(0).reshape(S) for A_m in A)
+    h_a = sum(-_xlogx(A_m, numerics).sum(0).reshape(S) for A_m in A)
     qo = joint @ stacked.T  # (*batch, sum_m o_m)
     utility = qo @ ln_c
     ambiguity = joint @ h_a
