@@ -24,12 +24,17 @@ __all__ = ["Adapter", "adapter", "register"]
 class Adapter:
     """``arrays(factor, params) -> {name: array or tuple of arrays}`` (batch-first, each
     with ``cores[name]`` axes of its own); ``role(factor, role)`` the rule table's edge key;
-    ``static(factor, role)`` keyword arguments fixed at compile time."""
+    ``static(factor, role)`` keyword arguments fixed at compile time. ``marginals``: after
+    the incoming messages its rule reads, a rule also receives the incoming messages on
+    *every* edge (the target's too) and then the factor's own latest messages on every edge,
+    both in role order (uniform before the first), so that it can form its neighbours'
+    marginals q(u) = incoming(u) · own(u) (variational rules, re-linearisation)."""
 
     arrays: Callable[[Factor, Mapping[str, Any]], dict[str, Any]]
     cores: dict[str, int]
     role: Callable[[Factor, str], str] = field(default=lambda f, r: r)
     static: Callable[[Factor, str], dict[str, Any]] = field(default=lambda f, r: {})
+    marginals: bool = False
 
 
 ADAPTERS: dict[str, Adapter] = {}

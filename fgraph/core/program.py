@@ -278,7 +278,11 @@ class Program:
             sl = self._slice(st.factor)
             t = None if sl is None else sl[0]
             specs = []
-            for u in factor.inputs_for(st.variable):
+            marginals = adapter(factor).marginals
+            inputs = factor.inputs_for(st.variable)
+            if marginals:  # then the incoming messages on every edge, and its own latest
+                inputs = (*inputs, *factor.edges)
+            for u in inputs:
                 if u in clamp:
                     specs.append(clamp[u])
                     continue
@@ -292,12 +296,29 @@ class Program:
                     specs.append(uniform[u])
                 else:
                     specs.append(product_of(others, u, t))
+            if marginals:
+                specs.extend(self._own_message(factor.name, u, available, uniform, consts)
+                             for u in factor.edges)
             out = self._message_slot(st.factor, st.variable)
             if out not in available[st.variable]:
                 available[st.variable].append(out)
             ops.append(MessageOp(st.factor, st.variable, tuple(specs), out))
             written[out] = len(ops) - 1
         return ops, clamp, decisions, consts
+
+    def _own_message(self, f: str, u: str, available: dict[str, list[int]],
+                     uniform: dict[str, int], consts: list[int]) -> int:
+        """Marginal inputs: the slot of the latest message ``f -> u`` (a rule multiplies it by
+        the incoming message on ``u`` to form the marginal q(u)), the uniform message on ``u``
+        while ``f`` has sent none."""
+        s = self._slot_index.get(("m", f, u))
+        if s is not None and s in available[u]:
+            return s
+        if u not in uniform:
+            usl = self._slice(u)
+            uniform[u] = self._slot(("u", u), None if usl is None else (usl[0], ("u", usl[1])))
+            consts.append(uniform[u])
+        return uniform[u]
 
     # ----- loops over tied slices ----------------------------------------------------------
     def _op_slice(self, op: Any) -> int | None:
