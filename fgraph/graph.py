@@ -16,7 +16,13 @@ import networkx as nx
 
 from fgraph.factors.base import Factor
 from fgraph.factors.evidence import Evidence
-from fgraph.variables import DiscreteVariable, GaussianVariable, Variable, check_name
+from fgraph.variables import (
+    DiscreteVariable,
+    GaussianVariable,
+    PrecisionVariable,
+    Variable,
+    check_name,
+)
 
 __all__ = ["FactorGraph"]
 
@@ -45,9 +51,10 @@ class FactorGraph:
 
     def add_variable(self, variable: Variable) -> Variable:
         """Declare ``variable``; re-declaring the identical variable is a no-op."""
-        if not isinstance(variable, (GaussianVariable, DiscreteVariable)):
+        if not isinstance(variable, (GaussianVariable, DiscreteVariable, PrecisionVariable)):
             raise ValueError(
-                f"graph '{self.name}': expected a GaussianVariable or DiscreteVariable, "
+                f"graph '{self.name}': expected a GaussianVariable, DiscreteVariable or "
+                f"PrecisionVariable, "
                 f"got {variable!r}"
             )
         known = self.variables.get(variable.name)

@@ -1,4 +1,4 @@
-"""Variables of a factor graph: Gaussian vectors and discrete labels.
+"""Variables of a factor graph: Gaussian vectors, discrete labels, precisions.
 
 A variable is a name plus what its messages live on: a ``dim``-dimensional real vector for a
 :class:`GaussianVariable`, a labelled finite :class:`~fgraph.categorical.Support` for a
@@ -14,7 +14,7 @@ import numpy as np
 
 from fgraph.categorical import Support
 
-__all__ = ["DiscreteVariable", "GaussianVariable", "Variable", "check_name"]
+__all__ = ["DiscreteVariable", "GaussianVariable", "PrecisionVariable", "Variable", "check_name"]
 
 
 def check_name(name: Any, what: str) -> str:
@@ -60,4 +60,22 @@ class DiscreteVariable:
         return len(self.support)
 
 
-Variable = GaussianVariable | DiscreteVariable
+@dataclass(frozen=True)
+class PrecisionVariable:
+    """The precision of Gaussian noise, learned by variational message passing
+    (:mod:`fgraph.core.rules.vmp`): a positive scalar τ (``dim=1``, Gamma messages) or a
+    ``dim × dim`` positive definite matrix Λ (``dim > 1``, Wishart messages)."""
+
+    name: str
+    dim: int = 1
+    kind = "precision"
+
+    def __post_init__(self) -> None:
+        check_name(self.name, "PrecisionVariable")
+        if isinstance(self.dim, bool) or not isinstance(self.dim, (int, np.integer)) \
+                or self.dim < 1:
+            raise ValueError(f"variable '{self.name}': dim must be an int >= 1, got {self.dim!r}")
+        object.__setattr__(self, "dim", int(self.dim))
+
+
+Variable = GaussianVariable | DiscreteVariable | PrecisionVariable

@@ -41,6 +41,7 @@ from fgraph.core.messages import (
     to_compiled,
     to_moment,
 )
+from fgraph.core.messages_vmp import uniform_precision
 from fgraph.core.products import belief, change, damp, multiply
 from fgraph.core.program import (
     DecideOp,
@@ -52,7 +53,7 @@ from fgraph.core.program import (
     Program,
 )
 from fgraph.core.rules import lookup
-from fgraph.variables import DiscreteVariable
+from fgraph.variables import DiscreteVariable, PrecisionVariable
 
 jax.config.update("jax_enable_x64", True)
 
@@ -187,6 +188,8 @@ class BlockRef:
 
 
 def _uniform(var: Any) -> Any:
+    if isinstance(var, PrecisionVariable):
+        return uniform_precision(var.dim)
     if isinstance(var, DiscreteVariable):
         S = len(var.support)
         return Categorical(jnp.full((S, 1), -math.log(S)))

@@ -27,6 +27,7 @@ from fgraph.core.messages import (
     log_probs,
     to_moment,
 )
+from fgraph.core.messages_vmp import PrecisionMessage, multiply_precision
 
 __all__ = ["belief", "change", "damp", "fuse", "multiply"]
 
@@ -40,6 +41,8 @@ def multiply(msgs: Sequence[Any]) -> Any:
             return m
     if isinstance(msgs[0], Discrete):
         return categorical_from_log(sum(log_probs(m) for m in msgs))
+    if isinstance(msgs[0], PrecisionMessage):
+        return multiply_precision(list(msgs))
     moment = None
     eta = prec = None
     for m in msgs:
@@ -81,6 +84,8 @@ def _natural(m: Any) -> tuple[Any, ...]:
     normalised categorical, natural parameters of a Gaussian."""
     if isinstance(m, Discrete):
         return (log_probs(m),)
+    if isinstance(m, PrecisionMessage):
+        return m.natural()
     c = as_canonical(m)
     return (c.eta, c.prec)
 
@@ -99,6 +104,9 @@ def damp(old: Any, new: Any, alpha: float) -> Any:
     renormalised; natural parameters for Gaussians)."""
     if isinstance(new, Discrete):
         return categorical_from_log((1.0 - alpha) * log_probs(new) + alpha * log_probs(old))
+    if isinstance(new, PrecisionMessage):
+        return type(new).from_natural(tuple((1.0 - alpha) * x + alpha * y for x, y in
+                                            zip(new.natural(), old.natural())))
     a, b = as_canonical(new), as_canonical(old)
     out = Canonical((1.0 - alpha) * a.eta + alpha * b.eta, (1.0 - alpha) * a.prec + alpha * b.prec)
     return to_moment(out) if isinstance(new, Moment) else out

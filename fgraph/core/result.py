@@ -16,6 +16,12 @@ import numpy as np
 
 from fgraph.categorical import Categorical as PublicCategorical
 from fgraph.core import messages as M
+from fgraph.core.messages_vmp import (
+    GammaBelief,
+    PrecisionMessage,
+    WishartBelief,
+    to_public_precision,
+)
 from fgraph.factors.evidence import PointMass as PublicPointMass
 from fgraph.factors.evidence import one_hot
 from fgraph.gaussian import CanonicalGaussian, MomentGaussian
@@ -50,6 +56,8 @@ def to_public_message(var: Any, m: Any, batch: tuple[int, ...]) -> Any:
         return one_hot(var, arr(m.index, 0))
     if isinstance(m, M.Categorical):
         return PublicCategorical(var.support, arr(m.log_p, 1))
+    if isinstance(m, PrecisionMessage):
+        return to_public_precision(m, arr)
     raise TypeError(f"unknown message {m!r}")
 
 
@@ -74,6 +82,19 @@ class Result:
         self._refs = meta["refs"]
         self._stacked: dict[int, Any] = {}
         self._public_groups: dict[int, Any] = {}
+
+    @property
+    def program(self) -> Any:
+        """The :class:`~fgraph.core.Program` that produced this result."""
+        return self._program
+
+    # ----- free energy (issue 18's variational part; issue 16 owns the method) ------------
+    def free_energy(self) -> np.ndarray:
+        """``F = −ELBO`` of a variational (mean-field) run, see
+        :mod:`fgraph.core.free_energy_vmp`."""
+        from fgraph.core.free_energy_vmp import vmp_free_energy
+
+        return vmp_free_energy(self)
 
     # ----- messages ------------------------------------------------------------------------
     def _compiled(self, slot: int) -> Any:
@@ -225,6 +246,8 @@ def _take(st: Any, i: Any) -> Any:
         return type(st)(st.support, st.log_p[..., i, :], st.index[..., i])
     if isinstance(st, CanonicalGaussian):
         return CanonicalGaussian(st.eta[..., i, :], st.prec[..., i, :, :])
+    if isinstance(st, GammaBelief | WishartBelief):
+        return st.take(i)
     cls = type(st)
     return cls(st.mean[..., i, :], st.cov[..., i, :, :] if st.cov.ndim >= 3 else st.cov)
 

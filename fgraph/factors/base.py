@@ -18,7 +18,13 @@ from dataclasses import dataclass
 from types import SimpleNamespace
 from typing import Any, ClassVar
 
-from fgraph.variables import DiscreteVariable, GaussianVariable, Variable, check_name
+from fgraph.variables import (
+    DiscreteVariable,
+    GaussianVariable,
+    PrecisionVariable,
+    Variable,
+    check_name,
+)
 
 __all__ = ["Factor", "Rule"]
 
@@ -50,10 +56,10 @@ class Factor:
     ) -> None:
         self.name = check_name(name, f"{type(self).__name__}")
         for role, var in roles.items():
-            if not isinstance(var, (GaussianVariable, DiscreteVariable)):
+            if not isinstance(var, (GaussianVariable, DiscreteVariable, PrecisionVariable)):
                 raise ValueError(
-                    f"factor '{self.name}': edge '{role}' must be a GaussianVariable or "
-                    f"DiscreteVariable, got {type(var).__name__}"
+                    f"factor '{self.name}': edge '{role}' must be a GaussianVariable, "
+                    f"DiscreteVariable or PrecisionVariable, got {type(var).__name__}"
                 )
         names = [v.name for v in roles.values()]
         if len(set(names)) != len(names):
