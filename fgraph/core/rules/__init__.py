@@ -81,4 +81,4 @@ def lookup(family: str, role: str, msgs: tuple[Any, ...], where: str) -> Callabl
 
 
 # register the built-in families' rules
-from fgraph.core.rules import discrete, gaussian, switching  # noqa: E402,F401
+from fgraph.core.rules import discrete, gaussian, nonlinear, switching, vmp  # noqa: E402,F401  # noqa: E402,F401  (issue 18)
