@@ -81,4 +81,11 @@ def lookup(family: str, role: str, msgs: tuple[Any, ...], where: str) -> Callabl
 
 
 # register the built-in families' rules
-from fgraph.core.rules import discrete, gaussian, nonlinear, switching, vmp  # noqa: E402,F401  # noqa: E402,F401  (issue 18)
+from fgraph.core.rules import (  # noqa: E402,F401
+    discrete,
+    gaussian,
+    learned,
+    nonlinear,
+    switching,
+    vmp,
+)
