@@ -11,6 +11,8 @@ nav:
       - Schedules and decisions: concepts/schedules.md
       - The compiled core: concepts/core.md
   - Declaring a model: declaring-a-model.md
+  - Nonlinear and learned factors: nonlinear.md
+  - Variational message passing: variational.md
   - Testing a rule: testing-rules.md
   - Rendering: rendering.md
   - The ISAC agent:
