@@ -1,7 +1,7 @@
 """Track a target in the street canyon from the base station at (−32, 12) by range and bearing:
 extended, unscented and iterated extended smoothers on the declared graph, against the truth.
 
-Run: ``python examples/range_bearing.py [--steps 60] [--seed 1]
+Run: ``python examples/range_bearing.py [--steps 60] [--seed 1] [--eager]
 [--plot docs/img/range_bearing.png]``
 """
 
@@ -18,14 +18,16 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--plot", default=None, help="write the figure to this file")
+    ap.add_argument("--eager", action="store_true", help="run without jax.jit (no compile)")
     args = ap.parse_args()
+    kw = {"eager": args.eager}
     R = np.diag([1.0 ** 2, 0.05 ** 2])  # 1 m in range, 0.05 rad (2.9°) in bearing
     truth, y = rb.simulate(args.steps, np.random.default_rng(args.seed), R=R)
     m0, P0 = np.array([1.0, -1.0, 5.0, 0.0]), np.diag([4.0, 4.0, 1.0, 1.0])
     runs = {
-        "EKF (filter)": rb.filter(y, m0, P0, R)[0],
-        "extended smoother": rb.smooth(y, m0, P0, R)[0],
-        "unscented smoother": rb.smooth(y, m0, P0, R, method="unscented", alpha=0.5)[0],
+        "EKF (filter)": rb.filter(y, m0, P0, R, **kw)[0],
+        "extended smoother": rb.smooth(y, m0, P0, R, **kw)[0],
+        "unscented smoother": rb.smooth(y, m0, P0, R, method="unscented", alpha=0.5, **kw)[0],
     }
     m_it, _, sweeps = rb.iterated_smooth(y, m0, P0, R, max_iter=30, tol=1e-9, eager=True)
     runs[f"iterated extended smoother ({int(sweeps)} sweeps)"] = m_it

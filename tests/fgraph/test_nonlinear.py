@@ -317,3 +317,28 @@ def test_iterated_schedule_settles_and_reports_sweeps(data):
                                   tol=0.0, eager=True)
     np.testing.assert_allclose(m, m2, atol=1e-8)
 
+
+
+@pytest.mark.parametrize("method", ["linearize", "unscented", "cubature"])
+def test_clamped_second_input_enters_f_as_a_constant(method):
+    """A linear f of (x, u) with u observed equals the linear-Gaussian factor."""
+    Cx, Du = np.array([[1.0, 0.5], [0.0, 2.0]]), np.array([[0.3], [-1.0]])
+
+    def graph(nonlinear):
+        g = FactorGraph("two")
+        x, u, y = (GaussianVariable("x", 2), GaussianVariable("u", 1), GaussianVariable("y", 2))
+        g.add(GaussianPrior("prior", x, np.array([0.2, -0.4]), np.diag([0.5, 0.3])))
+        g.add(Evidence("u=", u, np.array([0.7])), Evidence("y=", y, np.array([0.4, 1.1])))
+        if nonlinear:
+            g.add(Nonlinear("obs", y, [x, u], lambda a, b: jnp.asarray(Cx) @ a
+                            + jnp.asarray(Du) @ b, np.eye(2) * 0.2, method))
+        else:
+            g.add(LinearGaussian("obs", y, [x, u], [Cx, Du], np.eye(2) * 0.2))
+        return g
+
+    beliefs = []
+    for nl in (True, False):
+        g = graph(nl)
+        beliefs.append(compile(g, forward_schedule(g, ["x"])).run_eager().belief("x"))
+    np.testing.assert_allclose(beliefs[0].mean, beliefs[1].mean, rtol=1e-10)
+    np.testing.assert_allclose(beliefs[0].cov, beliefs[1].cov, rtol=1e-10)

@@ -85,8 +85,8 @@ def linearized(p: dict[str, Any], marginals: list[Gaussian], fn: Any, method: st
         args, at = [], 0
         for i in range(n):
             if i in fixed:
-                v = fixed[i]
-                args.append(jnp.repeat(v, K // v.shape[1], axis=1) if v.shape[1] != K else v)
+                v = fixed[i]  # (d, B); the points are laid out point-major, (N·B)
+                args.append(jnp.tile(v, (1, K // v.shape[1])))
             else:
                 args.append(X[at:at + dims[i]])
                 at += dims[i]
