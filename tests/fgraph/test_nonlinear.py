@@ -321,7 +321,8 @@ def test_iterated_schedule_settles_and_reports_sweeps(data):
 
 @pytest.mark.parametrize("method", ["linearize", "unscented", "cubature"])
 def test_clamped_second_input_enters_f_as_a_constant(method):
-    """A linear f of (x, u) with u observed equals the linear-Gaussian factor."""
+    """A linear f of (x, u) with u observed equals the linear-Gaussian factor (α = 0.5: the
+    default α = 1e-3 weighs the centre point by about −10⁶ and loses about 6 digits)."""
     Cx, Du = np.array([[1.0, 0.5], [0.0, 2.0]]), np.array([[0.3], [-1.0]])
 
     def graph(nonlinear):
@@ -331,7 +332,7 @@ def test_clamped_second_input_enters_f_as_a_constant(method):
         g.add(Evidence("u=", u, np.array([0.7])), Evidence("y=", y, np.array([0.4, 1.1])))
         if nonlinear:
             g.add(Nonlinear("obs", y, [x, u], lambda a, b: jnp.asarray(Cx) @ a
-                            + jnp.asarray(Du) @ b, np.eye(2) * 0.2, method))
+                            + jnp.asarray(Du) @ b, np.eye(2) * 0.2, method, alpha=0.5))
         else:
             g.add(LinearGaussian("obs", y, [x, u], [Cx, Du], np.eye(2) * 0.2))
         return g
