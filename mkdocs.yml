@@ -12,6 +12,8 @@ nav:
       - The compiled core: concepts/core.md
       - Loopy graphs and free energy: concepts/loopy.md
   - Declaring a model: declaring-a-model.md
+  - Nonlinear and learned factors: nonlinear.md
+  - Variational message passing: variational.md
   - Testing a rule: testing-rules.md
   - Rendering: rendering.md
   - Active inference (EFE planning): active-inference.md

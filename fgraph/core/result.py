@@ -19,9 +19,16 @@ from fgraph.categorical import Categorical as PublicCategorical
 from fgraph.core import messages as M
 from fgraph.core.checks import incomplete_belief
 from fgraph.core.missing import PartialPointMass
+from fgraph.core.messages_vmp import (
+    GammaBelief,
+    PrecisionMessage,
+    WishartBelief,
+    to_public_precision,
+)
 from fgraph.factors.evidence import PointMass as PublicPointMass
 from fgraph.factors.evidence import one_hot
 from fgraph.gaussian import CanonicalGaussian, MomentGaussian
+from fgraph.variables import PrecisionVariable
 
 __all__ = ["NotConverged", "Result", "to_public_message"]
 
@@ -60,6 +67,8 @@ def to_public_message(var: Any, m: Any, batch: tuple[int, ...]) -> Any:
         return one_hot(var, arr(m.index, 0))
     if isinstance(m, M.Categorical):
         return PublicCategorical(var.support, arr(m.log_p, 1))
+    if isinstance(m, PrecisionMessage):
+        return to_public_precision(m, arr)
     raise TypeError(f"unknown message {m!r}")
 
 
@@ -98,11 +107,18 @@ class Result:
         return self._program
 
     def free_energy(self) -> np.ndarray:
-        """The Bethe free energy of this run's beliefs: exactly ``−log Z`` on a tree at the
-        fixed point (the negative log evidence when variables are observed), the Bethe
-        approximation on loopy graphs; see :mod:`fgraph.core.free_energy`.
-        :class:`~fgraph.core.free_energy.FreeEnergyUndefined` names the factor where it is
-        undefined."""
+        """The free energy of this run's beliefs, one API for both kinds of run.
+
+        A graph with precision variables (Gamma/Wishart, variational message passing) reports
+        ``F = −ELBO`` of its mean-field beliefs (:mod:`fgraph.core.free_energy_vmp`); any other
+        the Bethe free energy: exactly ``−log Z`` on a tree at the fixed point (the negative
+        log evidence when variables are observed), the Bethe approximation on loopy graphs
+        (:mod:`fgraph.core.free_energy`). Where it is undefined, a named error says which
+        factor (:class:`~fgraph.core.free_energy.FreeEnergyUndefined`)."""
+        if any(isinstance(v, PrecisionVariable) for v in self._program.graph.variables.values()):
+            from fgraph.core.free_energy_vmp import vmp_free_energy
+
+            return vmp_free_energy(self)
         from fgraph.core.free_energy import bethe_free_energy
 
         return bethe_free_energy(self)
@@ -259,6 +275,8 @@ def _take(st: Any, i: Any) -> Any:
         return type(st)(st.support, st.log_p[..., i, :], st.index[..., i])
     if isinstance(st, CanonicalGaussian):
         return CanonicalGaussian(st.eta[..., i, :], st.prec[..., i, :, :])
+    if isinstance(st, GammaBelief | WishartBelief):
+        return st.take(i)
     cls = type(st)
     return cls(st.mean[..., i, :], st.cov[..., i, :, :] if st.cov.ndim >= 3 else st.cov)
 

@@ -81,4 +81,12 @@ def lookup(family: str, role: str, msgs: tuple[Any, ...], where: str) -> Callabl
 
 
 # register the built-in families' rules
-from fgraph.core.rules import discrete, discrete_factor, gaussian, switching  # noqa: E402,F401
+from fgraph.core.rules import (  # noqa: E402,F401
+    discrete,
+    discrete_factor,
+    gaussian,
+    learned,
+    nonlinear,
+    switching,
+    vmp,
+)
