@@ -23,7 +23,7 @@ import itertools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
@@ -43,19 +43,14 @@ from fgraph.core.messages import (
     to_moment,
 )
 from fgraph.core.messages_vmp import uniform_precision
+from fgraph.core.ops import DecideOp, FreeOp, IterateOp, LoopOp, MessageOp, ProductOp
 from fgraph.core.products import belief, change, damp, multiply
-from fgraph.core.program import (
-    DecideOp,
-    FreeOp,
-    IterateOp,
-    LoopOp,
-    MessageOp,
-    ProductOp,
-    Program,
-)
 from fgraph.core.rules import lookup
 from fgraph.core.rules.discrete_factor import MAX_SUFFIX
 from fgraph.variables import DiscreteVariable, PrecisionVariable
+
+if TYPE_CHECKING:
+    from fgraph.core.program import Program
 
 jax.config.update("jax_enable_x64", True)
 

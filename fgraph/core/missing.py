@@ -24,8 +24,8 @@ import numpy as np
 from fgraph.core import linalg as la
 from fgraph.core.families import ADAPTERS, Adapter, register
 from fgraph.core.messages import Canonical, Gaussian
-from fgraph.core.rules import rule
 from fgraph.core.rules.gaussian import absorb
+from fgraph.core.rules.table import rule
 
 __all__ = ["PartialPointMass", "check_missing", "evidence_skip", "pull_back_partial"]
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from fgraph.core.families import adapter
 from fgraph.core.messages import Categorical, categorical_from_log, log_probs
-from fgraph.core.program import IterateOp, MessageOp, ProductOp
+from fgraph.core.ops import IterateOp, MessageOp, ProductOp
 
 __all__ = ["SweepPlan", "categorical_from_log_rows", "plan", "run"]
 

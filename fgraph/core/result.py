@@ -18,13 +18,13 @@ import numpy as np
 from fgraph.categorical import Categorical as PublicCategorical
 from fgraph.core import messages as M
 from fgraph.core.checks import incomplete_belief
-from fgraph.core.missing import PartialPointMass
 from fgraph.core.messages_vmp import (
     GammaBelief,
     PrecisionMessage,
     WishartBelief,
     to_public_precision,
 )
+from fgraph.core.missing import PartialPointMass
 from fgraph.factors.evidence import PointMass as PublicPointMass
 from fgraph.factors.evidence import one_hot
 from fgraph.gaussian import CanonicalGaussian, MomentGaussian

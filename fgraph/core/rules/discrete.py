@@ -20,7 +20,7 @@ from fgraph.core.messages import (
     categorical_from_log,
     log_probs,
 )
-from fgraph.core.rules import rule
+from fgraph.core.rules.table import rule
 
 __all__ = ["evidence", "prior", "transition_to_x", "transition_to_y"]
 

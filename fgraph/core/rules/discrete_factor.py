@@ -21,8 +21,8 @@ import numpy as np
 
 from fgraph.core.families import Adapter, register
 from fgraph.core.messages import Categorical, Discrete, categorical_from_log, log_probs
-from fgraph.core.rules import rule
 from fgraph.core.rules.discrete import evidence, prior
+from fgraph.core.rules.table import rule
 
 __all__ = ["MAX_ARITY", "MAX_SUFFIX", "reduce_log", "to_variable", "to_variable_max",
            "transition_to_x_max", "transition_to_y_max"]

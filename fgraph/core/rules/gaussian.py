@@ -22,7 +22,7 @@ from typing import Any
 
 from fgraph.core import linalg as la
 from fgraph.core.messages import Canonical, Gaussian, Moment, PointMass, as_moment
-from fgraph.core.rules import rule
+from fgraph.core.rules.table import rule
 
 __all__ = ["absorb", "evidence", "prior", "to_input", "to_output", "to_output_improper"]
 

@@ -20,7 +20,8 @@ import numpy as np
 from fgraph.core import linalg as la
 from fgraph.core.families import Adapter, register
 from fgraph.core.messages import Canonical, Gaussian, Moment, PointMass, as_moment
-from fgraph.core.rules import gaussian, rule
+from fgraph.core.rules import gaussian
+from fgraph.core.rules.table import rule
 
 __all__ = ["evaluate", "to_input", "to_output"]
 

@@ -32,7 +32,8 @@ from fgraph.core import linalg as la
 from fgraph.core.families import Adapter, register
 from fgraph.core.messages import Gaussian, PointMass, as_moment
 from fgraph.core.products import multiply
-from fgraph.core.rules import gaussian, rule
+from fgraph.core.rules import gaussian
+from fgraph.core.rules.table import rule
 from fgraph.core.sigma_points import linear_regression, wrap_angle
 
 __all__ = ["linearized", "to_input", "to_output"]

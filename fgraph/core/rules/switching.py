@@ -32,7 +32,7 @@ from fgraph.core.messages import (
     categorical_from_log,
     log_probs,
 )
-from fgraph.core.rules import rule
+from fgraph.core.rules.table import rule
 
 __all__ = ["to_k", "to_x", "to_y"]
 

@@ -26,7 +26,7 @@ from fgraph.core.families import Adapter, register
 from fgraph.core.messages import Canonical, PointMass, as_moment
 from fgraph.core.messages_vmp import Gamma, Wishart
 from fgraph.core.products import multiply
-from fgraph.core.rules import rule
+from fgraph.core.rules.table import rule
 
 __all__ = ["expected_precision", "gamma_prior", "to_gaussian", "to_precision", "wishart_prior"]
 
