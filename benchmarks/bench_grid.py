@@ -57,19 +57,26 @@ def numpy_bp(h: np.ndarray, edges: list[tuple[int, int]], J: float, sweeps: int,
     E = len(edges)
     rev = np.concatenate([np.arange(E, 2 * E), np.arange(E)])
     psi = np.array([[J, -J], [-J, J]])
+    # the directed edges into each variable, padded with a row of zeros (index 2E)
+    deg = np.bincount(dst, minlength=V)
+    into_idx = np.full((V, deg.max()), 2 * E)
+    for v in range(V):
+        into_idx[v, :deg[v]] = np.flatnonzero(dst == v)
     msg = np.full((F, 2 * E, 2), -np.log(2.0))  # log m_{src -> dst}(x_dst)
+
+    def incoming(msg: np.ndarray) -> np.ndarray:
+        padded = np.concatenate([msg, np.zeros((F, 1, 2))], axis=1)
+        return padded[:, into_idx].sum(axis=2)  # (F, V, 2)
+
     for _ in range(sweeps):
-        into = np.zeros((F, V, 2))
-        np.add.at(into, (slice(None), dst), msg)
+        into = incoming(msg)
         cavity = h[:, src] + into[:, src] - msg[:, rev]  # (F, 2E, 2) over x_src
         new = logsumexp(cavity[..., :, None] + psi, axis=-2)
         new -= logsumexp(new, axis=-1, keepdims=True)
         if damping:
             new = np.logaddexp(np.log1p(-damping) + new, np.log(damping) + msg)
         msg = new
-    into = np.zeros((F, V, 2))
-    np.add.at(into, (slice(None), dst), msg)
-    b = h + into
+    b = h + incoming(msg)
     return np.exp(b - logsumexp(b, axis=-1, keepdims=True))
 
 
