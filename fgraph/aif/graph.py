@@ -29,9 +29,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fgraph.aif.arrays import check_model, check_policies
 from fgraph.aif.categorical import EFETerms, categorical_efe, check_options
 from fgraph.aif.policy import ActionChoice, action_marginals, policy_posterior, select_action
-from fgraph.aif.pymdp import check_model, check_policies
 from fgraph.core import compile as compile_core
 from fgraph.factors.discrete_factor import DiscreteFactor
 from fgraph.graph import FactorGraph

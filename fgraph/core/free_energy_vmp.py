@@ -28,7 +28,7 @@ from scipy.special import digamma, gammaln, multigammaln
 from fgraph.core.messages_vmp import GammaBelief
 from fgraph.variables import GaussianVariable, PrecisionVariable
 
-__all__ = ["free_energy_trace", "vmp_free_energy"]
+__all__ = ["vmp_free_energy"]
 
 LOG2PI = np.log(2 * np.pi)
 
@@ -153,17 +153,3 @@ def vmp_free_energy(result: Any) -> np.ndarray:
         elif isinstance(var, PrecisionVariable):
             F = F - _entropy(result.belief(v))
     return np.asarray(F)
-
-
-def free_energy_trace(program: Any, sweeps: int, updates: Any = None) -> np.ndarray:
-    """F after 1, 2, …, ``sweeps`` sweeps of ``program``'s iterated schedule (each run
-    eagerly from the uniform start, with no early stop): ``(sweeps, *batch)``."""
-    from fgraph.core.program import compile
-    from fgraph.schedule import Schedule
-
-    steps = program.schedule.steps
-    out = []
-    for k in range(1, sweeps + 1):
-        sched = Schedule(steps, max_iter=k, tol=0.0)
-        out.append(vmp_free_energy(compile(program.graph, sched).run_eager(updates)))
-    return np.stack(out)

@@ -10,8 +10,8 @@ from scipy import stats
 
 from fgraph import Evidence, FactorGraph, GaussianVariable, Message, Schedule
 from fgraph.core import compile
-from fgraph.core.free_energy_vmp import free_energy_trace
 from fgraph.core.messages_vmp import GammaBelief, WishartBelief
+from fgraph.core.vmp_trace import free_energy_trace
 from fgraph.factors.vmp import GammaPrior, GaussianMeanPrecision, WishartPrior
 from fgraph.variables import PrecisionVariable
 
