@@ -37,8 +37,13 @@ def test_tmaze_planning_graph_decides_the_cue_and_renders_the_decision():
     assert [st.variable for st in schedule if isinstance(st, DecideByEFE)] == ["u0_0", "u1_0"]
     dot = to_dot(graph, schedule)
     line = next(ln for ln in dot.splitlines() if ln.strip().startswith('"u0_0"'))
-    assert "doublecircle" in line and "decide" in line
-    assert '"A1_2" -- "o1_2"' in dot
+    # fgraph.render marks a decided variable with a double outline and writes the decision's
+    # step number inside it
+    step = 1 + next(i for i, st in enumerate(schedule) if isinstance(st, DecideByEFE))
+    assert 'peripheries="2"' in line and f"<B>{step}</B>" in line
+    # the observation factor of the last slice is drawn, joined to its observation
+    assert '"A1_2" -- ' in dot and '"o1_2"' in dot
+    assert ("A1_2", "o1_2") in {(f.name, v) for f in graph.factors.values() for v in f.edges}
     _, _, choice = from_arrays(A, B, C, D, horizon=2).plan(D, all_policies([4, 1], 2))
     assert int(choice.action[0]) == 3 and not bool(choice.tied[0])
     with pytest.raises(ValueError, match=r"D\[1\]: the distribution"):
