@@ -8,7 +8,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from fgraph_models import range_bearing as rb
 
 from fgraph import (
     Evidence,
@@ -23,6 +22,7 @@ from fgraph.core import compile
 from fgraph.core import messages as M
 from fgraph.core.rules.nonlinear import linearized
 from fgraph.factors.nonlinear import Nonlinear
+from fgraph_models import range_bearing as rb
 
 N = 8
 M0 = np.array([0.5, -0.3, 5.5, 0.3])
