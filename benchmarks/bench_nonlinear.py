@@ -19,8 +19,9 @@ import platform
 import time
 
 import numpy as np
-from fgraph_models import range_bearing as rb
 from machine import cpu_model  # benchmarks/machine.py (run as a script)
+
+from fgraph_models import range_bearing as rb
 
 M0 = np.array([0.5, -0.3, 5.5, 0.3])
 P0 = np.diag([1.0, 1.0, 0.5, 0.5])

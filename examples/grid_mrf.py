@@ -17,8 +17,13 @@ import itertools
 import numpy as np
 from scipy.special import logsumexp
 
-from fgraph import CategoricalPrior, DiscreteFactor, DiscreteVariable, FactorGraph
-from fgraph import flooding_schedule
+from fgraph import (
+    CategoricalPrior,
+    DiscreteFactor,
+    DiscreteVariable,
+    FactorGraph,
+    flooding_schedule,
+)
 from fgraph.core import compile
 
 
