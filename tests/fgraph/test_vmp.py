@@ -145,6 +145,13 @@ def test_free_energy_refuses_a_structured_gaussian_part():
     a, b = GaussianVariable("a", 1), GaussianVariable("b", 1)
     g.add(GaussianPrior("pa", a, np.zeros(1), np.eye(1)),
           LinearGaussian("ab", b, [a], [np.eye(1)], np.eye(1)))
-    res = compile(g, Schedule([Message("pa", "a"), Message("ab", "b")], max_iter=2)).run_eager()
+    steps = [Message("pa", "a"), Message("ab", "b"), Message("ab", "a")]
+    res = compile(g, Schedule(steps, max_iter=2)).run_eager()
+    from fgraph.core.free_energy_vmp import vmp_free_energy
+
+    # the mean-field energy has no term for a linear factor joining two Gaussians ...
     with pytest.raises(ValueError, match=r"factor 'ab'.*structured"):
-        res.free_energy()
+        vmp_free_energy(res)
+    # ... while a graph without precision variables gets the Bethe free energy: on this tree of
+    # normalised densities with nothing observed, -log Z = 0
+    np.testing.assert_allclose(res.free_energy(), 0.0, atol=1e-12)
