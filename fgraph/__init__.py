@@ -30,6 +30,7 @@ from fgraph.schedule import (
     flooding_schedule,
     forward_backward_schedule,
     forward_schedule,
+    residual_schedule,
     tree_schedule,
 )
 from fgraph.variables import DiscreteVariable, GaussianVariable
@@ -68,6 +69,7 @@ __all__ = [
     "forward_backward_schedule",
     "forward_schedule",
     "multiply",
+    "residual_schedule",
     "run",
     "tree_schedule",
 ]

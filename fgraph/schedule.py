@@ -35,6 +35,7 @@ __all__ = [
     "flooding_schedule",
     "forward_backward_schedule",
     "forward_schedule",
+    "residual_schedule",
     "tree_schedule",
 ]
 
@@ -88,6 +89,10 @@ class Schedule:
     #: variables whose beliefs this schedule leaves partial on purpose (a filter's); reading
     #: the belief of any other variable that a factor never sent to is refused
     partial: frozenset[str] = frozenset()
+    #: residual belief propagation (iterated, parallel schedules): each sweep computes every
+    #: message from the current ones and commits only the ``residual`` messages whose change
+    #: is largest, per batch element (0: commit all, plain flooding)
+    residual: int = 0
 
     def __post_init__(self) -> None:
         steps = tuple(self.steps)
@@ -108,6 +113,12 @@ class Schedule:
             raise ValueError(f"schedule: damping must be in [0, 1), got {self.damping}")
         if self.damping and not self.iterative:
             raise ValueError("schedule: damping applies to iterated schedules only")
+        if isinstance(self.residual, bool) or not isinstance(self.residual, int) \
+                or self.residual < 0:
+            raise ValueError(f"schedule: residual must be an int >= 0, got {self.residual!r}")
+        if self.residual and not (self.iterative and self.parallel):
+            raise ValueError("schedule: residual applies to iterated parallel schedules only "
+                             "(use residual_schedule)")
         if self.iterative and any(isinstance(s, Decide) for s in steps):
             raise ValueError("schedule: Decide steps are not allowed in an iterated schedule")
 
@@ -278,3 +289,28 @@ def flooding_schedule(
     )
     return Schedule(steps, max_iter=max_iter, tol=tol, damping=damping, parallel=parallel,
                     max_product=max_product)
+
+
+def residual_schedule(
+    graph: FactorGraph, updates: int = 1, max_iter: int | None = None, tol: float = 1e-10,
+    damping: float = 0.0, *, max_product: bool = False,
+) -> Schedule:
+    """Residual belief propagation (Elidan, McGraw and Koller, 2006): the messages of
+    :func:`flooding_schedule`, but each sweep commits only the ``updates`` messages whose
+    new value differs most from the current one (per batch element; ties commit together),
+    so that the messages far from their fixed point are updated first. ``updates=1`` is
+    residual BP exactly; larger values commit more messages per sweep.
+
+    Every sweep computes all candidate messages from the current ones (one vectorised
+    flooding sweep), so a sweep costs what a parallel flooding sweep costs and the run stops
+    when no message would change by more than ``tol`` (the same convergence test as
+    flooding); ``max_iter`` counts sweeps, by default enough for every message to be
+    committed 100 times. ``damping`` applies to the committed messages."""
+    if isinstance(updates, bool) or not isinstance(updates, int) or updates < 1:
+        raise ValueError(f"residual_schedule: updates must be an int >= 1, got {updates!r}")
+    base = flooding_schedule(graph, max_iter=2, tol=tol, damping=damping, parallel=True,
+                             max_product=max_product)
+    if max_iter is None:
+        n = len(base.steps)
+        max_iter = max(100, -(-100 * n // min(updates, n)))
+    return replace(base, max_iter=max_iter, residual=updates)

@@ -37,6 +37,7 @@ from fgraph.core.messages import (
     Discrete,
     OneHot,
     PointMass,
+    as_canonical,
     as_moment,
     series_to_compiled,
     to_compiled,
@@ -44,7 +45,7 @@ from fgraph.core.messages import (
 )
 from fgraph.core.messages_vmp import uniform_precision
 from fgraph.core.ops import DecideOp, FreeOp, IterateOp, LoopOp, MessageOp, ProductOp
-from fgraph.core.products import belief, change, damp, multiply
+from fgraph.core.products import belief, change, change_by_element, damp, multiply
 from fgraph.core.rules import lookup
 from fgraph.core.rules.discrete_factor import MAX_SUFFIX
 from fgraph.variables import DiscreteVariable, PrecisionVariable
@@ -452,6 +453,9 @@ class _Run:
                     delta = jnp.maximum(delta, change(old, out))
                 status = jnp.minimum(status, jnp.where(_bad(out), base + k, _OK))
                 msgs[bop.out] = out
+            if op.residual:
+                return commit_largest(state, msgs, state_slots, op.residual,
+                                      self.status.shape[0]), status, delta
             return {s: msgs[s] for s in state_slots}, status, delta
 
         state0 = {s: self.msgs[s] for s in state_slots}
@@ -492,6 +496,26 @@ class _Run:
         self.msgs.update(state)
         self.status, self.delta, self.iterations = status, delta, it
 
+
+
+def commit_largest(old: dict[int, Any], new: dict[int, Any], slots: tuple[int, ...], k: int,
+                   size: int) -> dict[int, Any]:
+    """Residual belief propagation's commit for a step-by-step sweep: of the candidate
+    messages ``new[s]`` (``s`` in ``slots``), keep per batch element the ``k`` whose change
+    from ``old[s]`` is largest (ties included); the others keep their old value (the
+    vectorised sweep's counterpart is :func:`fgraph.core.parallel.commit_largest`)."""
+    if k >= len(slots):
+        return {s: new[s] for s in slots}
+    res = jnp.stack([change_by_element(old[s], new[s], size) for s in slots])  # (n, B)
+    threshold = jnp.sort(res, axis=0)[len(slots) - k]
+    out = {}
+    for i, s in enumerate(slots):
+        keep = res[i] >= threshold
+        a, b = new[s], old[s]
+        if jax.tree_util.tree_structure(a) != jax.tree_util.tree_structure(b):
+            a, b = as_canonical(a), as_canonical(b)  # a Gaussian in two forms: compare in one
+        out[s] = jax.tree_util.tree_map(lambda x, y, keep=keep: jnp.where(keep, x, y), a, b)
+    return out
 
 def _stack(trees: list[Any], concat: bool = False) -> tuple[str, Any] | None:
     """Stack (or concatenate) same-typed pytrees along a new (or the existing) leading axis,

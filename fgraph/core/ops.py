@@ -71,7 +71,10 @@ class LoopOp:
 class IterateOp:
     """``body`` repeated until the largest change of its normalised messages is at most
     ``tol`` (or ``max_iter`` sweeps), each new message damped as ``(1 − damping) new +
-    damping old``; the slots ``init`` start as the uniform message of their variable."""
+    damping old``; the slots ``init`` start as the uniform message of their variable.
+    ``residual`` k > 0 (with ``parallel``): each sweep computes every message from the current
+    ones but commits, per batch element, only the k with the largest change (residual belief
+    propagation)."""
 
     body: tuple[Any, ...]
     init: tuple[tuple[int, str], ...]
@@ -80,6 +83,7 @@ class IterateOp:
     damping: float
     parallel: bool = False
     once: tuple[int, ...] = ()  # body steps that read nothing: computed before the sweeps
+    residual: int = 0  # messages committed per sweep and batch element (0: all)
 
 
 def _walk(ops: tuple[Any, ...]):

@@ -28,7 +28,7 @@ from fgraph.core.families import adapter
 from fgraph.core.messages import Categorical, categorical_from_log, log_probs
 from fgraph.core.ops import IterateOp, MessageOp, ProductOp
 
-__all__ = ["SweepPlan", "categorical_from_log_rows", "plan", "run"]
+__all__ = ["SweepPlan", "categorical_from_log_rows", "commit_largest", "plan", "run"]
 
 
 @dataclass
@@ -227,6 +227,8 @@ def run(r: Any, op: IterateOp, sp: SweepPlan, damp: Any, bad: Any,
             delta = jnp.maximum(delta, jnp.max(jnp.abs(jnp.exp(lp) - jnp.exp(old.log_p))))
             status = check(status, g, out)
             new[g.size] = new[g.size].at[np.asarray(g.out_rows)].set(lp)
+        if op.residual:
+            new = commit_largest(state, new, op.residual)
         return new, status, delta
 
     # every sweep, the first included, inside the loop: a sweep outside it would start from
@@ -249,6 +251,27 @@ def run(r: Any, op: IterateOp, sp: SweepPlan, damp: Any, bad: Any,
         if rows:
             blocks.append((rows, Categorical(once[S])))
     return blocks, status, delta, it
+
+
+def commit_largest(old: dict[int, Any], new: dict[int, Any], k: int) -> dict[int, Any]:
+    """Residual belief propagation's commit: of the candidate messages ``new`` (banks of log
+    probabilities ``(n, S, B)`` per support size ``S``), keep, per batch element, the ``k``
+    whose change from ``old`` (largest absolute difference of probabilities) is largest
+    (ties included); every other message keeps its ``old`` value."""
+    sizes = [S for S in sorted(new) if new[S].shape[0]]
+    if not sizes:
+        return new
+    res = {S: jnp.max(jnp.abs(jnp.exp(new[S]) - jnp.exp(old[S])), axis=1) for S in sizes}
+    every = jnp.concatenate([res[S] for S in sizes])  # (n_messages, B)
+    n = every.shape[0]
+    if k >= n:
+        return new
+    threshold = jnp.sort(every, axis=0)[n - k]  # (B,)
+    out = dict(new)
+    for S in sizes:
+        keep = res[S] >= threshold
+        out[S] = jnp.where(keep[:, None, :], new[S], old[S])
+    return out
 
 
 def categorical_from_log_rows(total: Any) -> Any:

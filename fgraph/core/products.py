@@ -29,7 +29,7 @@ from fgraph.core.messages import (
 )
 from fgraph.core.messages_vmp import PrecisionMessage, multiply_precision
 
-__all__ = ["belief", "change", "damp", "fuse", "multiply"]
+__all__ = ["belief", "change", "change_by_element", "damp", "fuse", "multiply"]
 
 
 def multiply(msgs: Sequence[Any]) -> Any:
@@ -98,6 +98,19 @@ def change(old: Any, new: Any) -> Any:
     return jnp.max(jnp.stack([jnp.max(jnp.abs(a - b))
                               for a, b in zip(_natural(new), _natural(old))]))
 
+
+
+def change_by_element(old: Any, new: Any, size: int) -> Any:
+    """:func:`change` per batch element: ``(size,)``, for messages in the compiled layout
+    (batch as the last axis of every array, or a trailing axis of 1 when unbatched)."""
+    pairs = ([(jnp.exp(log_probs(new)), jnp.exp(log_probs(old)))] if isinstance(new, Discrete)
+             else list(zip(_natural(new), _natural(old))))
+    out = jnp.zeros((size,))
+    for a, b in pairs:
+        d = jnp.abs(a - b)
+        d = d.reshape(-1, d.shape[-1]).max(axis=0) if d.ndim else d[None]
+        out = jnp.maximum(out, jnp.broadcast_to(d, (size,)))
+    return out
 
 def damp(old: Any, new: Any, alpha: float) -> Any:
     """``(1 − α) new + α old`` of two normalised messages: a convex combination of the

@@ -109,7 +109,7 @@ class Program:
             self.ops = (*flat[:n_ev], IterateOp(tuple(flat[n_ev:]), init,
                                                 float(schedule.tol or 0.0),
                                                 schedule.max_iter, schedule.damping,
-                                                schedule.parallel, once))
+                                                schedule.parallel, once, schedule.residual))
         else:
             self.ops = _with_frees(self._loops(flat), self._products)
         self.n_slots = len(self.slot_key)
@@ -404,7 +404,9 @@ class Program:
                     show(op.body, indent + "  ")
                 elif isinstance(op, IterateOp):
                     lines.append(f"{indent}iterate (tol={op.tol}, max_iter={op.max_iter}, "
-                                 f"damping={op.damping}):")
+                                 f"damping={op.damping}"
+                                 + (f", residual={op.residual}" if op.residual else "")
+                                 + "):")
                     show(op.body, indent + "  ")
                 elif isinstance(op, MessageOp):
                     lines.append(f"{indent}message {op.factor} -> {op.variable}")
