@@ -3,7 +3,9 @@
 ``compile(graph, schedule)`` turns a :class:`fgraph.FactorGraph` and a
 :class:`fgraph.Schedule` into a :class:`Program` (typed steps: message, product, decide,
 free, loop over tied slices, iterate); ``program.run(updates)`` runs it under ``jax.jit``
-(``run_eager`` without), returning a :class:`Result`. Rules live in
+(``run_eager`` without), returning a :class:`Result`; ``program.function(params)`` is the
+same program as a pure JAX function of chosen parameters (:class:`PureProgram`, composable
+with ``jax.jit`` / ``jax.vmap`` and the caller's own code). Rules live in
 :mod:`fgraph.core.rules`, dispatched by the types of the incoming messages; messages are
 the pytrees of :mod:`fgraph.core.messages`; small-matrix algebra is :mod:`fgraph.core.linalg`.
 
@@ -17,12 +19,14 @@ from typing import Any
 
 from fgraph.core.backend import NonFiniteMessage
 from fgraph.core.cache import enable_persistent_cache
+from fgraph.core.function import Outputs, PureProgram
 from fgraph.core.program import Program, compile
 from fgraph.core.result import Result
 from fgraph.graph import FactorGraph
 from fgraph.schedule import Schedule
 
-__all__ = ["NonFiniteMessage", "Program", "Result", "compile", "enable_persistent_cache", "run"]
+__all__ = ["NonFiniteMessage", "Outputs", "Program", "PureProgram", "Result", "compile",
+           "enable_persistent_cache", "run"]
 
 
 def run(graph: FactorGraph, schedule: Schedule,

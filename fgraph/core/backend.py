@@ -54,9 +54,11 @@ if TYPE_CHECKING:
 
 jax.config.update("jax_enable_x64", True)
 
-__all__ = ["NonFiniteMessage", "batch_shape_of", "compiled_arrays", "execute", "prepare", "run"]
+__all__ = ["OK", "NonFiniteMessage", "batch_shape_of", "compiled_arrays", "execute", "prepare",
+           "raise_nonfinite", "run"]
 
-_OK = np.iinfo(np.int32).max
+#: the status of a batch element whose messages were all finite
+OK = _OK = np.iinfo(np.int32).max
 
 
 class NonFiniteMessage(ValueError):
@@ -641,7 +643,16 @@ def run(program: Program, updates: Mapping[str, Mapping[str, Any]] | None = None
     else:
         out = execute(program, batch, tree, jit=False)
         meta = {"belief_vars": out.pop("belief_vars"), "refs": out.pop("refs")}
-    status = np.asarray(out["status"])
+    raise_nonfinite(program, np.asarray(out["status"]), batch)
+    result = Result(program, out, meta, batch)
+    result.params_tree = tree  # the parameters this run used (for Result.free_energy)
+    return result
+
+
+def raise_nonfinite(program: Program, status: np.ndarray, batch: tuple[int, ...]) -> None:
+    """Raise :class:`NonFiniteMessage` for the first failing step of a run's ``status`` (per
+    batch element, :data:`OK` where every message was finite), naming its factor, edge and
+    batch element."""
     if (status < _OK).any():
         flat = int(np.argmin(status))
         op = int(status.reshape(-1)[flat])
@@ -652,9 +663,6 @@ def run(program: Program, updates: Mapping[str, Mapping[str, Any]] | None = None
             f"graph '{program.graph.name}': the message {factor} -> {variable} is not "
             f"finite{at} (a covariance or precision lost positive definiteness, or an "
             "improper message reached a rule that needs a proper one)")
-    result = Result(program, out, meta, batch)
-    result.params_tree = tree  # the parameters this run used (for Result.free_energy)
-    return result
 
 
 def _jitted(program: Program, batch: tuple[int, ...]) -> Any:

@@ -427,6 +427,15 @@ class Program:
 
         return run(self, updates, check=check, jit=True)
 
+    def function(self, params: Any) -> Any:
+        """This program as a pure JAX function of the arrays named in ``params``
+        (``{factor, tie or series: array names}``), every other parameter a constant: a
+        :class:`fgraph.core.function.PureProgram`, for ``jax.jit`` / ``jax.vmap`` / ``jax.grad``
+        and the caller's own ``jax.numpy`` code."""
+        from fgraph.core.function import PureProgram
+
+        return PureProgram(self, params)
+
     def run_eager(self, updates: Any = None, check: bool = True) -> Any:
         """Run the same rule source without ``jax.jit`` (debugging; same results)."""
         from fgraph.core.backend import run

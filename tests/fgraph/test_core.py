@@ -417,3 +417,88 @@ def test_switching_program_posterior_on_k_is_exact():
         post = np.array([lp[j] + multivariate_normal(C @ mx, C @ Px @ C.T + table[j]).logpdf(yv)
                          for j in range(3)])
         np.testing.assert_allclose(a[i], np.exp(post - logsumexp(post)), atol=1e-12)
+
+
+# --------------------------------------------------------------------------- pure functions
+
+
+def _chain_joint(y, m0, N, d):
+    """The closed form of :func:`_chain`'s smoother: the joint precision of (x_0 … x_{N−1})
+    solved directly (prior N(m0, I), x_{t+1} = 0.9 x_t + N(0, 0.1 I), y_t = x_t + N(0, I))."""
+    J = np.zeros((N * d, N * d))
+    h = np.zeros(N * d)
+    J[:d, :d] += np.eye(d)
+    h[:d] += m0
+    A, Qi = 0.9 * np.eye(d), np.eye(d) / 0.1
+    for t in range(N):
+        s = slice(t * d, (t + 1) * d)
+        J[s, s] += np.eye(d)
+        h[s] += y[t]
+        if t:
+            p = slice((t - 1) * d, t * d)
+            J[s, s] += Qi
+            J[p, p] += A.T @ Qi @ A
+            J[s, p] -= Qi @ A
+            J[p, s] -= A.T @ Qi
+    cov = np.linalg.inv(J)
+    return cov @ h, cov
+
+
+def test_program_as_a_pure_function_under_jit_vmap_and_grad():
+    """``Program.function``: the LGSSM smoother as a pure function of (m0, y), jitted over a
+    batch, vmapped over single chains and differentiated inside the caller's code, against
+    the joint-precision solve (the smoothed mean is linear in y: its gradient is Σ 1)."""
+    import jax
+    import jax.numpy as jnp
+
+    from fgraph.core.messages import to_public
+
+    N, d, n = 7, 2, 3
+    g, sched = _chain(N, d)
+    f = core.compile(g, sched).function({"y": ("value",), "prior": ("mean",)})
+    rng = np.random.default_rng(11)
+    y, m0 = rng.standard_normal((n, N, d)), rng.standard_normal((n, d))
+    names = [f"x{t}" for t in range(N)]
+
+    def smoothed(m0, y):
+        b = f({"prior": {"mean": m0}, "y": {"value": y}}).beliefs
+        return (jnp.stack([b[v].mean for v in names]), jnp.stack([b[v].cov for v in names]))
+
+    means, covs = jax.jit(smoothed)(m0, y)  # (N, d, n) and (N, d, d, 1): covariances shared
+    assert means.shape == (N, d, n) and covs.shape == (N, d, d, 1)
+    vm, vc = jax.vmap(smoothed)(m0, y)  # one chain per element: batch axis of size 1 inside
+    for i in range(n):
+        want_m, want_P = _chain_joint(y[i], m0[i], N, d)
+        np.testing.assert_allclose(np.asarray(means[..., i]).reshape(-1), want_m, rtol=1e-10,
+                                   atol=1e-12)
+        np.testing.assert_allclose(np.asarray(vm[i, ..., 0]).reshape(-1), want_m, rtol=1e-10,
+                                   atol=1e-12)
+        for t in range(N):
+            s = slice(t * d, (t + 1) * d)
+            np.testing.assert_allclose(np.asarray(covs[t, ..., 0]), want_P[s, s], rtol=1e-10,
+                                       atol=1e-12)
+            np.testing.assert_allclose(np.asarray(vc[i, t, ..., 0]), want_P[s, s], rtol=1e-10,
+                                       atol=1e-12)
+    # the caller's own jnp code in the same traced function: d Σ_t,i E[x_t,i] / d y = Σ 1
+    grad = jax.jit(jax.grad(lambda y1: jnp.sum(smoothed(m0[0], y1)[0])))(y[0])
+    _, P = _chain_joint(y[0], m0[0], N, d)
+    np.testing.assert_allclose(np.asarray(grad).reshape(-1), P @ np.ones(N * d), rtol=1e-10)
+    # public layout on the way out
+    np.testing.assert_allclose(to_public(means[0], 1, (n,)), np.asarray(means[0]).T)
+
+
+def test_pure_function_names_bad_parameters_and_reports_non_finite_messages():
+    g, sched = _chain(3)
+    prog = core.compile(g, sched)
+    with pytest.raises(ValueError, match="no factor, tie or series 'nope'"):
+        prog.function({"nope": ("mean",)})
+    with pytest.raises(ValueError, match="factor 'y0=' belongs to tie or series 'y'"):
+        prog.function({"y0=": ("value",)})
+    with pytest.raises(ValueError, match=r"'prior' has no array 'precision'.*\['cov', 'mean'\]"):
+        prog.function({"prior": ("precision",)})
+    f = prog.function({"obs": ("noise_cov",)})
+    bad = np.stack([np.eye(2), np.full((2, 2), np.nan)])
+    out = f({"obs": {"noise_cov": bad}})
+    assert int(out.status[0]) == core.function.OK and int(out.status[1]) != core.function.OK
+    with pytest.raises(core.NonFiniteMessage, match=r"batch element \(1,\)"):
+        f.check(out.status, (2,))
