@@ -11,10 +11,11 @@ Each group of subcommands lives in its own module, which exposes ``register(subp
 
 Each registered subcommand sets ``func`` (``args -> int``) with ``set_defaults``.
 
-As an application, the script keeps freed memory in its process for reuse
-(:func:`fgraph.allocator.keep_freed_memory`: batched plans and closed-loop steps then stop
-page-faulting on fresh pages); ``isac --default-allocator COMMAND …`` leaves the C library's
-settings. Results do not depend on it.
+As an application, the script turns on JAX's persistent compilation cache
+(:func:`fgraph.core.enable_persistent_cache`: ``$FGRAPH_JAX_CACHE``, else
+``~/.cache/fgraph/jax``), so a second process that plans with the same (config, T, batch
+shape) loads the compiled programs instead of compiling them again;
+``isac --no-compile-cache COMMAND …`` leaves it off. Results do not depend on it.
 """
 
 from __future__ import annotations
@@ -24,7 +25,6 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from fgraph import allocator
 from fgraph_models.isac.system_deps import SystemDependencyError, missing_line
 
 COMMAND_MODULES = (
@@ -43,9 +43,10 @@ def build_parser() -> argparse.ArgumentParser:
         prog="isac",
         description="Active-inference closed-loop ISAC: experiments, data, training, reports.",
     )
-    parser.add_argument("--default-allocator", action="store_true",
-                        help="leave the C library's malloc settings (by default freed memory "
-                             "is kept for reuse: fgraph.allocator.keep_freed_memory)")
+    parser.add_argument("--no-compile-cache", action="store_true",
+                        help="do not keep compiled programs on disk (by default JAX's "
+                             "persistent compilation cache is on: $FGRAPH_JAX_CACHE, else "
+                             "~/.cache/fgraph/jax)")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for module_name in COMMAND_MODULES:
         try:
@@ -65,8 +66,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    if not args.default_allocator:
-        allocator.keep_freed_memory()
+    if not args.no_compile_cache:
+        from fgraph.core import enable_persistent_cache
+
+        enable_persistent_cache()
     try:
         return int(args.func(args) or 0)
     except SystemDependencyError as err:  # one line: the package and the set-up command

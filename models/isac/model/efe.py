@@ -1,4 +1,4 @@
-"""Expected free energy (eq. ``efe``) of the planned actions, in closed form.
+"""Expected free energy (eq. ``efe``) of the planned actions, in closed form, as JAX array code.
 
 The derivation is in ``docs/isac/efe.md``. With the variational predictive distribution
 
@@ -12,21 +12,27 @@ observation terms of eq. ``efe`` cancel and each planning step contributes
 
 (control complexity + sensing complexity + risk of the predicted observation), with the goal
 priors of eqs. ``prior_u``, ``prior_k`` (normalised on K) and ``prior_y``.
+
+:func:`efe_batch_last` is the formula, once: ``jax.numpy`` code on arrays with the batch as
+their last axis (the layout of :mod:`fgraph.core`), traced inside the planner's jitted call
+(:mod:`fgraph_models.isac.model.plan_readout`). :func:`efe_steps` is the public, validated
+entry point on batch-first numpy arrays (the closed loop's baselines), one jitted call.
 """
 
 from __future__ import annotations
 
 from functools import lru_cache
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-from fgraph import kernels
-from fgraph.linalg import matvec, sandwich
+import fgraph.core  # noqa: F401  (JAX's 64-bit mode)
+from fgraph.core import linalg as la
 from fgraph_models.isac.model.config import IsacConfig
-from fgraph_models.isac.model.efe_kernels import efe_kernel, log_det_arg
 
-__all__ = ["efe_steps", "k_index"]
+__all__ = ["OpenLoop", "efe_batch_last", "efe_steps", "k_index", "open_loop"]
 
 LOG_2PI = float(np.log(2.0 * np.pi))
 
@@ -44,30 +50,7 @@ def k_index(k, config: IsacConfig) -> np.ndarray:
     return idx_c
 
 
-class _Constants(NamedTuple):
-    A: np.ndarray
-    B: np.ndarray
-    Q: np.ndarray
-    Qg: np.ndarray
-    R: np.ndarray
-    log_pk: np.ndarray
-    logdet_R: float
-    log_Zy: float
-
-
-@lru_cache(maxsize=64)
-def _constants(config: IsacConfig) -> _Constants:
-    """The model's static matrices, built once per (frozen, hashable) config; read-only."""
-    arrays = [config.A(), config.B(), config.Q(), config.Q_goal(), config.R_goal(),
-              config.log_prior_k()]
-    for arr in arrays:
-        arr.setflags(write=False)
-    Qg, R = arrays[3], arrays[4]
-    return _Constants(*arrays, logdet_R=float(np.linalg.slogdet(R)[1]),
-                      log_Zy=LOG_2PI - 0.5 * float(np.linalg.slogdet(Qg)[1]))
-
-
-class _OpenLoop(NamedTuple):
+class OpenLoop(NamedTuple):
     """The open-loop chain's moments at the observed position, as linear functionals of its
     inputs (for T steps): with F_j = C A^{j+1} and H_l = C A^l B,
 
@@ -76,19 +59,21 @@ class _OpenLoop(NamedTuple):
 
     ⟨X, Y⟩ = Σ X_ab Y_ab, G_j = F_jᵀ Q_goal F_j, K_l = H_lᵀ Q_goal H_l and
     c_j = Σ_{l ≤ j} tr(Q_goal C A^l Q A^lᵀ Cᵀ): the recursion m ← A m + B m^u,
-    P ← A P Aᵀ + Q + B P^u Bᵀ of :func:`_efe_numpy` unrolled, about a quarter of its
-    arithmetic (only the position block of P enters the risk)."""
+    P ← A P Aᵀ + Q + B P^u Bᵀ unrolled (only the position block of P enters the risk).
+    ``Hs``/``Ks`` hold H_{j−i}, K_{j−i} at ``[j, i]`` (zero for i > j)."""
 
     F: np.ndarray  #: (T, 2, 4)
     G: np.ndarray  #: (T, 4, 4)
     H: np.ndarray  #: (T, 2, 2), by lag l
     K: np.ndarray  #: (T, 2, 2), by lag l
     c: np.ndarray  #: (T,)
+    Hs: np.ndarray  #: (T, T, 2, 2)
+    Ks: np.ndarray  #: (T, T, 2, 2)
 
 
 @lru_cache(maxsize=64)
-def _open_loop(config: IsacConfig, T: int) -> _OpenLoop:
-    """:class:`_OpenLoop` for ``config`` and horizon ``T``, built once; read-only."""
+def open_loop(config: IsacConfig, T: int) -> OpenLoop:
+    """:class:`OpenLoop` for ``config`` and horizon ``T``, built once; read-only."""
     A, B, Qg = config.A(), config.B(), config.Q_goal()
     Q = 0.5 * (config.Q() + config.Q().T)
     CA = [config.C()]  # C A^l, l = 0 … T
@@ -99,17 +84,48 @@ def _open_loop(config: IsacConfig, T: int) -> _OpenLoop:
     G = np.swapaxes(F, -1, -2) @ Qg @ F
     K = np.swapaxes(H, -1, -2) @ Qg @ H
     c = np.cumsum([np.trace(Qg @ CA[lag] @ Q @ CA[lag].T) for lag in range(T)])
-    arrays = [np.ascontiguousarray(a, dtype=np.float64) for a in (F, G, H, K, c)]
+    lag = np.arange(T)[:, None] - np.arange(T)[None, :]
+    causal = (lag >= 0)[..., None, None]
+    Hs = np.where(causal, H[np.clip(lag, 0, None)], 0.0)
+    Ks = np.where(causal, K[np.clip(lag, 0, None)], 0.0)
+    arrays = [np.ascontiguousarray(a, dtype=np.float64) for a in (F, G, H, K, c, Hs, Ks)]
     for arr in arrays:
         arr.setflags(write=False)
-    return _OpenLoop(*arrays)
+    return OpenLoop(*arrays)
 
 
-def _kl_categorical(log_q: np.ndarray, log_p: np.ndarray) -> np.ndarray:
-    q = np.exp(log_q)
-    support = q > 0
-    terms = q * (np.where(support, log_q, 0.0) - log_p)  # 0 log 0 = 0 (a decided k)
-    return terms.sum(axis=-1)
+def efe_batch_last(mean: Any, cov: Any, u_mean: Any, u_cov: Any, log_q_k: Any, desired: Any,
+                   ckm_var: Any, config: IsacConfig) -> Any:
+    """Per-step G_τ ``(T, B)``, every array with the batch as its last axis (size B, or 1
+    where shared): ``mean (4, B)``, ``cov (4, 4, B)``, ``u_mean (T, 2, B)``,
+    ``u_cov (T, 2, 2, B)``, ``log_q_k (T, |K|, B)`` (normalised; −inf allowed),
+    ``desired (T, 2, B)``, ``ckm_var (T, |K|, 2, B)``. Traceable ``jax.numpy``."""
+    T = u_mean.shape[0]
+    Qg, R = config.Q_goal(), config.R_goal()
+    log_pk = config.log_prior_k()
+    ol = open_loop(config, T)
+    # control complexity KL[N(m, P) ‖ N(0, R⁻¹)] = ½ (tr(R P) + mᵀ R m − d − log det(R P))
+    tr_RP = jnp.einsum("ab,jban->jn", R, u_cov)
+    mRm = jnp.einsum("jan,ab,jbn->jn", u_mean, R, u_mean)
+    P = jnp.moveaxis(u_cov, 0, -2)  # (2, 2, T, B): the horizon joins the batch axis
+    logdet_P = la.logdet_cholesky(la.cholesky(P.reshape(2, 2, -1))).reshape(P.shape[2:])
+    logdet_R = float(np.linalg.slogdet(R)[1])
+    kl_u = 0.5 * (tr_RP + mRm - 2.0 - logdet_R - logdet_P)
+    # sensing complexity KL[q(k) ‖ p_k] (0 log 0 = 0: a decided k is one-hot)
+    q = jnp.exp(log_q_k)
+    lp = jnp.asarray(log_pk)[None, :, None]
+    kl_k = jnp.sum(jnp.where(q > 0, q * (log_q_k - lp), 0.0), axis=1)
+    # risk E[−log p_y(y_{τ+1})] under the open-loop chain of q_t (OpenLoop's functionals)
+    pos = (jnp.einsum("jab,bn->jan", ol.F, mean)
+           + jnp.einsum("jiab,ibn->jan", ol.Hs, u_mean))
+    tr_QP = (jnp.einsum("jab,abn->jn", ol.G, cov) + jnp.einsum("jiab,iabn->jn", ol.Ks, u_cov)
+             + ol.c[:, None])
+    diff = pos - desired
+    quad = jnp.einsum("jan,ab,jbn->jn", diff, Qg, diff)
+    tr_Q_sigma = jnp.einsum("jkn,jkdn,d->jn", q, ckm_var, np.diag(Qg))
+    log_Zy = LOG_2PI - 0.5 * float(np.linalg.slogdet(Qg)[1])
+    risk = log_Zy + 0.5 * (quad + tr_QP + tr_Q_sigma)
+    return kl_u + kl_k + risk
 
 
 def efe_steps(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
@@ -131,80 +147,40 @@ def efe_steps(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
     ckm_var:
         The observation variances the plan used, Σ̂^ckm(k) diagonals, ``(..., T, |K|, 2)``.
     """
+    mean, cov = np.asarray(mean, float), np.asarray(cov, float)
     u_mean, u_cov = np.asarray(u_mean, float), np.asarray(u_cov, float)
     log_q_k, desired = np.asarray(log_q_k, float), np.asarray(desired, float)
     ckm_var = np.asarray(ckm_var, float)
     if u_mean.ndim < 2 or u_mean.shape[-1] != 2:
         raise ValueError(f"efe_steps: u_mean must have shape (..., T, 2), got {u_mean.shape}")
     T, nK = u_mean.shape[-2], len(config.subcarriers)
-    for name, arr, core in (("u_cov", u_cov, (T, 2, 2)), ("log_q_k", log_q_k, (T, nK)),
-                            ("desired", desired, (T, 2)), ("ckm_var", ckm_var, (T, nK, 2))):
+    items = (("mean", mean, (4,)), ("cov", cov, (4, 4)), ("u_mean", u_mean, (T, 2)),
+             ("u_cov", u_cov, (T, 2, 2)), ("log_q_k", log_q_k, (T, nK)),
+             ("desired", desired, (T, 2)), ("ckm_var", ckm_var, (T, nK, 2)))
+    for name, arr, core in items:
         if arr.shape[arr.ndim - len(core):] != core:
             raise ValueError(f"efe_steps: {name} must have shape (..., {', '.join(map(str, core))})"
                              f" for T={T}, |K|={nK}, got {arr.shape}")
     if np.any(np.isnan(log_q_k)) or np.any(log_q_k > 1e-9):
         raise ValueError("efe_steps: log_q_k must be normalised log-probabilities (<= 0, no NaN)")
-    return efe_unchecked(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var, config)
+    try:
+        batch = np.broadcast_shapes(*(a.shape[:a.ndim - len(c)] for _, a, c in items))
+    except ValueError:
+        raise ValueError("efe_steps: the inputs' batch shapes "
+                         f"{[a.shape[:a.ndim - len(c)] for _, a, c in items]} do not "
+                         "broadcast") from None
+    flat = [np.broadcast_to(a, (*batch, *c)).reshape(-1, *c) for _, a, c in items]
+    out = _efe_jitted(config)(*flat)
+    return np.asarray(out).reshape(*batch, T)
 
 
-def efe_unchecked(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var, config: IsacConfig,
-                  q_k: np.ndarray | None = None) -> np.ndarray:
-    """:func:`efe_steps` without validating its inputs (float arrays of the documented shapes;
-    for the planner, whose inputs are its own results). ``q_k = exp(log_q_k)`` may be passed
-    where the caller has it."""
-    if kernels.ENABLED and _state_is_4d(mean, cov):
-        return _efe_compiled(np.asarray(mean, float), np.asarray(cov, float), u_mean, u_cov,
-                             log_q_k, desired, ckm_var, config, q_k)
-    return _efe_numpy(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var, config)
+@lru_cache(maxsize=64)
+def _efe_jitted(config: IsacConfig) -> Any:
+    """:func:`efe_batch_last` on batch-first ``(n, *core)`` arrays, jitted once per config
+    (and, by ``jax.jit``, per shape)."""
 
+    def run(*arrays: Any) -> Any:
+        last = [jnp.moveaxis(a, 0, -1) for a in arrays]
+        return efe_batch_last(*last, config).T
 
-def _state_is_4d(mean, cov) -> bool:
-    """Whether the belief has the model's 4-D state (the compiled kernel's layout)."""
-    return np.shape(mean)[-1:] == (4,) and np.shape(cov)[-2:] == (4, 4)
-
-
-def _efe_numpy(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
-               config: IsacConfig) -> np.ndarray:
-    """:func:`efe_steps` in numpy, vectorised over the batch (the reference of the kernel)."""
-    A, B, Q, Qg, R, log_pk, logdet_R, log_Zy = _constants(config)
-    T = u_mean.shape[-2]
-    # KL[N(m, P) ‖ N(0, R⁻¹)] = ½ (tr(R P) + mᵀ R m − d − log det(R P))
-    tr_RP = (R.T * u_cov).sum(axis=(-2, -1))
-    mRm = (matvec(R, u_mean) * u_mean).sum(axis=-1)
-    det_P = u_cov[..., 0, 0] * u_cov[..., 1, 1] - u_cov[..., 0, 1] * u_cov[..., 1, 0]
-    logdet_RP = logdet_R + np.log(det_P)  # 2x2 determinant in closed form
-    kl_u = 0.5 * (tr_RP + mRm - 2.0 - logdet_RP)
-    kl_k = _kl_categorical(log_q_k, log_pk)
-    # risk: E[−log p_y(y_{τ+1})] under the open-loop chain of q_t
-    q_k = np.exp(log_q_k)
-    tr_Q_sigma = np.einsum("...tk,...tkd,d->...t", q_k, ckm_var, np.diag(Qg))
-    m, P = np.asarray(mean, float), np.asarray(cov, float)
-    risk = []
-    for j in range(T):  # the open-loop chain of q_t (shared A, B: one GEMM per product)
-        m = matvec(A, m) + matvec(B, u_mean[..., j, :])
-        P = sandwich(A, P) + Q + sandwich(B, u_cov[..., j, :, :])
-        diff = m[..., :2] - desired[..., j, :]
-        quad = (matvec(Qg, diff) * diff).sum(axis=-1)
-        tr_QP = (Qg.T * P[..., :2, :2]).sum(axis=(-2, -1))
-        risk.append(log_Zy + 0.5 * (quad + tr_QP + tr_Q_sigma[..., j]))
-    return kl_u + kl_k + np.stack(risk, axis=-1)
-
-
-def _efe_compiled(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,
-                  config: IsacConfig, q_k: np.ndarray | None = None) -> np.ndarray:
-    """:func:`efe_steps` by one compiled pass over the batch
-    (:func:`fgraph_models.isac.model.efe_kernels.efe_kernel`); inputs that are shared by the batch
-    (a
-    shared desired window and its CKM tables) stay shared."""
-    c = _constants(config)
-    items = ((mean, 1), (cov, 2), (u_mean, 2), (u_cov, 3), (log_q_k, 2), (desired, 2),
-             (ckm_var, 3))
-    batch = kernels.batch_of(*items)
-    flat = [kernels.flat(a, core, batch) for a, core in items]
-    if q_k is None:
-        q_k = np.exp(log_q_k)  # numpy's exp is vectorised; numba's is not
-    q_k = kernels.flat(q_k, 2, batch)
-    log_det_u = np.log(log_det_arg(flat[3]))  # numpy's vectorised log, (n or 1, T)
-    out = efe_kernel(*flat[:4], log_det_u, *flat[4:], q_k, c.Qg, c.R, c.log_pk, c.logdet_R,
-                     c.log_Zy, *_open_loop(config, u_mean.shape[-2]))
-    return kernels.unflat(out, batch)
+    return jax.jit(run)

@@ -19,9 +19,9 @@ terminal backward belief ``terminal`` = N(0, σ₀² I) (zero precision when ``s
 (clamped), ``s`` through the transition, and the measured ``y`` (clamped) through
 ``observation`` = N(y; C s, Σ̂^loc).
 
-The schedules are built here; :mod:`fgraph_models.isac.model.planning` and
-:mod:`fgraph_models.isac.model.inference`
-compile them once per (config, T) and run them with fgraph's engine.
+The schedules are built here and compiled by :mod:`fgraph.core` once per (config, T);
+:mod:`fgraph_models.isac.model.planning` and :mod:`fgraph_models.isac.model.inference` run
+them as jitted JAX functions of each call's arrays.
 """
 
 from __future__ import annotations
@@ -43,7 +43,8 @@ from fgraph import (
     Schedule,
     SwitchingGaussianObservation,
 )
-from fgraph import compile as compile_schedule
+from fgraph.core import Program
+from fgraph.core import compile as compile_schedule
 from fgraph_models.isac.model.config import IsacConfig
 
 __all__ = [
@@ -148,8 +149,9 @@ def planning_schedule(T: int) -> Schedule:
 
 
 @lru_cache(maxsize=64)
-def planning_program(config: IsacConfig, horizon: int):
-    """The planning schedule compiled on the planning graph, cached per (config, T)."""
+def planning_program(config: IsacConfig, horizon: int) -> Program:
+    """The planning schedule compiled by :mod:`fgraph.core` on the planning graph, cached per
+    (config, T)."""
     return compile_schedule(planning_graph(config, horizon), planning_schedule(horizon))
 
 
@@ -176,8 +178,9 @@ def inference_schedule() -> Schedule:
 
 
 @lru_cache(maxsize=16)
-def inference_program(config: IsacConfig):
-    """The inference schedule compiled on the inference graph, cached per config."""
+def inference_program(config: IsacConfig) -> Program:
+    """The inference schedule compiled by :mod:`fgraph.core` on the inference graph, cached
+    per config."""
     return compile_schedule(inference_graph(config), inference_schedule())
 
 

@@ -6,30 +6,30 @@ Also holds the input checks shared by ``plan`` (belief shapes, symmetric PSD cov
 
 from __future__ import annotations
 
+from functools import lru_cache
+from typing import Any
+
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-from fgraph import kernels
-from fgraph.gaussian import as_moment
+from fgraph.core import linalg as la
+from fgraph.core.backend import raise_nonfinite
 from fgraph_models.isac.model.config import IsacConfig
 from fgraph_models.isac.model.graph import inference_program
 
-__all__ = ["check_belief", "check_spd", "infer"]
+__all__ = ["check_belief", "check_spd", "infer", "inference_function"]
 
 
 def check_spd(cov: np.ndarray, name: str, *, strict: bool = False, tol: float = 1e-9) -> None:
     """Raise ``ValueError`` naming ``name`` unless every ``cov[...]`` is symmetric PSD (PD).
 
     Symmetry is checked to ``tol`` relative to the largest entry; definiteness by a Cholesky
-    factorisation (of ``cov + tol·scale·I`` for PSD). The fast path is one compiled pass
-    (:func:`_spd_passes`; a handful of numpy calls without fgraph's kernels); the slow path
-    (only on failure) words the error.
+    factorisation (of ``cov + tol·scale·I`` for PSD); a handful of numpy calls on success, the
+    slow path (eigenvalues) only to word the error or to accept a singular PSD matrix.
     """
-    if (kernels.ENABLED and cov.ndim >= 2 and cov.size and cov.dtype == np.float64
-            and cov.shape[-1] == cov.shape[-2]
-            and _spd_passes(kernels.plain(cov.reshape(-1, *cov.shape[-2:])), tol, strict)):
-        return  # else the numpy path below decides, and words the error
-    scale = np.abs(cov).max()
-    asym = np.abs(cov - cov.swapaxes(-1, -2)).max()
+    scale = np.abs(cov).max() if cov.size else 0.0
+    asym = np.abs(cov - cov.swapaxes(-1, -2)).max() if cov.size else 0.0
     if asym <= tol * scale and scale < np.inf:  # False for NaN
         shift = 0.0 if strict else tol * scale
         with np.errstate(invalid="ignore"):
@@ -45,44 +45,6 @@ def check_spd(cov: np.ndarray, name: str, *, strict: bool = False, tol: float = 
         return
     kind = "positive definite" if strict else "positive semi-definite"
     raise ValueError(f"{name} is not {kind} (smallest eigenvalue {worst:.3g})")
-
-
-@kernels.jit
-def _spd_passes(cov, tol, strict):  # pragma: no cover - compiled
-    """The fast test of :func:`check_spd` in one compiled pass over ``cov (n, d, d)``: every
-    entry finite, symmetric to ``tol`` relative to the largest entry, and the Cholesky
-    factorisation of ``cov + tol·scale·I`` (of ``cov`` if ``strict``) succeeds (every pivot
-    > 0; the lower triangle read, as LAPACK's). ``False`` sends the caller to the slow path,
-    which words the error (or accepts a singular PSD matrix)."""
-    n, d = cov.shape[0], cov.shape[1]
-    scale = 0.0
-    asym = 0.0
-    for i in range(n):
-        for r in range(d):
-            for c in range(d):
-                v = abs(cov[i, r, c])
-                if not v < np.inf:  # NaN or inf
-                    return False
-                scale = max(scale, v)
-                asym = max(asym, abs(cov[i, r, c] - cov[i, c, r]))
-    if not asym <= tol * scale:
-        return False
-    shift = 0.0 if strict else tol * scale
-    L = np.empty((d, d))
-    for i in range(n):
-        for c in range(d):
-            s = cov[i, c, c] + shift
-            for q in range(c):
-                s -= L[c, q] * L[c, q]
-            if not s > 0.0:
-                return False
-            L[c, c] = np.sqrt(s)
-            for r in range(c + 1, d):
-                t = cov[i, r, c]
-                for q in range(c):
-                    t -= L[r, q] * L[c, q]
-                L[r, c] = t / L[c, c]
-    return True
 
 
 try:  # the gufunc behind numpy.linalg.cholesky, without its Python wrapper (NaN on failure)
@@ -151,13 +113,12 @@ def infer(mean, cov, u, y, obs_cov, config: IsacConfig) -> tuple[np.ndarray, np.
     Notes
     -----
     Runs the inference schedule of :func:`fgraph_models.isac.model.graph.inference_schedule`
-    (compiled once
-    per config): the transition's message to s_t is the prediction N(A m + B u, A P Aᵀ + Q),
-    the observation's message is Cᵀ Σ⁻¹ (y, C) in canonical form, and their product (fgraph's
-    ``multiply``) is the update in the algebraically identical form
-    P̂ = (I + P⁻ Λ)⁻¹ P⁻, symmetrised, which equals eq. ``kf_update_cov`` without forming
-    (P⁻)⁻¹. The covariance stays symmetric positive definite with no drift over 100,000 steps
-    (tested).
+    as one jitted call (:func:`inference_function`, compiled once per config and batch shape):
+    the transition's message to s_t is the prediction N(A m + B u, A P Aᵀ + Q), the
+    observation's message is Cᵀ Σ⁻¹ (y, C) in canonical form, and their product (fgraph.core's
+    product) is the update in the algebraically identical form P̂ = (I + P⁻ Λ)⁻¹ P⁻,
+    symmetrised, which equals eq. ``kf_update_cov`` without forming (P⁻)⁻¹. The covariance
+    stays symmetric positive definite with no drift over 100,000 steps (tested).
     """
     mean, cov = check_belief(mean, cov)
     batch = mean.shape[:-1]
@@ -172,14 +133,30 @@ def infer(mean, cov, u, y, obs_cov, config: IsacConfig) -> tuple[np.ndarray, np.
         raise ValueError(f"obs_cov shape {obs_cov.shape} does not broadcast to the belief's "
                          f"batch {batch}") from None
     check_spd(obs_cov, "obs_cov", strict=True)
-    result = inference_program(config).run({
-        "belief": {"mean": mean, "cov": cov}, "control": {"value": u},
-        "measurement": {"value": y}, "observation": {"noise_cov": obs_cov},
-    }, check=False)  # validated above, with errors that name the argument
-    posterior = as_moment(result.belief("s"), name="posterior q(s_t)")
-    m_new, P_new = posterior.mean, posterior.cov
-    if m_new.shape[:-1] != batch:
-        m_new = np.broadcast_to(m_new, (*batch, 4)).copy()
-    if P_new.shape[:-2] != batch:
-        P_new = np.broadcast_to(P_new, (*batch, 4, 4)).copy()
+    m_new, P_new, status = jax.device_get(inference_function(config)(mean, cov, u, y, obs_cov))
+    raise_nonfinite(inference_program(config), status, batch)
     return m_new, P_new
+
+
+@lru_cache(maxsize=16)
+def inference_function(config: IsacConfig) -> Any:
+    """``jax.jit`` of ``(mean (*b, 4), cov (*b, 4, 4), u (*b, 2), y (*b, 2), obs_cov (*b', 2, 2))
+    -> (mean (*b, 4), cov (*b, 4, 4), status)``: the inference schedule as a pure function of
+    the call's arrays (:meth:`fgraph.core.Program.function`), the posterior q(s_t) batch-first,
+    its covariance symmetrised; cached per config (and, by ``jax.jit``, per batch shape)."""
+    f = inference_program(config).function({
+        "belief": ("mean", "cov"), "control": ("value",), "measurement": ("value",),
+        "observation": ("noise_cov",)})
+
+    def infer_one(mean: Any, cov: Any, u: Any, y: Any, obs_cov: Any) -> Any:
+        values = {"belief": {"mean": mean, "cov": cov}, "control": {"value": u},
+                  "measurement": {"value": y}, "observation": {"noise_cov": obs_cov}}
+        batch = mean.shape[:-1]
+        n = int(np.prod(batch)) if batch else 1
+        out = f(values)
+        post = out.beliefs["s"]
+        m = jnp.moveaxis(jnp.broadcast_to(post.mean, (4, n)), -1, 0).reshape(*batch, 4)
+        P = jnp.moveaxis(jnp.broadcast_to(la.sym(post.cov), (4, 4, n)), -1, 0)
+        return m, P.reshape(*batch, 4, 4), out.status
+
+    return jax.jit(infer_one)

@@ -9,37 +9,28 @@ executed (receding horizon); the rest is returned for inspection.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
-from functools import cached_property
+from dataclasses import dataclass
 
+import jax
 import numpy as np
 
-from fgraph import Result, kernels
-from fgraph.fusion import FusedProgram, FusionError
+from fgraph.core.backend import raise_nonfinite
 from fgraph_models.isac.model.config import IsacConfig
-from fgraph_models.isac.model.efe import efe_unchecked
 from fgraph_models.isac.model.graph import planning_program
 from fgraph_models.isac.model.inference import check_belief
-from fgraph_models.isac.model.plan_readout import (
-    _batched,
-    backward_totals,
-    extract_actions,
-    extract_actions_with_efe,
-    extract_states,
-    predicted_positions,
-)
+from fgraph_models.isac.model.plan_readout import plan_function
 
 __all__ = ["Plan", "plan", "query_ckm"]
 
 
 @dataclass(frozen=True)
 class Plan:
-    """The result of one planning call; leading dims ``...`` are the batch.
+    """The result of one planning call, a plain value; leading dims ``...`` are the batch.
 
-    Backward messages are kept in canonical (information) form because the exact improper
-    limit (``sigma2=None`` / ``sigma0_2=None``) makes some of them improper; the moment-form
-    properties ``m_tot``, ``P_tot``, ``m_bw``, ``P_bw`` are NaN where a message is improper.
+    Every field is an array the planning call computed. Backward messages are kept in
+    canonical (information) form because the exact improper limit (``sigma2=None`` /
+    ``sigma0_2=None``) makes some of them improper; the moment-form properties ``m_tot``,
+    ``P_tot``, ``m_bw``, ``P_bw`` are derived from them (NaN where a message is improper).
     Index j of a horizon axis stands for τ = t + j (t + j + 1 for quantities at s_{τ+1}).
     """
 
@@ -54,62 +45,15 @@ class Plan:
     log_q_k_horizon: np.ndarray  #: log q(k_{τ+1}), ``(..., T, |K|)``
     ckm_var: np.ndarray  #: Σ̂^ckm(k) diagonals the plan used, ``(..., T, |K|, 2)``
     support: np.ndarray  #: K, ``(|K|,)``
-    _states: object = field(default=None, repr=False, compare=False)
-    _backward: object = field(default=None, repr=False, compare=False)
-
-    # ---- inspection quantities, read from the engine's messages on first access ----------
-    @cached_property
-    def _state_values(self) -> dict:
-        return self._states()
-
-    @cached_property
-    def _tot(self) -> tuple[np.ndarray, np.ndarray]:
-        return self._backward()
-
-    @property
-    def bw_precision(self) -> np.ndarray:
-        """Message ⑩ (⑥) at s_τ, τ = t … t+T, precision, ``(..., T+1, 4, 4)``."""
-        return self._state_values["bw_precision"]
-
-    @property
-    def bw_eta(self) -> np.ndarray:
-        """Message ⑩ (⑥) at s_τ, precision-weighted mean, ``(..., T+1, 4)``."""
-        return self._state_values["bw_eta"]
-
-    @property
-    def forward_mean(self) -> np.ndarray:
-        """Forward belief ⑧ q(s_τ), τ = t … t+T, mean ``(..., T+1, 4)``."""
-        return self._state_values["forward_mean"]
-
-    @property
-    def forward_cov(self) -> np.ndarray:
-        """Forward belief ⑧ q(s_τ), covariance ``(..., T+1, 4, 4)``."""
-        return self._state_values["forward_cov"]
-
-    @property
-    def fuse_mean(self) -> np.ndarray:
-        """m^fuse_{τ+1} (eq. ``m_fuse``), ``(..., T, 4)``."""
-        return self._state_values["fuse_mean"]
-
-    @property
-    def fuse_cov(self) -> np.ndarray:
-        """P^fuse_{τ+1} (eq. ``P_fuse``), ``(..., T, 4, 4)``."""
-        return self._state_values["fuse_cov"]
-
-    @property
-    def predicted_positions(self) -> np.ndarray:
-        """C ŝ^pred_{τ+1} = C (A m^f_τ + B u*_τ), ``(..., T, 2)``."""
-        return self._state_values["predicted_positions"]
-
-    @property
-    def tot_precision(self) -> np.ndarray:
-        """Message ⑦ at s_{τ+1} (⑤ × ⑥ of the backward pass), precision, ``(..., T, 4, 4)``."""
-        return self._tot[1]
-
-    @property
-    def tot_eta(self) -> np.ndarray:
-        """Message ⑦ at s_{τ+1}, precision-weighted mean, ``(..., T, 4)``."""
-        return self._tot[0]
+    bw_precision: np.ndarray  #: message ⑩ (⑥) at s_τ, τ = t … t+T, precision ``(..., T+1, 4, 4)``
+    bw_eta: np.ndarray  #: message ⑩ (⑥) at s_τ, precision-weighted mean ``(..., T+1, 4)``
+    forward_mean: np.ndarray  #: forward belief ⑧ q(s_τ), τ = t … t+T, mean ``(..., T+1, 4)``
+    forward_cov: np.ndarray  #: forward belief ⑧ q(s_τ), covariance ``(..., T+1, 4, 4)``
+    fuse_mean: np.ndarray  #: m^fuse_{τ+1} (eq. ``m_fuse``), ``(..., T, 4)``
+    fuse_cov: np.ndarray  #: P^fuse_{τ+1} (eq. ``P_fuse``), ``(..., T, 4, 4)``
+    predicted_positions: np.ndarray  #: C ŝ^pred_{τ+1} = C (A m^f_τ + B u*_τ), ``(..., T, 2)``
+    tot_precision: np.ndarray  #: message ⑦ at s_{τ+1} (⑤ × ⑥), precision ``(..., T, 4, 4)``
+    tot_eta: np.ndarray  #: message ⑦ at s_{τ+1}, precision-weighted mean ``(..., T, 4)``
 
     @property
     def P_tot(self) -> np.ndarray:
@@ -215,111 +159,25 @@ def plan(mean, cov, desired, ckm, config: IsacConfig) -> Plan:
     Notes
     -----
     Runs :func:`fgraph_models.isac.model.graph.planning_schedule` (backward pass, then the forward
-    pass with
-    ``Decide(u_τ)`` and ``Decide(k_{τ+1})``) on the planning graph, compiled once per
-    (config, T) and run by fgraph's engine with this call's belief, desired positions and CKM
-    tables as parameters. Every number comes from the factors' sum-product rules.
+    pass with ``Decide(u_τ)`` and ``Decide(k_{τ+1})``) on the planning graph, compiled by
+    :mod:`fgraph.core` into one jitted call with the read-out and the EFE
+    (:func:`fgraph_models.isac.model.plan_readout.plan_function`, cached per (config, T) and,
+    by ``jax.jit``, per batch shape); this call's belief, desired positions and CKM tables
+    are its arguments. Every number comes from the factors' sum-product rules. With
+    ``config.ckm_at == "predicted"`` the call runs twice (the CKM is queried in between).
     """
     mean, cov = check_belief(mean, cov)
     desired = _check_desired(desired, mean.shape[:-1])
     T = desired.shape[-2]
-    program = planning_program(config, T)
+    planned = plan_function(config, T)
     var = query_ckm(ckm, desired, config)  # (..., T, |K|, 2), one call
-    batch = _batch(mean, var)
-    updates = _updates(mean, cov, desired, var)
-    result = _run(program, config, T, updates, batch)
+    out = jax.device_get(planned(mean, cov, desired, var))
     if config.ckm_at == "predicted":  # option: re-plan with the CKM at the predicted positions
-        var = query_ckm(ckm, predicted_positions(result, T, batch), config)
-        updates = _updates(mean, cov, desired, var)
-        result = _run(program, config, T, updates, batch)
-    engine_result = _EngineResult(program, updates, result)
-    var_b = _batched(var, batch, 3)
-    fast = extract_actions_with_efe(result, T, batch, mean, cov, desired, var, config)
-    if fast is not None:  # one compiled pass over the fused run's kept columns
-        out, steps = fast
-        out.pop("q_k")
-    else:
-        out = extract_actions(result, T, batch)
-        steps = efe_unchecked(_batched(mean, batch, 1), _batched(cov, batch, 2),
-                              out["u_horizon"], out["u_cov"], out["log_q_k_horizon"],
-                              _batched(desired, batch, 2), var_b, config, out.pop("q_k"))
-    return Plan(
-        u=out["u_horizon"][..., 0, :], k=out["k_horizon"][..., 0],
-        log_q_k=out["log_q_k_horizon"][..., 0, :], efe=steps.sum(axis=-1), efe_steps=steps,
-        ckm_var=var_b, support=config.K(),
-        _states=lambda: extract_states(engine_result(), T, batch),
-        _backward=lambda: backward_totals(program, engine_result(), var), **out)
-
-
-#: the largest batch that plans on the fused program (:mod:`fgraph.fusion`; its lane form,
-#: :mod:`fgraph.fusion_vm_lanes`, for batches of 4 or more); ``None``: every batch, the
-#: default (the fused program is faster than the engine at every batch size that
-#: ``benchmarks/bench_plan.py`` measures); 0: every plan runs the engine
-FUSED_MAX_BATCH: int | None = None
-
-_FUSED: dict[tuple, FusedProgram | None] = {}
-
-
-def fused_program(config: IsacConfig, T: int, updates: dict) -> FusedProgram | None:
-    """The planning program lowered to one compiled pass (:class:`fgraph.FusedProgram`),
-    cached per (config, T); ``updates`` are a call's engine updates (they show the messages'
-    forms). ``None`` where the schedule has no fused lowering (or numba is off)."""
-    key = (config, T)
-    if key not in _FUSED:
-        if len(_FUSED) >= 64:
-            _FUSED.clear()
-        keep = [(f"transition{j}", f"u{j}") for j in range(T)]
-        keep += [(f"observation{j}", f"k{j}") for j in range(1, T + 1)]
-        if config.ckm_at == "predicted":
-            keep += [(f"transition{j - 1}", f"s{j}") for j in range(1, T + 1)]
-        try:
-            _FUSED[key] = FusedProgram(planning_program(config, T), updates, keep) \
-                if kernels.ENABLED else None
-        except FusionError:
-            _FUSED[key] = None
-    return _FUSED[key]
-
-
-def _run(program, config: IsacConfig, T: int, updates: dict, batch: tuple):
-    """The planning schedule run on ``updates``: by the fused program for batches up to
-    :data:`FUSED_MAX_BATCH` (the engine where it returns ``None``: another parameter layout,
-    or a matrix that is not positive definite, which the engine's rules then name)."""
-    if kernels.ENABLED and (FUSED_MAX_BATCH is None or math.prod(batch) <= FUSED_MAX_BATCH):
-        fused = fused_program(config, T, updates)
-        if fused is not None:
-            result = fused.run(updates)
-            if result is not None:
-                return result
-    return program.run(updates, check=False)
-
-
-class _EngineResult:
-    """The engine's :class:`fgraph.Result` of a plan's run, computed on first use when the plan
-    ran on the fused program (which keeps only the messages the plan reads): the inspection
-    quantities of :class:`Plan` read every message."""
-
-    def __init__(self, program, updates: dict, result) -> None:
-        self._program, self._updates = program, updates
-        self._result = result if isinstance(result, Result) else None
-
-    def __call__(self):
-        if self._result is None:
-            self._result = self._program.run(self._updates, check=False)
-        return self._result
-
-
-def _updates(mean, cov, desired, var) -> dict:
-    """Per-call factor parameters: the belief, the desired positions, the CKM tables."""
-    T = desired.shape[-2]
-    # Σ̂^ckm(k) = diag(σ_x², σ_y²): the observation factors take the diagonals, (..., |K|, 2)
-    # per step (views into the CKM's answer, copied once into the fused program's block)
-    updates = {"belief": {"mean": mean, "cov": cov}}
-    for j in range(1, T + 1):
-        updates[f"observation{j}"] = {"covariance": var[..., j - 1, :, :]}
-        updates[f"prior_y{j}"] = {"mean": desired[..., j - 1, :]}
-    return updates
-
-
-def _batch(mean: np.ndarray, var: np.ndarray) -> tuple[int, ...]:
-    """The plan's batch: the belief's batch broadcast with the desired window's (``var``)."""
-    return np.broadcast_shapes(mean.shape[:-1], var.shape[:-3])
+        var = query_ckm(ckm, out["predicted_positions"], config)
+        out = jax.device_get(planned(mean, cov, desired, var))
+    batch = out["u_horizon"].shape[:-2]
+    raise_nonfinite(planning_program(config, T), out.pop("status"), batch)
+    steps = out["efe_steps"]
+    return Plan(u=out["u_horizon"][..., 0, :], k=out["k_horizon"][..., 0],
+                log_q_k=out["log_q_k_horizon"][..., 0, :], efe=steps.sum(axis=-1),
+                support=config.K(), **out)

@@ -116,16 +116,21 @@ def test_table_with_raytraced_sensing_and_learned_models(tmp_path):
 
 
 
-@pytest.mark.parametrize("flag, kept", [([], True), (["--default-allocator"], False)])
-def test_the_script_keeps_freed_memory_unless_told_not_to(tmp_path, monkeypatch, flag, kept):
-    from fgraph import allocator
+@pytest.mark.parametrize("flag, on", [([], True), (["--no-compile-cache"], False)])
+def test_the_script_caches_compiled_programs_unless_told_not_to(tmp_path, monkeypatch, flag, on):
+    import fgraph.core
 
     calls = []
-    monkeypatch.setattr(allocator, "keep_freed_memory", lambda: calls.append(1) or True)
+    monkeypatch.setattr(fgraph.core, "enable_persistent_cache", lambda: calls.append(1))
     out = tmp_path / "planning.svg"
     assert main([*flag, "render", "--stage", "planning", "--horizon", "1", "--out",
                  str(out)]) == 0
-    assert calls == ([1] if kept else [])
+    assert calls == ([1] if on else [])
+
+
+def test_the_default_allocator_flag_is_gone():
+    with pytest.raises(SystemExit):
+        main(["--default-allocator", "render", "--stage", "planning", "--horizon", "1"])
 
 
 def test_a_missing_dot_is_named_in_one_line(tmp_path):

@@ -109,7 +109,7 @@ def test_efe_bad_shapes_are_named():
 def test_open_loop_functionals_equal_the_recursion(T):
     """C m̄ and tr(Q_goal C P̄ Cᵀ) of the open-loop chain from its linear functionals (the
     compiled kernel's form) equal the recursion m ← A m + B m^u, P ← A P Aᵀ + Q + B P^u Bᵀ."""
-    from fgraph_models.isac.model.efe import _open_loop
+    from fgraph_models.isac.model.efe import open_loop
 
     cfg = IsacConfig()
     rng = np.random.default_rng(T)
@@ -118,7 +118,7 @@ def test_open_loop_functionals_equal_the_recursion(T):
     um = rng.standard_normal((T, 2))
     Y = rng.standard_normal((T, 2, 2))
     uc = Y @ Y.swapaxes(-1, -2) + 0.1 * np.eye(2)
-    ol = _open_loop(cfg, T)
+    ol = open_loop(cfg, T)
     A, B, Q, C, Qg = cfg.A(), cfg.B(), cfg.Q(), cfg.C(), cfg.Q_goal()
     m_r, P_r = m.copy(), P.copy()
     for j in range(T):

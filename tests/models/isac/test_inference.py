@@ -70,17 +70,15 @@ def _verdict(fn):
     return None
 
 
-def test_check_spd_kernel_agrees_with_the_numpy_checks(monkeypatch):
-    """check_spd's compiled fast test accepts and rejects what its numpy path does, and the
-    errors are the numpy path's words."""
-    from fgraph import kernels
+def test_check_spd_verdicts_against_the_eigenvalues():
+    """check_spd accepts exactly the finite, symmetric matrices whose smallest eigenvalue is
+    >= 0 (PSD; > 0 when strict), and names the first failure."""
     from fgraph_models.isac.model.inference import check_spd
 
     rng = np.random.default_rng(11)
     good = _spd_matrices(rng, 50)
     singular = np.zeros((3, 4, 4))  # PSD, singular (point masses): accepted, not strict
     low_rank = rng.standard_normal((5, 4, 1))
-    cases = [good, good[0], singular, low_rank @ low_rank.swapaxes(-1, -2)]
     asym = good.copy()
     asym[7, 0, 1] += 1.0
     nan = good.copy()
@@ -89,15 +87,21 @@ def test_check_spd_kernel_agrees_with_the_numpy_checks(monkeypatch):
     inf[1, 0, 0] = np.inf
     neg = good.copy()
     neg[9] = -neg[9]
-    cases += [asym, nan, inf, neg, np.broadcast_to(good[0], (6, 4, 4))]
-    for cov in cases:
+    cases = [(good, None), (good[0], None), (singular, "definite"),
+             (low_rank @ low_rank.swapaxes(-1, -2), "definite"), (asym, "not symmetric"),
+             (nan, "NaN or inf"), (inf, "NaN or inf"), (neg, "not positive"),
+             (np.broadcast_to(good[0], (6, 4, 4)), None)]
+    for cov, failure in cases:
         for strict in (False, True):
-            with np.errstate(invalid="ignore"):  # inf − inf in the numpy path's symmetry test
-                fast = _verdict(lambda cov=cov, strict=strict: check_spd(cov, "c",
+            with np.errstate(invalid="ignore"):  # inf − inf in the symmetry test
+                got = _verdict(lambda cov=cov, strict=strict: check_spd(cov, "c",
                                                                          strict=strict))
-                with monkeypatch.context() as m:
-                    m.setattr(kernels, "ENABLED", False)
-                    slow = _verdict(lambda cov=cov, strict=strict: check_spd(cov, "c",
-                                                                             strict=strict))
-            assert fast == slow, (fast, slow)
+            if failure is None or (failure == "definite" and not strict):
+                assert got is None, got
+                eig = np.linalg.eigvalsh(cov)[..., 0].min()
+                assert eig > (0 if strict else -1e-9 * np.abs(cov).max())
+            elif failure == "definite":
+                assert got.startswith("c is not positive definite"), got
+            else:
+                assert failure in got, got
     assert _verdict(lambda: check_spd(neg, "c")).startswith("c is not positive semi-definite")

@@ -345,3 +345,25 @@ def test_arrays_rewritten_in_place_plan_as_fresh_ones(batch):
         for name in ("u", "k", "log_q_k", "efe", "u_horizon", "u_cov", "k_horizon"):
             np.testing.assert_array_equal(getattr(reused, name), getattr(fresh, name),
                                           err_msg=name)
+
+
+def test_plan_is_a_plain_value_and_its_efe_is_that_of_its_actions():
+    """Every field of a Plan is an array computed in the call (no callables, no engine re-run:
+    it pickles and compares by value), and the EFE traced in the call equals ``efe_steps`` of
+    the plan's own q(u), q(k) (the public, validated entry point)."""
+    import dataclasses
+    import pickle
+
+    from fgraph_models.isac import efe_steps
+
+    rng = np.random.default_rng(3)
+    mean, cov = random_belief(rng, (3,))
+    desired = random_desired(rng, (3,))
+    p = plan(mean, cov, desired, CountingCkm(), CFG)
+    for f in dataclasses.fields(p):
+        assert isinstance(getattr(p, f.name), np.ndarray), f.name
+    q = pickle.loads(pickle.dumps(p))
+    np.testing.assert_array_equal(q.tot_eta, p.tot_eta)
+    got = efe_steps(mean, cov, p.u_horizon, p.u_cov, p.log_q_k_horizon, desired, p.ckm_var, CFG)
+    np.testing.assert_allclose(p.efe_steps, got, rtol=1e-12)
+    np.testing.assert_allclose(p.efe, got.sum(-1), rtol=1e-12)
