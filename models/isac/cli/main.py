@@ -15,6 +15,11 @@ As an application, the script keeps freed memory in its process for reuse
 (:func:`fgraph.allocator.keep_freed_memory`: batched plans and closed-loop steps then stop
 page-faulting on fresh pages); ``isac --default-allocator COMMAND …`` leaves the C library's
 settings. Results do not depend on it.
+
+The script keeps compiled programs on disk (JAX's persistent compilation cache,
+:func:`fgraph.core.cache.enable_persistent_cache`: ``$FGRAPH_JAX_CACHE``, else
+``$XDG_CACHE_HOME/fgraph/jax``, else ``~/.cache/fgraph/jax``; ``FGRAPH_JAX_CACHE=off`` turns it
+off), so a second run loads them instead of compiling them again.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import sys
 from collections.abc import Sequence
 
 from fgraph import allocator
+from fgraph.core.cache import enable_persistent_cache
 from fgraph_models.isac.system_deps import SystemDependencyError, missing_line
 
 COMMAND_MODULES = (
@@ -67,6 +73,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if not args.default_allocator:
         allocator.keep_freed_memory()
+    enable_persistent_cache()
     try:
         return int(args.func(args) or 0)
     except SystemDependencyError as err:  # one line: the package and the set-up command
