@@ -34,7 +34,7 @@ CHILD = textwrap.dedent("""
     if sys.argv[1] == "cli":
         import fgraph_models.isac.cli.main as cli
         parser = argparse.ArgumentParser()
-        parser.add_argument("--default-allocator", action="store_true")
+        parser.add_argument("--no-compile-cache", action="store_true")
         sub = parser.add_subparsers(dest="command")
         sub.add_parser("smooth").set_defaults(func=smooth)
         cli.build_parser = lambda: parser
