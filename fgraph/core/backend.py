@@ -37,6 +37,7 @@ from fgraph.core.messages import (
     Discrete,
     OneHot,
     PointMass,
+    as_canonical,
     as_moment,
     series_to_compiled,
     to_compiled,
@@ -44,7 +45,7 @@ from fgraph.core.messages import (
 )
 from fgraph.core.messages_vmp import uniform_precision
 from fgraph.core.ops import DecideOp, FreeOp, IterateOp, LoopOp, MessageOp, ProductOp
-from fgraph.core.products import belief, change, damp, multiply
+from fgraph.core.products import belief, change, change_by_element, damp, multiply
 from fgraph.core.rules import lookup
 from fgraph.core.rules.discrete_factor import MAX_SUFFIX
 from fgraph.variables import DiscreteVariable, PrecisionVariable
@@ -54,9 +55,11 @@ if TYPE_CHECKING:
 
 jax.config.update("jax_enable_x64", True)
 
-__all__ = ["NonFiniteMessage", "batch_shape_of", "compiled_arrays", "execute", "prepare", "run"]
+__all__ = ["OK", "NonFiniteMessage", "batch_shape_of", "compiled_arrays", "execute", "prepare",
+           "raise_nonfinite", "run"]
 
-_OK = np.iinfo(np.int32).max
+#: the status of a batch element whose messages were all finite
+OK = _OK = np.iinfo(np.int32).max
 
 
 class NonFiniteMessage(ValueError):
@@ -452,6 +455,9 @@ class _Run:
                     delta = jnp.maximum(delta, change(old, out))
                 status = jnp.minimum(status, jnp.where(_bad(out), base + k, _OK))
                 msgs[bop.out] = out
+            if op.residual:
+                return commit_largest(state, msgs, state_slots, op.residual,
+                                      self.status.shape[0]), status, delta
             return {s: msgs[s] for s in state_slots}, status, delta
 
         state0 = {s: self.msgs[s] for s in state_slots}
@@ -492,6 +498,26 @@ class _Run:
         self.msgs.update(state)
         self.status, self.delta, self.iterations = status, delta, it
 
+
+
+def commit_largest(old: dict[int, Any], new: dict[int, Any], slots: tuple[int, ...], k: int,
+                   size: int) -> dict[int, Any]:
+    """Residual belief propagation's commit for a step-by-step sweep: of the candidate
+    messages ``new[s]`` (``s`` in ``slots``), keep per batch element the ``k`` whose change
+    from ``old[s]`` is largest (ties included); the others keep their old value (the
+    vectorised sweep's counterpart is :func:`fgraph.core.parallel.commit_largest`)."""
+    if k >= len(slots):
+        return {s: new[s] for s in slots}
+    res = jnp.stack([change_by_element(old[s], new[s], size) for s in slots])  # (n, B)
+    threshold = jnp.sort(res, axis=0)[len(slots) - k]
+    out = {}
+    for i, s in enumerate(slots):
+        keep = res[i] >= threshold
+        a, b = new[s], old[s]
+        if jax.tree_util.tree_structure(a) != jax.tree_util.tree_structure(b):
+            a, b = as_canonical(a), as_canonical(b)  # a Gaussian in two forms: compare in one
+        out[s] = jax.tree_util.tree_map(lambda x, y, keep=keep: jnp.where(keep, x, y), a, b)
+    return out
 
 def _stack(trees: list[Any], concat: bool = False) -> tuple[str, Any] | None:
     """Stack (or concatenate) same-typed pytrees along a new (or the existing) leading axis,
@@ -641,7 +667,16 @@ def run(program: Program, updates: Mapping[str, Mapping[str, Any]] | None = None
     else:
         out = execute(program, batch, tree, jit=False)
         meta = {"belief_vars": out.pop("belief_vars"), "refs": out.pop("refs")}
-    status = np.asarray(out["status"])
+    raise_nonfinite(program, np.asarray(out["status"]), batch)
+    result = Result(program, out, meta, batch)
+    result.params_tree = tree  # the parameters this run used (for Result.free_energy)
+    return result
+
+
+def raise_nonfinite(program: Program, status: np.ndarray, batch: tuple[int, ...]) -> None:
+    """Raise :class:`NonFiniteMessage` for the first failing step of a run's ``status`` (per
+    batch element, :data:`OK` where every message was finite), naming its factor, edge and
+    batch element."""
     if (status < _OK).any():
         flat = int(np.argmin(status))
         op = int(status.reshape(-1)[flat])
@@ -652,9 +687,6 @@ def run(program: Program, updates: Mapping[str, Mapping[str, Any]] | None = None
             f"graph '{program.graph.name}': the message {factor} -> {variable} is not "
             f"finite{at} (a covariance or precision lost positive definiteness, or an "
             "improper message reached a rule that needs a proper one)")
-    result = Result(program, out, meta, batch)
-    result.params_tree = tree  # the parameters this run used (for Result.free_energy)
-    return result
 
 
 def _jitted(program: Program, batch: tuple[int, ...]) -> Any:

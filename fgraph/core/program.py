@@ -109,7 +109,7 @@ class Program:
             self.ops = (*flat[:n_ev], IterateOp(tuple(flat[n_ev:]), init,
                                                 float(schedule.tol or 0.0),
                                                 schedule.max_iter, schedule.damping,
-                                                schedule.parallel, once))
+                                                schedule.parallel, once, schedule.residual))
         else:
             self.ops = _with_frees(self._loops(flat), self._products)
         self.n_slots = len(self.slot_key)
@@ -404,7 +404,9 @@ class Program:
                     show(op.body, indent + "  ")
                 elif isinstance(op, IterateOp):
                     lines.append(f"{indent}iterate (tol={op.tol}, max_iter={op.max_iter}, "
-                                 f"damping={op.damping}):")
+                                 f"damping={op.damping}"
+                                 + (f", residual={op.residual}" if op.residual else "")
+                                 + "):")
                     show(op.body, indent + "  ")
                 elif isinstance(op, MessageOp):
                     lines.append(f"{indent}message {op.factor} -> {op.variable}")
@@ -426,6 +428,15 @@ class Program:
         from fgraph.core.backend import run
 
         return run(self, updates, check=check, jit=True)
+
+    def function(self, params: Any) -> Any:
+        """This program as a pure JAX function of the arrays named in ``params``
+        (``{factor, tie or series: array names}``), every other parameter a constant: a
+        :class:`fgraph.core.function.PureProgram`, for ``jax.jit`` / ``jax.vmap`` / ``jax.grad``
+        and the caller's own ``jax.numpy`` code."""
+        from fgraph.core.function import PureProgram
+
+        return PureProgram(self, params)
 
     def run_eager(self, updates: Any = None, check: bool = True) -> Any:
         """Run the same rule source without ``jax.jit`` (debugging; same results)."""

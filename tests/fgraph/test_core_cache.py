@@ -18,7 +18,7 @@ from fgraph.core import cache
 # A child process: optionally through the isac console script's main() (with a stand-in
 # subcommand), smooths a small LGSSM and prints the persistent-cache events JAX recorded.
 CHILD = textwrap.dedent("""
-    import argparse, json, sys
+    import json, sys
     import jax.monitoring
     events = []
     jax.monitoring.register_event_listener(lambda name, **kw: events.append(name))
@@ -31,14 +31,14 @@ CHILD = textwrap.dedent("""
                      np.eye(1), np.zeros(2), np.eye(2))
         return 0
 
-    if sys.argv[1] == "cli":
+    if sys.argv[1] == "cli":  # the real parser and main(), with one stand-in command group
+        import types
         import fgraph_models.isac.cli.main as cli
-        parser = argparse.ArgumentParser()
-        parser.add_argument("--default-allocator", action="store_true")
-        sub = parser.add_subparsers(dest="command")
-        sub.add_parser("smooth").set_defaults(func=smooth)
-        cli.build_parser = lambda: parser
-        assert cli.main(["smooth"]) == 0
+        group = types.ModuleType("smooth_commands")
+        group.register = lambda sub: sub.add_parser("smooth").set_defaults(func=smooth)
+        sys.modules["smooth_commands"] = group
+        cli.COMMAND_MODULES = ("smooth_commands",)
+        assert cli.main(sys.argv[2:] + ["smooth"]) == 0
     else:
         from fgraph.core import enable_persistent_cache
         print(json.dumps({"folder": str(enable_persistent_cache())}))
@@ -48,8 +48,8 @@ CHILD = textwrap.dedent("""
 """)
 
 
-def _child(mode: str, env: dict[str, str]) -> dict[str, int]:
-    out = subprocess.run([sys.executable, "-c", CHILD, mode], env={**os.environ, **env},
+def _child(mode: str, env: dict[str, str], *flags: str) -> dict[str, int]:
+    out = subprocess.run([sys.executable, "-c", CHILD, mode, *flags], env={**os.environ, **env},
                          capture_output=True, text=True, timeout=300, check=False)
     assert out.returncode == 0, out.stderr[-3000:]
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -106,9 +106,22 @@ def test_second_process_loads_the_first_ones_entries(tmp_path, mode):
     assert len(_entries(folder)) == len(written)
 
 
-def test_cli_off_switch_writes_nothing(tmp_path):
-    home = tmp_path / "home"
-    out = _child("cli", {"FGRAPH_JAX_CACHE": "off", "HOME": str(home),
-                         "XDG_CACHE_HOME": str(tmp_path / "xdg")})
+@pytest.mark.parametrize("how", ["env", "flag"])
+def test_cli_off_switch_writes_nothing(tmp_path, how):
+    home, xdg = tmp_path / "home", tmp_path / "xdg"
+    env = {"HOME": str(home), "XDG_CACHE_HOME": str(xdg)}
+    if how == "env":
+        out = _child("cli", {**env, "FGRAPH_JAX_CACHE": "off"})
+    else:
+        env.pop("FGRAPH_JAX_CACHE", None)
+        out = _child("cli", {**env, "FGRAPH_JAX_CACHE": ""}, "--no-compile-cache")
     assert out["hits"] == 0 and out["misses"] == 0
-    assert not _entries(tmp_path / "xdg") and not _entries(home)
+    assert not _entries(xdg) and not _entries(home)
+
+
+def test_cli_default_folder_is_xdg(tmp_path):
+    xdg = tmp_path / "xdg"
+    out = _child("cli", {"HOME": str(tmp_path / "home"), "XDG_CACHE_HOME": str(xdg),
+                         "FGRAPH_JAX_CACHE": ""})
+    assert out["misses"] >= 1
+    assert _entries(xdg / "fgraph" / "jax")
