@@ -47,7 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-compile-cache", action="store_true",
                         help="do not keep compiled programs on disk (by default JAX's "
                              "persistent compilation cache is on: $FGRAPH_JAX_CACHE, else "
-                             "~/.cache/fgraph/jax)")
+                             "$XDG_CACHE_HOME/fgraph/jax, else ~/.cache/fgraph/jax)")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for module_name in COMMAND_MODULES:
         try:
