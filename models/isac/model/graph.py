@@ -53,6 +53,7 @@ __all__ = [
     "inference_graph",
     "inference_program",
     "inference_schedule",
+    "model_config",
     "planning_graph",
     "planning_program",
     "planning_schedule",
@@ -148,8 +149,28 @@ def planning_schedule(T: int) -> Schedule:
     return Schedule((*backward_steps(T), *forward_steps(T)))
 
 
-@lru_cache(maxsize=64)
+#: the config fields the planning and inference graphs read (A, B, Q, C, the goal priors, K and
+#: the diffuse constants)
+MODEL_FIELDS = ("dt", "sigma_w", "q_goal", "r_goal", "alpha", "subcarriers", "sigma2",
+                "sigma0_2")
+
+
+@lru_cache(maxsize=256)
+def model_config(config: IsacConfig) -> IsacConfig:
+    """``config`` with every field the graphs do not read at its default: the key under which
+    compiled programs are cached (configs that differ only in, e.g., ``ckm_at``, ``horizon`` or
+    ``n_steps`` share them)."""
+    return IsacConfig(**{name: getattr(config, name) for name in MODEL_FIELDS})
+
+
 def planning_program(config: IsacConfig, horizon: int) -> Program:
+    """The planning schedule compiled by :mod:`fgraph.core` on the planning graph, cached per
+    (:func:`model_config`, T)."""
+    return _planning_program(model_config(config), int(horizon))
+
+
+@lru_cache(maxsize=64)
+def _planning_program(config: IsacConfig, horizon: int) -> Program:
     """The planning schedule compiled by :mod:`fgraph.core` on the planning graph, cached per
     (config, T)."""
     return compile_schedule(planning_graph(config, horizon), planning_schedule(horizon))
@@ -177,10 +198,14 @@ def inference_schedule() -> Schedule:
                      Message("observation", "s")))
 
 
-@lru_cache(maxsize=16)
 def inference_program(config: IsacConfig) -> Program:
     """The inference schedule compiled by :mod:`fgraph.core` on the inference graph, cached
-    per config."""
+    per :func:`model_config`."""
+    return _inference_program(model_config(config))
+
+
+@lru_cache(maxsize=16)
+def _inference_program(config: IsacConfig) -> Program:
     return compile_schedule(inference_graph(config), inference_schedule())
 
 

@@ -6,6 +6,7 @@ Also holds the input checks shared by ``plan`` (belief shapes, symmetric PSD cov
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 from typing import Any
 
@@ -16,7 +17,7 @@ import numpy as np
 from fgraph.core import linalg as la
 from fgraph.core.backend import raise_nonfinite
 from fgraph_models.isac.model.config import IsacConfig
-from fgraph_models.isac.model.graph import inference_program
+from fgraph_models.isac.model.graph import inference_program, model_config
 
 __all__ = ["check_belief", "check_spd", "infer", "inference_function"]
 
@@ -133,17 +134,26 @@ def infer(mean, cov, u, y, obs_cov, config: IsacConfig) -> tuple[np.ndarray, np.
         raise ValueError(f"obs_cov shape {obs_cov.shape} does not broadcast to the belief's "
                          f"batch {batch}") from None
     check_spd(obs_cov, "obs_cov", strict=True)
-    m_new, P_new, status = jax.device_get(inference_function(config)(mean, cov, u, y, obs_cov))
+    n = math.prod(batch)  # one batch axis (one compiled program per n)
+    if obs_cov.ndim > 2:
+        obs_cov = np.broadcast_to(obs_cov, (*batch, 2, 2)).reshape(n, 2, 2)
+    m_new, P_new, status = jax.device_get(inference_function(config)(
+        mean.reshape(n, 4), cov.reshape(n, 4, 4), u.reshape(n, 2), y.reshape(n, 2), obs_cov))
     raise_nonfinite(inference_program(config), status, batch)
-    return m_new, P_new
+    return m_new.reshape(*batch, 4), P_new.reshape(*batch, 4, 4)
+
+
+def inference_function(config: IsacConfig) -> Any:
+    """``jax.jit`` of ``(mean (n, 4), cov (n, 4, 4), u (n, 2), y (n, 2), obs_cov (n or none, 2, 2))
+    -> (mean (n, 4), cov (n, 4, 4), status)``: the inference schedule as a pure function of the
+    call's arrays (:meth:`fgraph.core.Program.function`), the posterior q(s_t) batch-first, its
+    covariance symmetrised; cached per :func:`~fgraph_models.isac.model.graph.model_config`
+    (and, by ``jax.jit``, per shape)."""
+    return _inference_function(model_config(config))
 
 
 @lru_cache(maxsize=16)
-def inference_function(config: IsacConfig) -> Any:
-    """``jax.jit`` of ``(mean (*b, 4), cov (*b, 4, 4), u (*b, 2), y (*b, 2), obs_cov (*b', 2, 2))
-    -> (mean (*b, 4), cov (*b, 4, 4), status)``: the inference schedule as a pure function of
-    the call's arrays (:meth:`fgraph.core.Program.function`), the posterior q(s_t) batch-first,
-    its covariance symmetrised; cached per config (and, by ``jax.jit``, per batch shape)."""
+def _inference_function(config: IsacConfig) -> Any:
     f = inference_program(config).function({
         "belief": ("mean", "cov"), "control": ("value",), "measurement": ("value",),
         "observation": ("noise_cov",)})

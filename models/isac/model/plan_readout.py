@@ -26,7 +26,7 @@ from fgraph.core.products import multiply
 from fgraph.core.rules import lookup
 from fgraph_models.isac.model.config import IsacConfig
 from fgraph_models.isac.model.efe import efe_batch_last
-from fgraph_models.isac.model.graph import planning_program
+from fgraph_models.isac.model.graph import model_config, planning_program
 
 __all__ = ["plan_function", "plan_parameters"]
 
@@ -41,12 +41,17 @@ def plan_parameters(T: int) -> dict[str, tuple[str, ...]]:
     return params
 
 
-@lru_cache(maxsize=64)
 def plan_function(config: IsacConfig, T: int) -> Any:
     """``jax.jit`` of ``planned(mean (*b, 4), cov (*b, 4, 4), desired (*b', T, 2),
     var (*b', T, |K|, 2)) -> dict`` of batch-first arrays (the fields of
     :class:`~fgraph_models.isac.model.planning.Plan` and ``status``, the per-element report of
-    a non-finite message), cached per (config, T)."""
+    a non-finite message), cached per (:func:`~fgraph_models.isac.model.graph.model_config`,
+    T) and, by ``jax.jit``, per shape."""
+    return _plan_function(model_config(config), int(T))
+
+
+@lru_cache(maxsize=64)
+def _plan_function(config: IsacConfig, T: int) -> Any:
     program = planning_program(config, T)
     f = program.function(plan_parameters(T))
     labels = jnp.asarray(config.K())

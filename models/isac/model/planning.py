@@ -9,6 +9,7 @@ executed (receding horizon); the rest is returned for inspection.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import jax
@@ -170,13 +171,21 @@ def plan(mean, cov, desired, ckm, config: IsacConfig) -> Plan:
     desired = _check_desired(desired, mean.shape[:-1])
     T = desired.shape[-2]
     planned = plan_function(config, T)
-    var = query_ckm(ckm, desired, config)  # (..., T, |K|, 2), one call
+    # one batch axis of n agents (one compiled program per n, whatever the batch's shape); a
+    # desired window without batch dimensions stays shared (its backward pass runs once)
+    batch = tuple(np.broadcast_shapes(mean.shape[:-1], desired.shape[:-2]))
+    n = math.prod(batch)
+    mean = np.broadcast_to(mean, (*batch, 4)).reshape(n, 4)
+    cov = np.broadcast_to(cov, (*batch, 4, 4)).reshape(n, 4, 4)
+    if desired.ndim > 2:
+        desired = np.broadcast_to(desired, (*batch, T, 2)).reshape(n, T, 2)
+    var = query_ckm(ckm, desired, config)  # (n or none, T, |K|, 2), one call
     out = jax.device_get(planned(mean, cov, desired, var))
     if config.ckm_at == "predicted":  # option: re-plan with the CKM at the predicted positions
         var = query_ckm(ckm, out["predicted_positions"], config)
         out = jax.device_get(planned(mean, cov, desired, var))
-    batch = out["u_horizon"].shape[:-2]
     raise_nonfinite(planning_program(config, T), out.pop("status"), batch)
+    out = {key: a.reshape(*batch, *a.shape[1:]) for key, a in out.items()}
     steps = out["efe_steps"]
     return Plan(u=out["u_horizon"][..., 0, :], k=out["k_horizon"][..., 0],
                 log_q_k=out["log_q_k_horizon"][..., 0, :], efe=steps.sum(axis=-1),
