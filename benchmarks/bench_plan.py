@@ -12,7 +12,9 @@ batched over the agents with numpy).
 
     python3 benchmarks/bench_plan.py [--repeats N] [--agents N] [--seed S] [--compile-sweep]
 
-``--compile-sweep`` also prints the first-call time of a one-agent plan for T = 1 … 20 (the
+``--parts`` also times, for both sizes, the jitted planning call alone (no checks, no CKM
+query) and the planning program alone (a jitted function returning only its decisions and
+status); ``--compile-sweep`` also prints the first-call time of a one-agent plan for T = 1 … 20 (the
 horizon sweep of ``isac reproduce``).
 """
 
@@ -22,11 +24,15 @@ import argparse
 import os
 import time
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 from machine import cpu_model  # benchmarks/machine.py (run as a script)
 
-from fgraph_models.isac import IsacConfig, plan
+from fgraph_models.isac import IsacConfig, plan, query_ckm
 from fgraph_models.isac.model import reference as ref
+from fgraph_models.isac.model.graph import planning_program
+from fgraph_models.isac.model.plan_readout import plan_function, plan_parameters
 
 
 def ckm(positions: np.ndarray, k: np.ndarray) -> np.ndarray:
@@ -83,6 +89,7 @@ def main(argv=None) -> None:
     parser.add_argument("--agents", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--compile-sweep", action="store_true")
+    parser.add_argument("--parts", action="store_true")
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     cfg = IsacConfig()
@@ -124,12 +131,39 @@ def main(argv=None) -> None:
     print(f"  numpy transcription (plan_batched)    {many['ref'] / n * 1e6:8.2f} us/agent")
     print(f"  ratio                                 {many['plan'] / many['ref']:8.3f}x "
           "(target <= 0.25x)")
+    if args.parts:
+        print_parts(cfg, mean[None], cov[None], desired, mean_b, cov_b, desired_b, args.repeats)
     if args.compile_sweep:
         print("compile sweep (first call of a one-agent plan):")
         for T in range(1, 21):
             d = random_desired(rng, start=mean[:2], horizon=T)
             print(f"  T = {T:2d}: {first_call(lambda d=d: plan(mean, cov, d, ckm, cfg)):6.1f} s",
                   flush=True)
+
+
+def print_parts(cfg, mean, cov, desired, mean_b, cov_b, desired_b, repeats: int) -> None:
+    """The jitted planning call alone, and the planning program alone (its decisions and
+    status: the read-out and the EFE left out), for one agent and for the batch."""
+    T = desired.shape[-2]
+    f = planning_program(cfg, T).function(plan_parameters(T))
+
+    def program_only(mean, cov, desired, var):
+        values = {"belief": {"mean": mean, "cov": cov}}
+        for j in range(1, T + 1):
+            values[f"observation{j}"] = {"table": var[..., j - 1, :, :, None] * jnp.eye(2)}
+            values[f"prior_y{j}"] = {"mean": desired[..., j - 1, :]}
+        out = f(values)
+        return out.decisions, out.status
+
+    program, call = jax.jit(program_only), plan_function(cfg, T)
+    for label, args in (("one agent", (mean, cov, desired)),
+                        (f"{len(mean_b)} agents", (mean_b, cov_b, desired_b))):
+        a = (*args, query_ckm(ckm, args[2], cfg))
+        t = interleaved({"call": lambda a=a: jax.block_until_ready(call(*a)),
+                         "program": lambda a=a: jax.block_until_ready(program(*a))},
+                        max(3, repeats // 2))
+        print(f"parts, {label}: the jitted planning call {t['call'] * 1e3:.3f} ms, the "
+              f"planning program alone {t['program'] * 1e3:.3f} ms")
 
 
 if __name__ == "__main__":
