@@ -32,7 +32,7 @@ from machine import cpu_model  # benchmarks/machine.py (run as a script)
 from fgraph_models.isac import IsacConfig, plan, query_ckm
 from fgraph_models.isac.model import reference as ref
 from fgraph_models.isac.model.graph import planning_program
-from fgraph_models.isac.model.plan_readout import plan_function, plan_parameters
+from fgraph_models.isac.model.plan_readout import plan_function
 
 
 def ckm(positions: np.ndarray, k: np.ndarray) -> np.ndarray:
@@ -145,7 +145,10 @@ def print_parts(cfg, mean, cov, desired, mean_b, cov_b, desired_b, repeats: int)
     """The jitted planning call alone, and the planning program alone (its decisions and
     status: the read-out and the EFE left out), for one agent and for the batch."""
     T = desired.shape[-2]
-    f = planning_program(cfg, T).function(plan_parameters(T))
+    params = {"belief": ("mean", "cov")}  # the diffuse constants closed over
+    params.update({f"observation{j}": ("table",) for j in range(1, T + 1)})
+    params.update({f"prior_y{j}": ("mean",) for j in range(1, T + 1)})
+    f = planning_program(cfg, T).function(params)
 
     def program_only(mean, cov, desired, var):
         values = {"belief": {"mean": mean, "cov": cov}}

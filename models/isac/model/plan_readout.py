@@ -14,13 +14,14 @@ compiled layout (batch last), then returned batch-first.
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import lru_cache, partial
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fgraph.core.backend import prepare
 from fgraph.core.messages import as_canonical, as_moment, to_compiled
 from fgraph.core.products import multiply
 from fgraph.core.rules import lookup
@@ -31,36 +32,63 @@ from fgraph_models.isac.model.graph import model_config, planning_program
 __all__ = ["plan_function", "plan_parameters"]
 
 
-def plan_parameters(T: int) -> dict[str, tuple[str, ...]]:
+def plan_parameters(config: IsacConfig, T: int) -> dict[str, tuple[str, ...]]:
     """The planning graph's per-call arrays: the belief, the observation factors' CKM tables
-    (dense ``(|K|, 2, 2)``) and the observation goal priors' means."""
+    (dense ``(|K|, 2, 2)``), the observation goal priors' means, and the arrays of the two
+    diffuse constants where they are finite (the terminal belief's covariance σ₀² I, the
+    observations' nullspace precision σ⁻² (I − C⁺C)), so that configs differing only in
+    their values share one compiled program."""
     params: dict[str, tuple[str, ...]] = {"belief": ("mean", "cov")}
+    if config.sigma0_2 is not None:
+        params["terminal"] = ("cov",)
     for j in range(1, T + 1):
-        params[f"observation{j}"] = ("table",)
+        params[f"observation{j}"] = ("table",) if config.sigma2 is None else ("table",
+                                                                              "null_prec")
         params[f"prior_y{j}"] = ("mean",)
     return params
 
 
 def plan_function(config: IsacConfig, T: int) -> Any:
-    """``jax.jit`` of ``planned(mean (*b, 4), cov (*b, 4, 4), desired (*b', T, 2),
-    var (*b', T, |K|, 2)) -> dict`` of batch-first arrays (the fields of
+    """``planned(mean (n, 4), cov (n, 4, 4), desired (n or none, T, 2),
+    var (n or none, T, |K|, 2)) -> dict`` of batch-first arrays (the fields of
     :class:`~fgraph_models.isac.model.planning.Plan` and ``status``, the per-element report of
-    a non-finite message), cached per (:func:`~fgraph_models.isac.model.graph.model_config`,
-    T) and, by ``jax.jit``, per shape."""
-    return _plan_function(model_config(config), int(T))
+    a non-finite message): one ``jax.jit`` call, compiled once per structure
+    (:func:`~fgraph_models.isac.model.graph.model_config` with the diffuse constants' values
+    left out, T) and, by ``jax.jit``, per shape."""
+    return _bound(model_config(config), int(T))
+
+
+@lru_cache(maxsize=256)
+def _bound(config: IsacConfig, T: int) -> Any:
+    """The structure's jitted call with this config's diffuse arrays (from the declared
+    planning graph's parameters) bound."""
+    structure = config.replace(sigma2=None if config.sigma2 is None else 1.0,
+                               sigma0_2=None if config.sigma0_2 is None else 1.0)
+    declared = prepare(planning_program(config, T), None, check=False)[0]["f"]
+    diffuse = {}
+    if config.sigma0_2 is not None:
+        diffuse["terminal"] = declared["terminal"]["cov"]
+    if config.sigma2 is not None:
+        diffuse["null_prec"] = declared["observation1"]["null_prec"]
+    return partial(_plan_function(structure, T), diffuse=diffuse)
 
 
 @lru_cache(maxsize=64)
 def _plan_function(config: IsacConfig, T: int) -> Any:
     program = planning_program(config, T)
-    f = program.function(plan_parameters(T))
+    f = program.function(plan_parameters(config, T))
     labels = jnp.asarray(config.K())
 
-    def planned(mean: Any, cov: Any, desired: Any, var: Any) -> dict[str, Any]:
+    def planned(mean: Any, cov: Any, desired: Any, var: Any,
+                diffuse: dict[str, Any]) -> dict[str, Any]:
         eye = jnp.eye(2)
         values: dict[str, dict[str, Any]] = {"belief": {"mean": mean, "cov": cov}}
+        if "terminal" in diffuse:
+            values["terminal"] = {"cov": diffuse["terminal"]}
         for j in range(1, T + 1):
             values[f"observation{j}"] = {"table": var[..., j - 1, :, :, None] * eye}
+            if "null_prec" in diffuse:
+                values[f"observation{j}"]["null_prec"] = diffuse["null_prec"]
             values[f"prior_y{j}"] = {"mean": desired[..., j - 1, :]}
         batch = f.batch_shape(values)
         n = int(np.prod(batch)) if batch else 1
