@@ -13,9 +13,10 @@ Each registered subcommand sets ``func`` (``args -> int``) with ``set_defaults``
 
 As an application, the script turns on JAX's persistent compilation cache
 (:func:`fgraph.core.enable_persistent_cache`: ``$FGRAPH_JAX_CACHE``, else
-``~/.cache/fgraph/jax``), so a second process that plans with the same (config, T, batch
-shape) loads the compiled programs instead of compiling them again;
-``isac --no-compile-cache COMMAND …`` leaves it off. Results do not depend on it.
+``$XDG_CACHE_HOME/fgraph/jax``, else ``~/.cache/fgraph/jax``), so a second process that plans
+with the same (config, T, batch shape) loads the compiled programs instead of compiling them
+again; ``isac --no-compile-cache COMMAND …`` or ``FGRAPH_JAX_CACHE=off`` leaves it off.
+Results do not depend on it.
 """
 
 from __future__ import annotations
