@@ -1,12 +1,14 @@
-"""fgraph: factor-graph message passing with closed-form Gaussian, discrete and mixture rules.
+"""fgraph: factor-graph message passing: Gaussian, discrete, nonlinear and variational rules.
 
 Declare a :class:`FactorGraph` of variables and factors, write (or build) a
-:class:`Schedule` of message updates and decisions, and :func:`run` it, or
-:func:`compile` it once and re-run it on new parameters; a :class:`FusedProgram` runs a
-compiled schedule as one compiled pass over the batch.
+:class:`Schedule` of message updates and decisions, and :func:`run` it, or :func:`compile` it
+once and re-run it on new parameters. Programs are compiled by JAX (:mod:`fgraph.core`); every
+rule is written once, in :mod:`fgraph.core.rules`. Importing fgraph turns on JAX's 64-bit mode
+for the whole process.
 """
 
-from fgraph.engine import Program, Result, compile, multiply, run
+from fgraph.core import NonFiniteMessage, Program, Result, compile, run
+from fgraph.core import single
 from fgraph.factors import (
     CategoricalPrior,
     DiscreteFactor,
@@ -15,11 +17,9 @@ from fgraph.factors import (
     Factor,
     GaussianPrior,
     LinearGaussian,
-    PulledBackMixture,
     Rule,
     SwitchingGaussianObservation,
 )
-from fgraph.fusion import FusedProgram, FusionError
 from fgraph.graph import FactorGraph
 from fgraph.render import repr_svg
 from fgraph.schedule import (
@@ -37,6 +37,9 @@ from fgraph.variables import DiscreteVariable, GaussianVariable
 # Jupyter's rich display of a graph (needs Graphviz's dot). Attached here, where the package is
 # put together, because the drawing code depends on the graph, not the other way round.
 FactorGraph._repr_svg_ = repr_svg
+# ``factor.message(to, incoming)``: the core's rule toward ``to``, run eagerly on public
+# messages. Attached here for the same reason: the core's rules depend on the factors.
+Factor.message = single.message
 
 __version__ = "0.1.0"
 
@@ -49,14 +52,12 @@ __all__ = [
     "Evidence",
     "Factor",
     "FactorGraph",
-    "FusedProgram",
-    "FusionError",
     "GaussianPrior",
     "GaussianVariable",
     "LinearGaussian",
     "Message",
+    "NonFiniteMessage",
     "Program",
-    "PulledBackMixture",
     "Result",
     "Rule",
     "Schedule",
@@ -67,7 +68,6 @@ __all__ = [
     "flooding_schedule",
     "forward_backward_schedule",
     "forward_schedule",
-    "multiply",
     "run",
     "tree_schedule",
 ]

@@ -2,9 +2,9 @@
 
 A :class:`Support` is an ordered tuple of distinct labels (ints such as the paper's
 ``K = (50, 100, ..., 400)`` subcarrier counts, or strings). A :class:`Categorical` holds
-unnormalised log-weights ``log_p`` (..., S) over it; ``-inf`` is an exact zero. The
-sensing-allocation posterior ``q(k) ∝ p_k(k) mu(k)`` of sec. ``subsubsec:forward`` is a
-:func:`product` of two such messages, and ``k* = argmax q(k)`` is :meth:`Categorical.mode`.
+unnormalised log-weights ``log_p`` (..., S) over it; ``-inf`` is an exact zero; the most
+probable label is :meth:`Categorical.mode`. These are the public containers programs return
+and rules are tested on; products of messages are :mod:`fgraph.core.products`'.
 """
 
 from __future__ import annotations
@@ -21,7 +21,6 @@ __all__ = [
     "categorical",
     "gaussian_on_support",
     "logsumexp",
-    "product",
     "uniform",
 ]
 
@@ -182,10 +181,6 @@ class Categorical:
         q = np.exp(log_q)
         return -np.sum(q * np.where(q > 0.0, log_q, 0.0), axis=-1)
 
-    def product(self, *others: Categorical) -> Categorical:
-        """Pointwise product (log weights add); supports must match."""
-        return product(self, *others)
-
 
 def categorical(support: Support | Iterable[Any], log_p, *, name: str = "message") -> Categorical:
     """Validated :class:`Categorical`: ``log_p`` (..., S) with ``S = len(support)``, no NaN
@@ -218,20 +213,6 @@ def categorical(support: Support | Iterable[Any], log_p, *, name: str = "message
 def uniform(support: Support, batch_shape: tuple[int, ...] = ()) -> Categorical:
     """The uniform (uninformative) message: all log weights zero."""
     return Categorical(support, np.zeros((*tuple(batch_shape), len(support))))
-
-
-def product(a: Categorical, *others: Categorical) -> Categorical:
-    """Pointwise product of categorical messages on the same support (log weights add,
-    batch shapes broadcast). Raises ``ValueError`` if the supports differ."""
-    log_p = a.log_p
-    for i, b in enumerate(others, start=1):
-        if b.support != a.support:
-            raise ValueError(
-                f"product: message {i} has support {list(b.support.labels)}, "
-                f"message 0 has {list(a.support.labels)}"
-            )
-        log_p = log_p + b.log_p
-    return Categorical(a.support, log_p)
 
 
 def gaussian_on_support(support: Support, mean=0.0, precision=1.0) -> Categorical:

@@ -44,7 +44,8 @@ class Message:
     """Update the message from ``factor`` to ``variable``.
 
     ``collapse`` applies to rules whose exact message is a mixture (the switching
-    observation): True moment-matches it, False keeps the mixture.
+    observation): True moment-matches it; False (keep the mixture) is refused by the compiler,
+    which has no mixture messages, and drawn unmarked by :mod:`fgraph.render`.
     """
 
     factor: str

@@ -1,10 +1,14 @@
 """A harness for testing sum-product rules: against closed forms and against brute force.
 
+The unit under test is the rule of the compiled core (:mod:`fgraph.core.rules`) that the
+factor's family and the incoming message types select, run eagerly on public messages
+(:func:`fgraph.core.single.message`, also ``factor.message``), the same rule source that a
+compiled program traces.
+
 - :func:`assert_rule` computes a factor's message toward an edge from given incoming
   messages and compares it with a hand-derived expected message (closed form), with
   tolerances. Messages are compared as the functions they are, up to a constant factor:
-  Gaussian moment or canonical parameters, normalised categorical log-weights, mixture
-  weights and components.
+  Gaussian moment or canonical parameters, normalised categorical log-weights.
 - :func:`check_rule_monte_carlo` checks a rule against the factor's density itself: it
   samples the other edges from their incoming messages and estimates the sum-product
   integral by Monte Carlo, then requires agreement within ``n_se`` standard errors.
@@ -17,9 +21,7 @@
 - :func:`check_rule_enumeration` is the exact brute force when every edge is discrete.
 
 Each failure raises ``AssertionError`` naming the factor, the edge, the quantity and the
-worst entry. With ``core=True`` every check tests the rule of the compiled core
-(:mod:`fgraph.core.rules`, evaluated eagerly by :func:`fgraph.core.single.message`) instead
-of the factor's own numpy rule.
+worst entry.
 """
 
 from __future__ import annotations
@@ -32,11 +34,9 @@ import numpy as np
 from scipy.special import logsumexp
 
 from fgraph.categorical import Categorical
-from fgraph.engine import multiply
+from fgraph.core.single import message
 from fgraph.factors.base import Factor
-from fgraph.factors.switching_observation import PulledBackMixture
-from fgraph.gaussian import CanonicalGaussian, MomentGaussian, to_canonical, to_moment
-from fgraph.mixture import GaussianMixture
+from fgraph.gaussian import CanonicalGaussian, MomentGaussian, as_canonical, to_canonical, to_moment
 from fgraph.variables import DiscreteVariable
 
 __all__ = [
@@ -77,17 +77,6 @@ def assert_close(got: Any, expected: Any, rtol: float = 1e-9, atol: float = 1e-1
         _compare(f"{what} (normalised log_p)", got.normalized().log_p,
                  expected.normalized().log_p, rtol, atol)
         return
-    if isinstance(expected, GaussianMixture):
-        if not isinstance(got, GaussianMixture):
-            raise AssertionError(f"{what}: got a {type(got).__name__}, expected a mixture")
-        _compare(f"{what} (weights)", got.weights(), expected.weights(), rtol, atol)
-        _compare(f"{what} (component means)", got.mean, expected.mean, rtol, atol)
-        _compare(f"{what} (component covariances)", got.cov, expected.cov, rtol, atol)
-        return
-    if isinstance(expected, PulledBackMixture):
-        assert_close(got.mixture, expected.mixture, rtol, atol, what)
-        _compare(f"{what} (C)", got.C, expected.C, rtol, atol)
-        return
     if isinstance(expected, MomentGaussian):
         if isinstance(got, CanonicalGaussian):
             got = to_moment(got, name=what)
@@ -107,20 +96,6 @@ def assert_close(got: Any, expected: Any, rtol: float = 1e-9, atol: float = 1e-1
     raise AssertionError(f"{what}: cannot compare expected {type(expected).__name__}")
 
 
-def rule_message(factor: Factor, edge: str, incoming: Mapping[str, Any], core: bool = False,
-                 **options: Any) -> Any:
-    """The message toward ``edge``: the factor's own rule, or with ``core=True`` the compiled
-    core's rule for these incoming message types (run eagerly)."""
-    if core:
-        if options:
-            raise ValueError(f"factor '{factor.name}': the core's rules take no options "
-                             f"{sorted(options)}")
-        from fgraph.core.single import message
-
-        return message(factor, edge, incoming)
-    return factor.message(edge, incoming, **options)
-
-
 def assert_rule(
     factor: Factor,
     edge: str,
@@ -128,15 +103,12 @@ def assert_rule(
     expected: Any,
     rtol: float = 1e-9,
     atol: float = 1e-12,
-    core: bool = False,
-    **options: Any,
 ) -> Any:
     """Assert that ``factor``'s rule toward ``edge`` maps ``incoming`` to ``expected``.
 
-    Returns the computed message. ``options`` go to the rule (e.g. ``collapse=False``);
-    ``core=True`` tests the compiled core's rule.
+    Returns the computed message.
     """
-    got = rule_message(factor, edge, incoming, core, **options)
+    got = message(factor, edge, incoming)
     assert_close(got, expected, rtol, atol,
                  what=f"factor '{factor.name}' ({factor.family}), rule toward '{edge}'")
     return got
@@ -171,6 +143,17 @@ def _others(factor: Factor, edge: str, incoming: Mapping[str, Any], n: int,
     return samples
 
 
+def _times_probe(probe: MomentGaussian, msg: Any, what: str) -> MomentGaussian:
+    """The probe density times the rule's message, q ∝ probe · μ, in moment form, computed
+    here in plain numpy (information adds: Λ_q = P⁻¹ + Λ, η_q = P⁻¹ m + η)."""
+    c = as_canonical(msg, name=what)
+    P_inv = np.linalg.inv(probe.cov)
+    prec = P_inv + c.prec
+    cov = np.linalg.inv(prec)
+    cov = 0.5 * (cov + cov.T)
+    return MomentGaussian(cov @ (P_inv @ probe.mean + c.eta), cov)
+
+
 def check_rule_monte_carlo(
     factor: Factor,
     edge: str,
@@ -179,8 +162,6 @@ def check_rule_monte_carlo(
     seed: int = 0,
     n_se: float = 5.0,
     probe: MomentGaussian | None = None,
-    core: bool = False,
-    **options: Any,
 ) -> dict[str, float]:
     """Check the rule toward ``edge`` against a Monte Carlo estimate of the sum-product
     integral over the other edges (sampled from their incoming messages, which must be
@@ -189,8 +170,7 @@ def check_rule_monte_carlo(
     """
     rng = np.random.default_rng(seed)
     target = factor.roles[factor.role_of(edge)]
-    msg = rule_message(factor, edge, {k: v for k, v in incoming.items() if k in factor.edges},
-                       core, **options)
+    msg = message(factor, edge, {k: v for k, v in incoming.items() if k in factor.edges})
     samples = _others(factor, edge, incoming, n_samples, rng)
     what = f"factor '{factor.name}' ({factor.family}), rule toward '{edge}'"
     if isinstance(target, DiscreteVariable):
@@ -218,10 +198,7 @@ def check_rule_monte_carlo(
     x = _sample(target, probe, n_samples, rng, what)
     logw = factor.log_density({**samples, edge: x})
     w = np.exp(logw - logsumexp(logw))
-    if isinstance(msg, (GaussianMixture, PulledBackMixture)):
-        raise ValueError(f"{what}: use collapse=True (the harness checks Gaussian messages)")
-    q = multiply([probe, msg])
-    q = q if isinstance(q, MomentGaussian) else to_moment(q, name=what)
+    q = _times_probe(probe, msg, what)
     worst = {}
     for name, vals, exact in (
         ("mean", x, q.mean),
@@ -243,7 +220,7 @@ def check_rule_monte_carlo(
 
 def check_rule_enumeration(
     factor: Factor, edge: str, incoming: Mapping[str, Any], rtol: float = 1e-9,
-    atol: float = 1e-12, core: bool = False,
+    atol: float = 1e-12,
 ) -> None:
     """Exact brute force for all-discrete factors: sum f · Π incoming over every joint
     assignment of the other edges, and compare with the rule toward ``edge``."""
@@ -262,8 +239,7 @@ def check_rule_enumeration(
             terms.append(t)
         logs.append(logsumexp(terms))
     expected = Categorical(target.support, np.asarray(logs))
-    assert_rule(factor, edge, {v.name: incoming[v.name] for v in others}, expected, rtol, atol,
-                core=core)
+    assert_rule(factor, edge, {v.name: incoming[v.name] for v in others}, expected, rtol, atol)
 
 
 def check_rule_quadrature(
@@ -273,7 +249,6 @@ def check_rule_quadrature(
     points: Any,
     rtol: float = 1e-7,
     atol: float = 1e-9,
-    core: bool = False,
 ) -> None:
     """Brute force by numerical integration over the one other edge, a scalar Gaussian:
     log μ(v) = log ∫ f(v, u) μ_u(u) du at each of ``points`` (values of the target: (n, d)
@@ -292,7 +267,7 @@ def check_rule_quadrature(
     m, sd = float(g.mean[0]), float(np.sqrt(g.cov[0, 0]))
     target = factor.roles[factor.role_of(edge)]
     points = np.asarray(points)
-    msg = rule_message(factor, edge, {other.name: incoming[other.name]}, core)
+    msg = message(factor, edge, {other.name: incoming[other.name]})
 
     def integral(v: Any) -> float:
         def integrand(u: float) -> float:

@@ -25,9 +25,10 @@ from fgraph.core.messages_vmp import (
     to_public_precision,
 )
 from fgraph.core.missing import PartialPointMass
+from fgraph.core.stacking import concat, stack, stack_fields, take
 from fgraph.factors.evidence import PointMass as PublicPointMass
 from fgraph.factors.evidence import one_hot
-from fgraph.gaussian import CanonicalGaussian, MomentGaussian
+from fgraph.gaussian import CanonicalGaussian, MomentGaussian, as_moment
 from fgraph.variables import PrecisionVariable
 
 __all__ = ["NotConverged", "Result", "to_public_message"]
@@ -178,8 +179,6 @@ class Result:
     def stacked(self, items: list[tuple[str, str] | str], field: str) -> np.ndarray:
         """Field ``field`` of the messages ``(factor, variable)`` or clamps (a variable name)
         in ``items``, broadcast to one batch and stacked after it: ``(..., len(items), *core)``."""
-        from fgraph.result import stack_fields
-
         return stack_fields([getattr(self.message(*it) if isinstance(it, tuple)
                                      else self.clamp(it), field) for it in items], field)
 
@@ -224,8 +223,6 @@ class Result:
         Each group of beliefs computed in one vectorised call is sliced, not rebuilt."""
         if not variables:
             raise ValueError("stacked_beliefs: needs at least one variable")
-        from fgraph.products import concat, stack, take
-
         graph = self._program.graph
         parts, order, singles = [], [], []
         by_group: dict[int, list[tuple[int, int]]] = {}
@@ -262,8 +259,6 @@ def _sym(a: np.ndarray) -> np.ndarray:
 
 
 def _as_moment_public(p: Any) -> Any:
-    from fgraph.gaussian import as_moment
-
     return MomentGaussian(p.mean, p.cov) if isinstance(p, MomentGaussian) else as_moment(p)
 
 

@@ -1,4 +1,5 @@
-"""The factor families of fgraph, one module each, every rule a small visible function."""
+"""The factor families of fgraph, one module each: edges, parameters (validated), density, and
+which messages each rule reads; the rules themselves are in :mod:`fgraph.core.rules`."""
 
 from fgraph.factors.base import Factor, Rule
 from fgraph.factors.categorical_prior import CategoricalPrior
@@ -7,7 +8,7 @@ from fgraph.factors.discrete_transition import DiscreteTransition
 from fgraph.factors.evidence import Evidence
 from fgraph.factors.gaussian_prior import GaussianPrior
 from fgraph.factors.linear_gaussian import LinearGaussian
-from fgraph.factors.switching_observation import PulledBackMixture, SwitchingGaussianObservation
+from fgraph.factors.switching_observation import SwitchingGaussianObservation
 
 __all__ = [
     "CategoricalPrior",
@@ -17,7 +18,6 @@ __all__ = [
     "Factor",
     "GaussianPrior",
     "LinearGaussian",
-    "PulledBackMixture",
     "Rule",
     "SwitchingGaussianObservation",
 ]

@@ -1,19 +1,20 @@
-"""The factor base class: named edges, parameters, and one sum-product rule per edge.
+"""The factor base class: named edges, parameters, and which messages each edge's rule reads.
 
-A factor family subclasses :class:`Factor`, names its edges (the variables it touches, each
-under a *role* such as ``"x"`` or ``"y"``) and gives one :class:`Rule` per edge: a small
-module-level function ``rule(params, *incoming)`` whose positional arguments are the incoming
-messages on the *other* edges it reads, in the order listed by ``Rule.inputs``. ``params`` is
-the factor's prepared parameter namespace (validated, with anything derived from the
-parameters alone precomputed once, see :meth:`Factor.prepare`).
+A factor family subclasses :class:`Factor`: it names its edges (the variables it touches, each
+under a *role* such as ``"x"`` or ``"y"``), validates its parameters (:meth:`Factor.prepare`,
+named errors before anything runs), gives its density for the brute-force checks of
+:mod:`fgraph.testing` (:meth:`Factor.log_density`) and declares one :class:`Rule` per edge:
+the roles whose incoming messages the rule toward that edge reads, in argument order.
 
-Rules are pure functions of their arguments, so the engine can bind them once
-(:func:`fgraph.engine.compile`) and call them again on new parameters without re-validation.
+The rules themselves live once, in :mod:`fgraph.core.rules`, as pure functions over message
+values dispatched on the incoming message types; :meth:`Factor.message` runs one of them
+eagerly on public messages (it is :func:`fgraph.core.single.message`, attached where the
+package is put together, :mod:`fgraph`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from types import SimpleNamespace
 from typing import Any, ClassVar
@@ -31,22 +32,24 @@ __all__ = ["Factor", "Rule"]
 
 @dataclass(frozen=True)
 class Rule:
-    """A sum-product rule toward one edge: ``fn(params, *incoming) -> message``.
+    """The declaration of the rule toward one edge (its closed form is in
+    :mod:`fgraph.core.rules`).
 
-    ``inputs`` lists the roles whose incoming messages ``fn`` takes, in argument order.
-    ``options`` names keyword options the engine may pass (e.g. ``"collapse"``).
+    ``inputs`` lists the roles whose incoming messages the rule reads, in argument order.
+    ``collapses``: the exact message is a mixture that the rule moment-matches (the
+    switching observation toward x and y); :mod:`fgraph.render` marks such factors.
     """
 
-    fn: Callable[..., Any]
     inputs: tuple[str, ...] = ()
-    options: tuple[str, ...] = ()
+    collapses: bool = False
 
 
 class Factor:
     """Base class of all factors.
 
     Subclasses set ``family`` and implement :meth:`rules` and, if they have parameters,
-    :meth:`prepare` (validate a parameter dict and precompute what the rules need).
+    :meth:`prepare` (validate a parameter dict); the compiler reads the family's parameters
+    through its adapter (:mod:`fgraph.core.families`).
     """
 
     family: ClassVar[str] = "factor"
@@ -95,7 +98,7 @@ class Factor:
             ) from None
 
     def rules(self) -> dict[str, Rule]:
-        """One rule per role (override)."""
+        """One rule declaration per role that has a rule (override)."""
         raise NotImplementedError
 
     def rule(self, variable: str) -> Rule:
@@ -117,7 +120,7 @@ class Factor:
     # ----- parameters ----------------------------------------------------------------------
     def prepare(self, params: Mapping[str, Any], check: bool = True) -> Any:
         """Validate ``params`` (unless ``check=False``, for callers that validated them
-        already) and precompute what the rules need (override)."""
+        already) and return them as a namespace (override)."""
         return SimpleNamespace(**params)
 
     def with_params(self, check: bool = True, **updates: Any) -> Any:
@@ -140,8 +143,8 @@ class Factor:
     def tied(self, tie: str) -> Factor:
         """Declare that this factor shares its parameters with every factor of the same
         ``tie`` (parameter tying, e.g. the N observation factors of an LGSSM). A compiled
-        program then accepts ``updates={tie: {...}}``, prepares them once and shares the
-        prepared parameters (and the kernels the rules cache in them) across the tie."""
+        program then accepts ``updates={tie: {...}}``, validates them once and shares them
+        across the tie."""
         self.tie = check_name(tie, f"factor '{self.name}': tie")
         return self
 
@@ -155,31 +158,6 @@ class Factor:
         return self
 
     # ----- evaluation ----------------------------------------------------------------------
-    def message(
-        self, to: str, incoming: Mapping[str, Any] | None = None, **options: Any
-    ) -> Any:
-        """The sum-product message toward variable ``to``.
-
-        ``incoming`` maps variable names (of the other edges the rule reads) to their
-        incoming messages. Missing ones raise a ``ValueError`` that lists what is needed.
-        """
-        rule = self.rule(to)
-        incoming = dict(incoming or {})
-        needed = self.inputs_for(to)
-        missing = [v for v in needed if v not in incoming]
-        if missing:
-            raise ValueError(
-                f"factor '{self.name}': the rule toward '{to}' needs incoming messages from "
-                f"{list(needed)}; missing {missing}"
-            )
-        bad = sorted(set(options) - set(rule.options))
-        if bad:
-            raise ValueError(
-                f"factor '{self.name}': the rule toward '{to}' takes no option(s) {bad}; "
-                f"its options are {list(rule.options)}"
-            )
-        return rule.fn(self.prepared, *(incoming[v] for v in needed), **options)
-
     def log_density(self, values: Mapping[str, Any]) -> Any:
         """log f(values) up to a constant, for brute-force checks (:mod:`fgraph.testing`).
 

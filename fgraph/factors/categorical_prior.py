@@ -21,11 +21,6 @@ from fgraph.variables import DiscreteVariable
 __all__ = ["CategoricalPrior"]
 
 
-def to_k(p: SimpleNamespace) -> Categorical:
-    """The prior itself is the message to k."""
-    return p.message
-
-
 class CategoricalPrior(Factor):
     """p(k) ∝ exp(log_p[k]), ``log_p`` of shape (..., |support|); −inf marks impossible states."""
 
@@ -48,7 +43,7 @@ class CategoricalPrior(Factor):
         return cls(name, k, gaussian_on_support(k.support, mean, precision).log_p)
 
     def rules(self) -> dict[str, Rule]:
-        return {"k": Rule(to_k)}
+        return {"k": Rule()}
 
     def prepare(self, params: dict[str, Any], check: bool = True) -> SimpleNamespace:
         k = self.roles["k"]

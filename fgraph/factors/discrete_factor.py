@@ -28,11 +28,6 @@ from fgraph.variables import DiscreteVariable
 __all__ = ["DiscreteFactor"]
 
 
-def _core_only(p: SimpleNamespace, *incoming: Any) -> Any:
-    raise ValueError("DiscreteFactor: its rules run on programs compiled by fgraph.core.compile "
-                     "(the old engine has none)")
-
-
 class DiscreteFactor(Factor):
     """``f(x_1, …, x_n) = exp(log_table[x_1, …, x_n])`` over the discrete ``variables``
     (edges ``v0``, ``v1``, … in that order); see the module docstring."""
@@ -67,7 +62,7 @@ class DiscreteFactor(Factor):
 
     def rules(self) -> dict[str, Rule]:
         roles = tuple(self.roles)
-        return {r: Rule(_core_only, tuple(o for o in roles if o != r)) for r in roles}
+        return {r: Rule(tuple(o for o in roles if o != r)) for r in roles}
 
     def prepare(self, params: dict[str, Any], check: bool = True) -> SimpleNamespace:
         T = np.asarray(params["log_table"], dtype=np.float64)

@@ -1,6 +1,7 @@
 """Discrete transition (conditional probability table) p(y = j | x = i) = T[i, j].
 
-Rules, in log space (log-sum-exp over the summed-out variable):
+Rules (:mod:`fgraph.core.rules.discrete`), in log space (log-sum-exp over the summed-out
+variable):
 
 - toward y: log μ_y(j) = logsumexp_i (log μ_x(i) + log T[i, j]);
 - toward x: log μ_x(i) = logsumexp_j (log T[i, j] + log μ_y(j)).
@@ -14,24 +15,11 @@ from typing import Any
 import numpy as np
 from scipy.special import logsumexp
 
-from fgraph.categorical import Categorical
 from fgraph.factors.base import Factor, Rule
 from fgraph.validation import check_shape
 from fgraph.variables import DiscreteVariable
 
 __all__ = ["DiscreteTransition"]
-
-
-def to_y(p: SimpleNamespace, msg_x: Categorical) -> Categorical:
-    """Forward: sum the table's rows against the message on x."""
-    log_p = logsumexp(np.asarray(msg_x.log_p)[..., :, None] + p.log_table, axis=-2)
-    return Categorical(p.support_y, log_p)
-
-
-def to_x(p: SimpleNamespace, msg_y: Categorical) -> Categorical:
-    """Backward: sum the table's columns against the message on y."""
-    log_p = logsumexp(p.log_table + np.asarray(msg_y.log_p)[..., None, :], axis=-1)
-    return Categorical(p.support_x, log_p)
 
 
 class DiscreteTransition(Factor):
@@ -50,7 +38,7 @@ class DiscreteTransition(Factor):
         super().__init__(name, {"y": y, "x": x}, check=check, log_table=log_table)
 
     def rules(self) -> dict[str, Rule]:
-        return {"y": Rule(to_y, ("x",)), "x": Rule(to_x, ("y",))}
+        return {"y": Rule(("x",)), "x": Rule(("y",))}
 
     def prepare(self, params: dict[str, Any], check: bool = True) -> SimpleNamespace:
         x, y = self.roles["x"], self.roles["y"]

@@ -2,8 +2,8 @@
 
 For a Gaussian variable the message is a point mass (a moment Gaussian with zero covariance);
 for a discrete variable it is a one-hot categorical (log 0 = −inf off the observed label).
-A variable with an Evidence factor is *clamped*: the engine sends this message out of it on
-every other edge, whatever else arrives (see :mod:`fgraph.engine`).
+A variable with an Evidence factor is *clamped*: a compiled program sends this message out of
+it on every other edge, whatever else arrives (see :mod:`fgraph.core.program`).
 """
 
 from __future__ import annotations
@@ -42,11 +42,6 @@ def point_mass_of(value: np.ndarray) -> PointMass:
         zeros.flags.writeable = False
         _ZEROS[d] = zeros
     return PointMass(value, zeros)
-
-
-def to_x(p: SimpleNamespace) -> Any:
-    """The clamp itself is the message."""
-    return p.message
 
 
 @dataclass(frozen=True, eq=False, slots=True)
@@ -90,7 +85,7 @@ class Evidence(Factor):
         super().__init__(name, {"x": x}, check=check, value=value)
 
     def rules(self) -> dict[str, Rule]:
-        return {"x": Rule(to_x)}
+        return {"x": Rule()}
 
     def prepare(self, params: dict[str, Any], check: bool = True) -> SimpleNamespace:
         x = self.roles["x"]

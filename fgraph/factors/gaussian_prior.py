@@ -19,11 +19,6 @@ from fgraph.variables import GaussianVariable
 __all__ = ["GaussianPrior"]
 
 
-def to_x(p: SimpleNamespace) -> MomentGaussian | CanonicalGaussian:
-    """The prior itself is the message to x."""
-    return p.message
-
-
 def _from_precision(mean: np.ndarray, prec: np.ndarray) -> MomentGaussian | CanonicalGaussian:
     """N(x; m, Λ⁻¹): moment form when Λ is positive definite (converted once, here, so
     that rules need not), exact canonical form when Λ is singular."""
@@ -57,7 +52,7 @@ class GaussianPrior(Factor):
         )
 
     def rules(self) -> dict[str, Rule]:
-        return {"x": Rule(to_x)}
+        return {"x": Rule()}
 
     def prepare(self, params: dict[str, Any], check: bool = True) -> SimpleNamespace:
         d = self.roles["x"].dim

@@ -38,10 +38,6 @@ __all__ = ["KINDS", "LearnedGaussianObservation"]
 KINDS = ("jax", "numpy", "torch")
 
 
-def _core_only(*args: Any, **kwargs: Any) -> Any:
-    raise ValueError("LearnedGaussianObservation runs on fgraph.core only (fgraph.core.compile)")
-
-
 class LearnedGaussianObservation(Factor):
     """``y ~ N(μ(x̂), Σ(x̂))`` from a batched callback (see the module docstring)."""
 
@@ -81,7 +77,7 @@ class LearnedGaussianObservation(Factor):
     def rules(self) -> dict[str, Rule]:
         roles = list(self.roles)
         targets = roles if self.has_jacobian else ["y"]
-        return {r: Rule(_core_only, inputs=tuple(o for o in roles if o != r)) for r in targets}
+        return {r: Rule(tuple(o for o in roles if o != r)) for r in targets}
 
     def prepare(self, params: dict[str, Any], check: bool = True) -> SimpleNamespace:
         jac = params["jacobian"]

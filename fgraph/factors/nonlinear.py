@@ -28,10 +28,6 @@ __all__ = ["METHODS", "Nonlinear"]
 METHODS = ("linearize", "unscented", "cubature")
 
 
-def _core_only(*args: Any, **kwargs: Any) -> Any:
-    raise ValueError("Nonlinear factors run on fgraph.core only (fgraph.core.compile)")
-
-
 class Nonlinear(Factor):
     """``y = f(x₁, …, xₙ) + noise``, ``noise ~ N(0, noise_cov)`` (see the module docstring)."""
 
@@ -82,7 +78,7 @@ class Nonlinear(Factor):
         _check_function(self)
 
     def rules(self) -> dict[str, Rule]:
-        return {r: Rule(_core_only, inputs=tuple(o for o in self.roles if o != r))
+        return {r: Rule(tuple(o for o in self.roles if o != r))
                 for r in self.roles}
 
     def prepare(self, params: dict[str, Any], check: bool = True) -> SimpleNamespace:

@@ -22,10 +22,6 @@ from fgraph.variables import GaussianVariable, PrecisionVariable
 __all__ = ["GammaPrior", "GaussianMeanPrecision", "WishartPrior"]
 
 
-def _core_only(*args: Any, **kwargs: Any) -> Any:
-    raise ValueError("variational factors run on fgraph.core only (fgraph.core.compile)")
-
-
 def _positive(x: Any, name: str) -> np.ndarray:
     a = check_finite(x, name)
     if np.any(a <= 0):
@@ -48,7 +44,7 @@ class GammaPrior(Factor):
         super().__init__(name, {"tau": tau}, check=check, shape=shape, rate=rate)
 
     def rules(self) -> dict[str, Rule]:
-        return {"tau": Rule(_core_only)}
+        return {"tau": Rule()}
 
     def prepare(self, params: dict[str, Any], check: bool = True) -> SimpleNamespace:
         if not check:
@@ -71,7 +67,7 @@ class WishartPrior(Factor):
         super().__init__(name, {"precision": precision}, check=check, df=df, scale=scale)
 
     def rules(self) -> dict[str, Rule]:
-        return {"precision": Rule(_core_only)}
+        return {"precision": Rule()}
 
     def prepare(self, params: dict[str, Any], check: bool = True) -> SimpleNamespace:
         if not check:
@@ -106,7 +102,7 @@ class GaussianMeanPrecision(Factor):
                          scale=scale)
 
     def rules(self) -> dict[str, Rule]:
-        return {r: Rule(_core_only, inputs=tuple(o for o in self.roles if o != r))
+        return {r: Rule(tuple(o for o in self.roles if o != r))
                 for r in self.roles}
 
     def prepare(self, params: dict[str, Any], check: bool = True) -> SimpleNamespace:

@@ -130,14 +130,13 @@ def _marks(passes: Sequence[NumberedPass]) -> _Marks:
 
 
 def collapsing(graph: FactorGraph, passes: Sequence[NumberedPass]) -> set[str]:
-    """Factors where a scheduled message collapses a mixture (a rule with the collapse option
-    run with ``collapse=True``)."""
+    """Factors where a scheduled message collapses a mixture (a rule declared
+    ``collapses=True``, scheduled with ``collapse=True``)."""
     out = set()
     for p in passes:
         for _, step in p.steps:
             if isinstance(step, Message) and step.collapse:
-                rule = graph.factors[step.factor].rule(step.variable)
-                if "collapse" in rule.options:
+                if graph.factors[step.factor].rule(step.variable).collapses:
                     out.add(step.factor)
     return out
 

@@ -47,8 +47,7 @@ def test_linear_gaussian_to_output_closed_form():
     f = LinearGaussian("f", y, [x1, x2], [A, B], S, offset=b)
     m1, m2 = rng.standard_normal(3), rng.standard_normal(2)
     expected = MomentGaussian(A @ m1 + B @ m2 + b, A @ P1 @ A.T + B @ P2 @ B.T + S)
-    assert_rule(f, "y", {"x1": MomentGaussian(m1, P1), "x2": MomentGaussian(m2, P2)}, expected,
-                core=True)
+    assert_rule(f, "y", {"x1": MomentGaussian(m1, P1), "x2": MomentGaussian(m2, P2)}, expected)
 
 
 @pytest.mark.parametrize("form", ["moment", "canonical", "point"])
@@ -71,8 +70,7 @@ def test_linear_gaussian_to_input_closed_form(form):
     V = Py + S + B @ Pu @ B.T
     Vi = np.linalg.inv(V)
     expected = CanonicalGaussian(A.T @ Vi @ (my - B @ mu), A.T @ Vi @ A)
-    assert_rule(f, "x", {"y": msg_y, "u": MomentGaussian(mu, Pu)}, expected, rtol=1e-9,
-                core=True)
+    assert_rule(f, "x", {"y": msg_y, "u": MomentGaussian(mu, Pu)}, expected, rtol=1e-9)
 
 
 def test_linear_gaussian_pull_back_keeps_improper_directions_exact():
@@ -101,13 +99,12 @@ def test_linear_gaussian_rules_against_quadrature_and_monte_carlo():
     f = LinearGaussian("f", y, [x], [[[1.7]]], [[0.4]], offset=[0.3])
     incoming = {"x": MomentGaussian(np.array([0.5]), np.array([[0.8]])),
                 "y": MomentGaussian(np.array([-0.2]), np.array([[0.6]]))}
-    check_rule_quadrature(f, "y", incoming, np.linspace(-3, 3, 7)[:, None], core=True)
-    check_rule_quadrature(f, "x", incoming, np.linspace(-3, 3, 7)[:, None], core=True)
+    check_rule_quadrature(f, "y", incoming, np.linspace(-3, 3, 7)[:, None])
+    check_rule_quadrature(f, "x", incoming, np.linspace(-3, 3, 7)[:, None])
     x2, y2 = GaussianVariable("x2", 2), GaussianVariable("y2", 2)
     rng = np.random.default_rng(3)
     g = LinearGaussian("g", y2, [x2], [rng.standard_normal((2, 2))], random_spd(rng, 2))
-    check_rule_monte_carlo(g, "y2", {"x2": MomentGaussian(np.zeros(2), random_spd(rng, 2))},
-                           core=True)
+    check_rule_monte_carlo(g, "y2", {"x2": MomentGaussian(np.zeros(2), random_spd(rng, 2))})
 
 
 def test_discrete_rules_against_enumeration():
@@ -118,15 +115,15 @@ def test_discrete_rules_against_enumeration():
     f = DiscreteTransition("T", b, a, np.log(T))
     incoming = {"a": Categorical(a.support, np.log(rng.random(3))),
                 "b": Categorical(b.support, np.log(rng.random(4)))}
-    check_rule_enumeration(f, "b", incoming, core=True)
-    check_rule_enumeration(f, "a", incoming, core=True)
+    check_rule_enumeration(f, "b", incoming)
+    check_rule_enumeration(f, "a", incoming)
 
 
 def test_priors_and_evidence_are_their_messages():
     x, k = GaussianVariable("x", 2), DiscreteVariable("k", (10, 20, 30))
     P = np.array([[2.0, 0.3], [0.3, 1.0]])
     assert_rule(GaussianPrior("p", x, [1.0, 2.0], P), "x", {},
-                MomentGaussian(np.array([1.0, 2.0]), P), core=True)
+                MomentGaussian(np.array([1.0, 2.0]), P))
     L = np.diag([2.0, 0.0])  # singular precision stays exact (canonical)
     got = core.single.message(GaussianPrior("q", x, [1.0, 2.0], precision=L), "x")
     np.testing.assert_allclose(got.prec, L)
@@ -348,16 +345,15 @@ def test_switching_rules_closed_forms():
     mix = np.einsum("k,kij->ij", w, table)
     Li = np.linalg.inv(Py + mix)
     assert_rule(f, "x", {"y": MomentGaussian(my, Py), "k": msg_k},
-                CanonicalGaussian(C.T @ Li @ my, C.T @ Li @ C), core=True)
+                CanonicalGaussian(C.T @ Li @ my, C.T @ Li @ C))
     assert_rule(f, "y", {"x": MomentGaussian(mx, Px), "k": msg_k},
-                MomentGaussian(C @ mx, C @ Px @ C.T + mix), core=True)
+                MomentGaussian(C @ mx, C @ Px @ C.T + mix))
     from scipy.stats import multivariate_normal
 
     ev = [multivariate_normal(my, Py + table[i] + C @ Px @ C.T).logpdf(C @ mx) for i in range(3)]
     assert_rule(f, "k", {"y": MomentGaussian(my, Py), "x": MomentGaussian(mx, Px)},
-                Categorical(f.roles["k"].support, np.array(ev)), core=True)
-    check_rule_monte_carlo(f, "k", {"y": MomentGaussian(my, Py), "x": MomentGaussian(mx, Px)},
-                           core=True)
+                Categorical(f.roles["k"].support, np.array(ev)))
+    check_rule_monte_carlo(f, "k", {"y": MomentGaussian(my, Py), "x": MomentGaussian(mx, Px)})
 
 
 def test_switching_decided_k_and_nullspace_prior():
