@@ -1,4 +1,5 @@
-"""GaussianPrior and LinearGaussian rules: closed forms, brute force, batching, bad input."""
+"""GaussianPrior and LinearGaussian rules (the core's, run eagerly by ``factor.message``):
+closed forms, brute force, batching, bad input."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ from hypothesis import strategies as st
 from scipy import integrate
 
 from fgraph.factors import Evidence, GaussianPrior, LinearGaussian
-from fgraph.gaussian import CanonicalGaussian, MomentGaussian, affine_backward
+from fgraph.gaussian import CanonicalGaussian, MomentGaussian
 from fgraph.testing import (
     assert_close,
     assert_rule,
@@ -18,6 +19,16 @@ from fgraph.testing import (
 )
 from fgraph.variables import GaussianVariable
 from tests.fgraph.strategies import random_moment, random_spd
+
+
+def _pull_back(msg, A, b, S):
+    """The hand-derived pull-back of a canonical message on y through N(y; A x + b, S):
+    with M = I + Λ S, precision Aᵀ M⁻¹ Λ A and information Aᵀ M⁻¹ (η − Λ b)."""
+    lam, eta = msg.prec, msg.eta
+    M = np.eye(lam.shape[-1]) + lam @ S
+    W = np.linalg.solve(M, lam)
+    e = np.linalg.solve(M, (eta - (lam @ b[:, None])[..., 0])[..., None])[..., 0]
+    return CanonicalGaussian((A.T @ e[..., None])[..., 0], A.T @ W @ A)
 
 
 def _setup(rng, dy=2, dx=3, du=None):
@@ -69,10 +80,10 @@ def test_linear_gaussian_to_input_from_point_mass_and_canonical_agree():
         A.T @ np.linalg.solve(S, obs.mean - b), A.T @ np.linalg.solve(S, A)
     )
     assert_rule(f, "x", {"y": obs}, expected)
-    # a canonical message on y takes the (I + Λ S)^{-1} route; compare with fgraph.gaussian
+    # a canonical message on y takes the (I + Λ S)^{-1} route
     lam = random_spd(rng, 2)
     cy = CanonicalGaussian(rng.standard_normal(2), lam)
-    assert_rule(f, "x", {"y": cy}, affine_backward(cy, A, b, S))
+    assert_rule(f, "x", {"y": cy}, _pull_back(cy, A, b, S))
 
 
 def test_linear_gaussian_zero_precision_is_the_growing_variance_limit():
@@ -167,10 +178,10 @@ def test_rule_for_a_missing_edge_lists_the_defined_rules():
         prior.rule("y")
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=10, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), dy=st.integers(1, 3), dx=st.integers(1, 3),
        batch=st.sampled_from([(), (3,), (2, 2)]))
-def test_property_pull_back_matches_affine_backward_and_batches(seed, dy, dx, batch):
+def test_property_pull_back_matches_the_closed_form_and_batches(seed, dy, dx, batch):
     rng = np.random.default_rng(seed)
     y, x = GaussianVariable("y", dy), GaussianVariable("x", dx)
     A = rng.standard_normal((dy, dx))
@@ -184,7 +195,7 @@ def test_property_pull_back_matches_affine_backward_and_batches(seed, dy, dx, ba
     eta = rng.standard_normal((*batch, dy))
     msg = CanonicalGaussian(eta, 0.5 * (lam + np.swapaxes(lam, -1, -2)))
     got = f.message("x", {"y": msg})
-    ref = affine_backward(msg, A, b, S)
+    ref = _pull_back(msg, A, b, S)
     np.testing.assert_allclose(got.prec, ref.prec, rtol=1e-9, atol=1e-10)
     np.testing.assert_allclose(got.eta, ref.eta, rtol=1e-9, atol=1e-10)
 

@@ -1,4 +1,8 @@
-"""The user-facing harness must catch wrong rules, with messages that say where."""
+"""The user-facing harness must catch wrong rules, with messages that say where.
+
+The wrong rules are registered in the core's rule table under families of their own (the
+adapters of LinearGaussian and DiscreteTransition reused), as a user's factor would be.
+"""
 
 from __future__ import annotations
 
@@ -6,9 +10,12 @@ import numpy as np
 import pytest
 
 from fgraph.categorical import Categorical, Support
+from fgraph.core import messages as M
+from fgraph.core.families import adapter, register
+from fgraph.core.rules import rule
+from fgraph.core.rules.gaussian import to_input
 from fgraph.factors import DiscreteTransition, Factor, LinearGaussian, Rule
-from fgraph.factors.linear_gaussian import to_input, to_output
-from fgraph.gaussian import CanonicalGaussian, MomentGaussian
+from fgraph.gaussian import MomentGaussian
 from fgraph.testing import assert_rule, check_rule_enumeration, check_rule_monte_carlo
 from fgraph.variables import DiscreteVariable, GaussianVariable
 
@@ -16,15 +23,31 @@ from fgraph.variables import DiscreteVariable, GaussianVariable
 class _OffByOneScale(LinearGaussian):
     """A deliberately wrong rule toward x: the precision is doubled."""
 
-    def rules(self):
-        rules = super().rules()
+    family = "TestOffByOneScale"
 
-        def wrong(p, msg_y):
-            good = to_input(0, p, msg_y)
-            return CanonicalGaussian(good.eta, 2.0 * good.prec)
 
-        rules["x1"] = Rule(wrong, ("y",))
-        return rules
+class _Swapped(DiscreteTransition):
+    """A deliberately wrong rule toward y: the labels reversed."""
+
+    family = "TestSwapped"
+
+
+_y0, _x0 = GaussianVariable("y", 1), GaussianVariable("x", 1)
+register("TestOffByOneScale", adapter(LinearGaussian("lg", _y0, [_x0], [[[1.0]]], [[1.0]])))
+_d = DiscreteVariable("d", (0, 1))
+register("TestSwapped", adapter(DiscreteTransition("T", _d, DiscreteVariable("e", (0, 1)),
+                                                   np.log(np.full((2, 2), 0.5)))))
+
+
+@rule("TestOffByOneScale", "x", M.Gaussian)
+def _wrong_scale(p, y, *, i):
+    good = to_input(p, y, i=i)
+    return M.Canonical(good.eta, 2.0 * good.prec)
+
+
+@rule("TestSwapped", "y", M.Discrete)
+def _wrong_labels(p, x):
+    return M.categorical_from_log(M.log_probs(x)[::-1])
 
 
 def _pair():
@@ -40,7 +63,7 @@ def test_assert_rule_reports_the_factor_edge_and_entry():
     with pytest.raises(AssertionError, match=r"factor 'lg' \(LinearGaussian\), rule toward 'y' "
                                              r"\(mean\): max error"):
         assert_rule(f, "y", {"x": gx}, MomentGaussian(np.zeros(2), np.eye(2)))
-    assert_rule(f, "y", {"x": gx}, to_output(f.prepared, gx))
+    assert_rule(f, "y", {"x": gx}, MomentGaussian(A @ np.ones(2), A @ A.T + np.eye(2)))
 
 
 def test_monte_carlo_catches_a_wrong_rule_and_passes_the_right_one():
@@ -52,14 +75,6 @@ def test_monte_carlo_catches_a_wrong_rule_and_passes_the_right_one():
     bad = _OffByOneScale("bad", y, [x], [A], np.eye(2))
     with pytest.raises(AssertionError, match=r"factor 'bad'.*rule toward 'x'.*SE > 5"):
         check_rule_monte_carlo(bad, "x", {"y": gy}, n_samples=100_000, seed=0)
-
-
-class _Swapped(DiscreteTransition):
-    def rules(self):
-        def wrong(p, msg_x):
-            return Categorical(p.support_y, msg_x.log_p[..., ::-1])
-
-        return {**super().rules(), "y": Rule(wrong, ("x",))}
 
 
 def test_enumeration_and_monte_carlo_catch_a_wrong_discrete_rule():
@@ -80,7 +95,7 @@ class _OneWay(Factor):
         super().__init__(name, {"a": a, "b": b})
 
     def rules(self):
-        return {"a": Rule(lambda p, m: m, ("b",))}
+        return {"a": Rule(("b",))}
 
 
 def test_missing_rule_lists_the_defined_ones():
