@@ -11,7 +11,6 @@ from fgraph.categorical import (
     Support,
     categorical,
     gaussian_on_support,
-    product,
     uniform,
 )
 from tests.fgraph.strategies import rngs
@@ -72,24 +71,11 @@ def test_entropy_against_scipy(c):
     np.testing.assert_allclose(c.entropy(), ref, rtol=1e-10, atol=1e-12)
 
 
-@PROPS
-@given(categoricals(), categoricals())
-def test_product_against_enumeration(a, b):
-    out = product(a, b)
-    joint = np.exp(a.log_p) * np.exp(b.log_p)  # unnormalised, label by label
-    np.testing.assert_allclose(np.exp(out.log_p), joint, rtol=1e-12, atol=1e-300)
-    alive = joint.sum(-1) > 0  # rows whose supports overlap
-    live = Categorical(K, out.log_p[alive])
-    np.testing.assert_allclose(live.probs(), joint[alive] / joint[alive].sum(-1, keepdims=True),
-                               rtol=1e-10, atol=1e-300)
-    np.testing.assert_array_equal(a.product(b).log_p, out.log_p)
-
-
-def test_product_of_disjoint_supports_weights_is_caught_by_constructor():
+def test_disjoint_weights_are_caught_by_the_constructor():
     a = categorical(Support([1, 2]), [0.0, -np.inf])
     b = categorical(Support([1, 2]), [-np.inf, 0.0])
     with pytest.raises(ValueError, match=r"q\(k\) \(log_p\): every label has zero probability"):
-        categorical(a.support, product(a, b).log_p, name="q(k)")
+        categorical(a.support, a.log_p + b.log_p, name="q(k)")
 
 
 @PROPS
@@ -128,10 +114,10 @@ def test_batched_equals_looped():
     rng = np.random.default_rng(0)
     a = Categorical(K, rng.standard_normal((2, 3, 8)))
     b = Categorical(K, rng.standard_normal((2, 3, 8)))
-    batched = [product(a, b).probs(), a.entropy(), a.mode_index(), a.log_normalizer()]
+    batched = [b.probs(), a.entropy(), a.mode_index(), a.log_normalizer()]
     for idx in np.ndindex(2, 3):
         ai, bi = Categorical(K, a.log_p[idx]), Categorical(K, b.log_p[idx])
-        single = [product(ai, bi).probs(), ai.entropy(), ai.mode_index(), ai.log_normalizer()]
+        single = [bi.probs(), ai.entropy(), ai.mode_index(), ai.log_normalizer()]
         for got, ref in zip(batched, single):
             np.testing.assert_allclose(got[idx], ref, rtol=1e-12, atol=1e-12)
     assert uniform(K, (4,)).entropy().shape == (4,)
@@ -154,8 +140,6 @@ def test_bad_input_names_the_message():
         categorical(K, [0, np.inf, 0, 0, 0, 0, 0, 0], name="mu_8")
     with pytest.raises(ValueError, match=r"every label has zero probability .* \(1,\)"):
         categorical(K, np.vstack([np.zeros(8), np.full(8, -np.inf)]), name="mu_8")
-    with pytest.raises(ValueError, match=r"product: message 1 has support \[1, 2\]"):
-        product(uniform(Support([1, 3])), uniform(Support([1, 2])))
     with pytest.raises(ValueError, match="non-numeric"):
         gaussian_on_support(Support(["a", "b"]), 0.0, 1.0)
 

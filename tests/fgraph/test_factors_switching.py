@@ -1,4 +1,5 @@
-"""SwitchingGaussianObservation: the paper's messages ⑤ and ⑧, brute force, the callback."""
+"""SwitchingGaussianObservation (the core's rules, run eagerly by ``factor.message``): the
+backward message to the state, the per-k evidence, brute force, the callback."""
 
 from __future__ import annotations
 
@@ -6,10 +7,9 @@ import numpy as np
 import pytest
 
 from fgraph.categorical import Categorical, Support, gaussian_on_support
-from fgraph.factors import PulledBackMixture, SwitchingGaussianObservation
+from fgraph.factors import SwitchingGaussianObservation
 from fgraph.gaussian import CanonicalGaussian, MomentGaussian
-from fgraph.mixture import GaussianMixture
-from fgraph.testing import assert_close, assert_rule, check_rule_monte_carlo
+from fgraph.testing import assert_rule, check_rule_monte_carlo
 from fgraph.variables import DiscreteVariable, GaussianVariable
 from tests.fgraph.strategies import random_moment, random_spd
 
@@ -74,27 +74,25 @@ def test_message_to_state_has_exact_zero_precision_on_the_nullspace():
         assert np.abs(approx.prec - msg.prec).max() <= 1.01 / s2
 
 
-def test_uncollapsed_message_to_state_against_monte_carlo():
-    """The exact mixture Σ_k w_k N(Cs; m_y, Λ_k) = E_{y, k}[N(y; Cs, Σ_k)]."""
+def test_message_to_state_is_the_moment_matched_mixture_against_monte_carlo():
+    """The mixture Σ_k w_k N(Cs; m_y, Λ_k) = E_{y, k}[N(y; Cs, Σ_k)], moment-matched in
+    observation space: N(Cs; m_y, Σ_k w_k Λ_k); its covariance against sampling of z = y + e."""
     rng = np.random.default_rng(1)
     f, _y, _s, k = _factor()
     gy = random_moment(rng, 2)
     mk = Categorical(k.support, np.log([0.1, 0.2, 0.3, 0.4]))
-    exact = f.message("s", {"y": gy, "k": mk}, collapse=False)
-    assert isinstance(exact, PulledBackMixture)
-    n = 200_000
-    ys = gy.mean + rng.standard_normal((n, 2)) @ np.linalg.cholesky(gy.cov).T
-    ks = rng.choice(4, size=n, p=mk.probs())
-    for point in rng.standard_normal((3, 4)):
-        vals = np.exp(f.log_density({"y": ys, "s": np.broadcast_to(point, (n, 4)), "k": ks}))
-        est, se = vals.mean(), vals.std() / np.sqrt(n)
-        assert abs(np.exp(exact.log_value(point)) - est) < 5 * se
-    # its collapse is the analytic first two moments of the observation-space mixture
     lam = gy.cov + _table(K_LABELS)
     col = f.message("s", {"y": gy, "k": mk})
     z_cov = np.linalg.inv(col.prec[:2, :2])
     np.testing.assert_allclose(z_cov, np.einsum("k,kij->ij", mk.probs(), lam), atol=1e-12)
     np.testing.assert_allclose(z_cov @ col.eta[:2], gy.mean, atol=1e-12)
+    n = 200_000
+    ks = rng.choice(4, size=n, p=mk.probs())
+    z = (gy.mean + rng.standard_normal((n, 2)) @ np.linalg.cholesky(gy.cov).T
+         + (np.linalg.cholesky(_table(K_LABELS))[ks] @ rng.standard_normal((n, 2, 1)))[..., 0])
+    emp = np.cov(z.T)
+    se = np.sqrt((np.diag(z_cov)[:, None] * np.diag(z_cov)[None, :] + z_cov**2) / n)
+    assert np.all(np.abs(emp - z_cov) < 6 * se)
 
 
 def test_message_to_k_is_the_per_k_evidence_and_matches_monte_carlo():
@@ -110,16 +108,13 @@ def test_message_to_k_is_the_per_k_evidence_and_matches_monte_carlo():
     check_rule_monte_carlo(f, "k", {"y": gy, "s": gs}, n_samples=200_000, seed=3)
 
 
-def test_message_to_y_mixture_and_its_collapse_match_sampling():
+def test_message_to_y_is_the_collapsed_mixture_and_matches_sampling():
     rng = np.random.default_rng(4)
     f, _y, _s, k = _factor()
     gs = random_moment(rng, 4)
     mk = Categorical(k.support, np.log([0.4, 0.3, 0.2, 0.1]))
-    mix = f.message("y", {"s": gs, "k": mk}, collapse=False)
-    cov = C_POS @ gs.cov @ C_POS.T + _table(K_LABELS)
-    expected = GaussianMixture(np.log(mk.probs()), np.broadcast_to(C_POS @ gs.mean, (4, 2)), cov)
-    assert_close(mix, expected)
-    col = f.message("y", {"s": gs, "k": mk})
+    cov = C_POS @ gs.cov @ C_POS.T + np.einsum("k,kij->ij", mk.probs(), _table(K_LABELS))
+    col = assert_rule(f, "y", {"s": gs, "k": mk}, MomentGaussian(C_POS @ gs.mean, cov))
     n = 200_000
     xs = gs.mean + rng.standard_normal((n, 4)) @ np.linalg.cholesky(gs.cov).T
     ks = rng.choice(4, size=n, p=mk.probs())
@@ -190,15 +185,12 @@ def _diagonal_pair(rng, batch, sigma2):
     return fd, ff, k
 
 
-@pytest.mark.parametrize("batch", [(), (5,), (70,)])
+@pytest.mark.parametrize("batch", [(), (5,)])
 @pytest.mark.parametrize("sigma2", [None, 1e4])
-@pytest.mark.parametrize("kernels_on", [True, False])
-def test_diagonal_tables_give_the_dense_tables_messages(monkeypatch, batch, sigma2, kernels_on):
+def test_diagonal_tables_give_the_dense_tables_messages(batch, sigma2):
     """``diagonal=True``: every rule gives exactly the messages of the dense table."""
-    from fgraph import kernels
     from fgraph.factors.evidence import one_hot
 
-    monkeypatch.setattr(kernels, "ENABLED", kernels.ENABLED and kernels_on)
     rng = np.random.default_rng(len(batch))
     fd, ff, k = _diagonal_pair(rng, batch, sigma2)
     gy = MomentGaussian(rng.standard_normal((*batch, 2)), random_spd(rng, 2))
@@ -217,11 +209,11 @@ def test_diagonal_tables_give_the_dense_tables_messages(monkeypatch, batch, sigm
     values = {"y": rng.standard_normal((*batch, 2)), "s": rng.standard_normal((*batch, 4)),
               "k": rng.integers(0, len(K_LABELS), batch)}
     np.testing.assert_array_equal(fd.log_density(values), ff.log_density(values))
-    # a new table of diagonals through the engine's update path (unchecked)
+    # a new table of diagonals through a program's update path (unchecked)
     new = rng.uniform(0.1, 2.0, (*batch, len(K_LABELS), 2))
     p = fd.with_params(False, covariance=new)
-    assert p.diag is new and p.kernel_table[0] is new
     np.testing.assert_array_equal(p.table[..., 1, 1], new[..., 1])
+    np.testing.assert_array_equal(p.table[..., 0, 1], 0.0)
 
 
 def test_diagonal_tables_are_validated():

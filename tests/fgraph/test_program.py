@@ -1,4 +1,5 @@
-"""The engine: exact beliefs on trees, flooding, decisions, compiled re-runs, batching."""
+"""Compiled programs (fgraph.compile / fgraph.run, on fgraph.core): exact beliefs on trees,
+flooding, decisions, re-runs on new parameters, batching, named errors."""
 
 from __future__ import annotations
 
@@ -87,7 +88,8 @@ def test_flooding_on_a_loop_reports_convergence():
 def test_decide_clamps_the_variable_at_its_mode():
     rng = np.random.default_rng(3)
     g = discrete_tree(rng)
-    sched = Schedule((Message("pa", "a"), Decide("a"), Message("ab", "b"), Message("ac", "c")))
+    sched = Schedule((Message("pa", "a"), Decide("a"), Message("ab", "b"),
+                      Message("ac", "c"))).with_partial(["a"])  # decide on the prior alone
     res = run(g, sched)
     mode = int(np.argmax(g.factor("pa").prepared.message.log_p))
     assert res.decisions == {"a": mode}
@@ -106,7 +108,7 @@ def test_compiled_program_reruns_on_new_parameters_like_a_fresh_graph():
     fresh = run(g, tree_schedule(g))
     for n in "abcd":
         np.testing.assert_allclose(rerun.belief(n).log_p, fresh.belief(n).log_p, atol=1e-14)
-    with pytest.raises(ValueError, match=r"has no factor or tie 'nope'"):
+    with pytest.raises(ValueError, match=r"has no factor, tie or series 'nope'"):
         prog.run({"nope": {}})
     with pytest.raises(ValueError, match=r"factor 'pa'.*no parameter\(s\) \['bogus'\]"):
         prog.run({"pa": {"bogus": 1}})
@@ -143,20 +145,21 @@ def test_gaussian_belief_is_the_posterior_and_improper_beliefs_stay_canonical():
     assert isinstance(belief, MomentGaussian)
     np.testing.assert_allclose(belief.mean, K @ [0.5], atol=1e-14)
     np.testing.assert_allclose(belief.cov, P - K @ H @ P, atol=1e-14)
-    only_obs = run(g, Schedule((Message("obs", "x"),))).belief("x")
+    only_obs = run(g, Schedule((Message("obs", "x"),)).with_partial(["x"])).belief("x")
     assert isinstance(only_obs, CanonicalGaussian)  # rank-1 precision: improper
     assert res.belief("y").mean[0] == 0.5  # clamped
 
 
 def test_schedule_errors_name_the_step_and_variable():
     g = _gaussian_pair()
-    with pytest.raises(ValueError, match=r"schedule step 0 \(decide x\): no message has reached"):
+    with pytest.raises(ValueError, match=r"schedule step 0 \(decide x\): the belief of 'x' "
+                                         r"lacks the messages prior -> x, obs -> x"):
         compile(g, Schedule((Decide("x"),)))
     with pytest.raises(ValueError, match=r"variable 'y' is already clamped"):
-        compile(g, Schedule((Message("obs", "y"), Decide("y"))))
+        compile(g, Schedule((Message("prior", "x"), Message("obs", "y"), Decide("y"))))
     with pytest.raises(ValueError, match=r"no factor 'nope'"):
         compile(g, Schedule((Message("nope", "x"),)))
-    res = run(g, Schedule((Message("prior", "x"),)))
+    res = run(g, Schedule((Message("prior", "x"),)).with_partial(["x"]))
     with pytest.raises(ValueError, match=r"no message obs -> x was computed"):
         res.message("obs", "x")
 
@@ -165,7 +168,7 @@ def test_ties_must_join_one_family():
     g = _gaussian_pair()
     g.factor("prior").tied("shared")
     g.factor("obs").tied("shared")
-    with pytest.raises(ValueError, match=r"tie 'shared': ties factors of different families"):
+    with pytest.raises(ValueError, match=r"tie or series 'shared' groups factors of different families"):
         compile(g, tree_schedule(g))
 
 
@@ -203,16 +206,8 @@ def test_new_callback_tables_in_updates_match_a_fresh_graph_checked_or_not():
         np.testing.assert_allclose(res.belief("s").mean, fresh.belief("s").mean, atol=1e-14)
         np.testing.assert_allclose(res.belief("k").log_p, fresh.belief("k").log_p, atol=1e-14)
         assert res.decisions == fresh.decisions
-    assert len(calls) == 1  # the callback is called once per run, for all k
-
-
-def test_an_uncollapsed_mixture_cannot_be_multiplied():
-    g = _switching_graph(np.stack([np.eye(2) * v for v in (1.0, 0.5, 0.25)]))
-    sched = Schedule((Message("goal", "y"), Message("pk", "k"),
-                      Message("obs", "s", collapse=False), Message("belief", "s")))
-    res = run(g, sched)
-    with pytest.raises(ValueError, match="PulledBackMixture message has no closed-form product"):
-        res.belief("s")
+    # the callback is called with all of k's labels at once (to validate, then to compile)
+    assert calls and all(list(c) == [50, 100, 200] for c in calls)
 
 
 def test_gaussian_loopy_flooding_converges_to_the_exact_means():
@@ -231,26 +226,3 @@ def test_gaussian_loopy_flooding_converges_to_the_exact_means():
     post, sl = dense_joint(g, {})
     for n in "abc":
         np.testing.assert_allclose(res.belief(n).mean, post[sl(n)], rtol=0, atol=1e-9)
-
-
-def test_products_are_released_after_their_last_reader():
-    """A variable→factor product is dropped once the last step that reads it ran; every
-    message, belief and decision is the same as with the products kept."""
-    from fgraph import compile as compile_schedule
-
-    g = discrete_tree(np.random.default_rng(5))
-    sched = tree_schedule(g)
-    program = compile_schedule(g, sched)
-    products = [s for key, s in program.slot_of.items() if key[0] == "#product"]
-    assert products and all(any(s in st[5] for st in program.steps) for s in products)
-    freed = program.run()
-    assert all(freed._msgs[s] is None for s in products)
-    program.steps = [(*st[:5], ()) for st in program.steps]
-    kept = program.run()
-    assert any(kept._msgs[s] is not None for s in products)
-    for key, msg in kept.messages.items():
-        np.testing.assert_array_equal(freed.messages[key].log_p, msg.log_p)
-    for n in "abcd":
-        np.testing.assert_array_equal(freed.belief(n).probs(), kept.belief(n).probs())
-    flooding = compile_schedule(g, flooding_schedule(g))  # iterated: products are kept
-    assert not any(st[5] for st in flooding.steps)
