@@ -7,8 +7,7 @@ Prints, on this machine, measured in the same run:
 2. the same figure against RxInfer's published 91 ms (Julia, Apple M4 Max);
 3. the throughput of batched smoothing of 1000 independent chains against the looped
    single-chain run (target: at least 20x per chain);
-4. the engine's per-step overhead: a compiled program of trivial rules;
-5. a planning schedule (the point-mass AIF model, horizon 10): time per plan, single and
+4. a planning schedule (the point-mass AIF model, horizon 10): time per plan, single and
    batched over 1000 agents.
 
 Run: ``nice python3 benchmarks/bench_lgssm.py [--repeats 7] [--chains 1000]``.
@@ -24,10 +23,6 @@ import time
 import numpy as np
 from machine import cpu_model  # benchmarks/machine.py (run as a script)
 
-from fgraph import FactorGraph, Schedule, compile
-from fgraph.factors import Factor, Rule
-from fgraph.schedule import Message
-from fgraph.variables import GaussianVariable
 from fgraph_models import lgssm, point_mass
 
 RXINFER_MS = 91.0
@@ -45,8 +40,6 @@ def problem(N: int, seed: int, chains: int | None = None):
     shape = (N, 2) if chains is None else (chains, N, 2)
     y = rng.normal(size=shape)
     return y, A, C, Q, R, m0, P0
-
-
 
 
 def numpy_kf_rts(y, A, C, Q, R, m0, P0):
@@ -106,27 +99,6 @@ def interleaved(fns, repeats: int, paired: list | None = None) -> list[float]:
     return best
 
 
-class _Copy(Factor):
-    family = "Copy"
-
-    def rules(self):
-        return {"a": Rule(lambda p, m: m, ("b",)), "b": Rule(lambda p, m: m, ("a",))}
-
-
-def engine_overhead(n_steps: int, repeats: int) -> float:
-    """Seconds per step of a compiled program whose rules return their input."""
-    g = FactorGraph("overhead")
-    from fgraph.factors import GaussianPrior
-
-    vs = [GaussianVariable(f"v{i}", 1) for i in range(n_steps + 1)]
-    g.add(GaussianPrior("p", vs[0], np.zeros(1), np.eye(1)))
-    for i in range(n_steps):
-        g.add(_Copy(f"c{i}", {"a": vs[i + 1], "b": vs[i]}))
-    steps = [Message("p", "v0")] + [Message(f"c{i}", f"v{i + 1}") for i in range(n_steps)]
-    prog = compile(g, Schedule(tuple(steps)))
-    return best_of(prog.run, repeats) / (n_steps + 1)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=1000)
@@ -173,8 +145,6 @@ def main() -> None:
           f"batched {t_batch * 1e3:.1f} ms total = {per_chain * 1e6:.1f} us/chain -> "
           f"{t_loop / per_chain:.0f}x throughput (target >= 20x; batched vs looped "
           f"max |diff| {loop_check:.1e})")
-    ov = engine_overhead(2000, args.repeats)
-    print(f"[4] engine overhead per compiled step (identity rules): {ov * 1e6:.2f} us")
     T = 10
     n_steps = len(point_mass._program(T, point_mass.PointMassConfig()).schedule)
     mean, cov = np.array([0.0, 0.0]), 1e-4 * np.eye(2)
@@ -183,7 +153,7 @@ def main() -> None:
     point_mass.plan(means, cov, 1.0, T=T)
     t_one, t_many = interleaved([lambda: point_mass.plan(mean, cov, 1.0, T=T),
                                  lambda: point_mass.plan(means, cov, 1.0, T=T)], args.repeats)
-    print(f"[5] point-mass AIF plan, T={T} ({n_steps} message/decision steps): "
+    print(f"[4] point-mass AIF plan, T={T} ({n_steps} message/decision steps): "
           f"{t_one * 1e3:.3f} ms per plan; 1000 agents batched {t_many * 1e3:.2f} ms = "
           f"{t_many / 1000 * 1e6:.2f} us per agent")
 

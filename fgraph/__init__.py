@@ -7,8 +7,7 @@ rule is written once, in :mod:`fgraph.core.rules`. Importing fgraph turns on JAX
 for the whole process.
 """
 
-from fgraph.core import NonFiniteMessage, Program, Result, compile, run
-from fgraph.core import single
+from fgraph.core import NonFiniteMessage, Program, Result, compile, run, single
 from fgraph.factors import (
     CategoricalPrior,
     DiscreteFactor,

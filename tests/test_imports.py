@@ -134,7 +134,7 @@ def test_no_import_cycles() -> None:
 #: is imported in a child forked from that state, which has imported nothing of ours.
 _DRIVER = r"""
 import importlib, json, os, sys
-for lib in ("numpy", "scipy", "networkx", "matplotlib.pyplot", "numba", "tqdm", "h5py", "torch",
+for lib in ("numpy", "scipy", "networkx", "matplotlib.pyplot", "jax", "tqdm", "h5py", "torch",
             "safetensors", "pandas", "dask", "distributed", "sionna.rt", "graphviz"):
     try:
         importlib.import_module(lib)

@@ -168,7 +168,8 @@ def test_ties_must_join_one_family():
     g = _gaussian_pair()
     g.factor("prior").tied("shared")
     g.factor("obs").tied("shared")
-    with pytest.raises(ValueError, match=r"tie or series 'shared' groups factors of different families"):
+    with pytest.raises(ValueError, match=r"tie or series 'shared' groups factors of "
+                                         r"different families"):
         compile(g, tree_schedule(g))
 
 
