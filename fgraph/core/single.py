@@ -1,6 +1,6 @@
 """One rule of the compiled core on public messages, eagerly: ``message(factor, to, incoming)``.
 
-The unit under test of :mod:`fgraph.testing` (``core=True``): the factor's declared
+The unit under test of :mod:`fgraph.testing` (and ``factor.message``): the factor's declared
 parameters and the incoming public, batch-first messages are put in the compiled layout,
 the rule that :mod:`fgraph.core.rules` dispatches for their types runs once without
 ``jax.jit``, and the result comes back as a public message. The same rule source is what a
