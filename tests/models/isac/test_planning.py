@@ -307,9 +307,8 @@ def test_repeat_rows_equals_numpy_repeat(shape):
 
 @pytest.mark.parametrize("batch", [(), (70,)])
 def test_a_plan_is_not_changed_by_the_next_one(batch):
-    """Nothing a plan returns aliases memory that a later plan writes (the fused program's
-    tables, the read-out's temporaries): a second plan leaves the first one's arrays as they
-    were."""
+    """Nothing a plan returns aliases memory that a later plan writes: a second plan leaves
+    the first one's arrays as they were."""
     rng = np.random.default_rng(41)
     cfg = IsacConfig()
     mean, cov = random_belief(rng, batch)
@@ -321,19 +320,16 @@ def test_a_plan_is_not_changed_by_the_next_one(batch):
     plan(mean2, cov2, random_desired(rng, batch), CountingCkm(scale=3.0), cfg)
     for name in names:
         np.testing.assert_array_equal(getattr(first, name), before[name], err_msg=name)
-    assert np.all(np.isfinite(first.forward_mean))  # the lazy inspection quantities still work
+    assert np.all(np.isfinite(first.forward_mean))  # the inspection quantities too
 
 
 @pytest.mark.parametrize("batch", [(), (70,)])
 def test_arrays_rewritten_in_place_plan_as_fresh_ones(batch):
     """A caller that keeps its belief and desired arrays and writes each step's values into
-    them (a closed loop's buffers) gets the plan of the new values: the fused program never
-    takes a caller's array for one it has already loaded because it is the same object."""
-    from fgraph_models.isac.model import planning
-
+    them (a closed loop's buffers) gets the plan of the new values: no compiled program takes
+    a caller's array for one it has already read because it is the same object."""
     rng = np.random.default_rng(43)
-    cfg = IsacConfig(sigma2=2e3)  # a config of its own: its fused program is built here
-    planning._FUSED.pop((cfg, cfg.horizon), None)
+    cfg = IsacConfig(sigma2=2e3)
     mean, cov = random_belief(rng, batch)
     desired = random_desired(rng, batch)
     plan(mean, cov, desired, CountingCkm(), cfg)
