@@ -99,7 +99,7 @@ def test_check_spd_verdicts_against_the_eigenvalues():
             if failure is None or (failure == "definite" and not strict):
                 assert got is None, got
                 eig = np.linalg.eigvalsh(cov)[..., 0].min()
-                assert eig > (0 if strict else -1e-9 * np.abs(cov).max())
+                assert eig > 0 if strict else eig >= -1e-9 * np.abs(cov).max()
             elif failure == "definite":
                 assert got.startswith("c is not positive definite"), got
             else:
