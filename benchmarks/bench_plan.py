@@ -167,6 +167,11 @@ def print_parts(cfg, mean, cov, desired, mean_b, cov_b, desired_b, repeats: int)
                         max(3, repeats // 2))
         print(f"parts, {label}: the jitted planning call {t['call'] * 1e3:.3f} ms, the "
               f"planning program alone {t['program'] * 1e3:.3f} ms")
+    a = (mean, cov, desired, query_ckm(ckm, desired, cfg))
+    lines = [len(call.func.lower(*a, **call.keywords).as_text().splitlines()),
+             len(program.lower(*a).as_text().splitlines())]
+    print(f"traced size (StableHLO lines, one agent): the planning call {lines[0]}, the "
+          f"program alone {lines[1]}")
 
 
 if __name__ == "__main__":
