@@ -30,12 +30,13 @@ from fgraph.aif.categorical import (
     policy_efe,
 )
 from fgraph.aif.policy import policy_posterior
+from fgraph.core.xla import jit
 
 __all__ = ["ModelArrays", "as_list", "check_model", "check_policies", "evaluate_policies",
            "from_arrays", "policy_evaluator"]
 
 
-@partial(jax.jit, static_argnames=("info_gain", "preferences", "numerics"))
+@partial(jit, static_argnames=("info_gain", "preferences", "numerics"))
 def _evaluate(A: list[Any], B: list[Any], C: list[Any], qs: list[Any], policies: Any, gamma: Any,
               E: Any, *, info_gain: str, preferences: str, numerics: str
               ) -> tuple[EFETerms, Any]:

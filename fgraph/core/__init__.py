@@ -11,7 +11,8 @@ the pytrees of :mod:`fgraph.core.messages`; small-matrix algebra is :mod:`fgraph
 
 Importing this package enables JAX's 64-bit mode for the whole process (see
 :mod:`fgraph.core.backend`); :func:`enable_persistent_cache` keeps compiled programs on disk
-(:mod:`fgraph.core.cache`).
+(:mod:`fgraph.core.cache`); :func:`jit` is ``jax.jit`` with the XLA options fgraph's
+programs are compiled with (:mod:`fgraph.core.xla`).
 """
 
 from collections.abc import Mapping
@@ -22,11 +23,12 @@ from fgraph.core.cache import enable_persistent_cache
 from fgraph.core.function import Outputs, PureProgram
 from fgraph.core.program import Program, compile
 from fgraph.core.result import Result
+from fgraph.core.xla import jit
 from fgraph.graph import FactorGraph
 from fgraph.schedule import Schedule
 
 __all__ = ["NonFiniteMessage", "Outputs", "Program", "PureProgram", "Result", "compile",
-           "enable_persistent_cache", "run"]
+           "enable_persistent_cache", "jit", "run"]
 
 
 def run(graph: FactorGraph, schedule: Schedule,

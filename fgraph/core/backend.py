@@ -48,6 +48,7 @@ from fgraph.core.ops import DecideOp, FreeOp, IterateOp, LoopOp, MessageOp, Prod
 from fgraph.core.products import belief, change, change_by_element, damp, multiply
 from fgraph.core.rules import lookup
 from fgraph.core.rules.discrete_factor import MAX_SUFFIX
+from fgraph.core.xla import jit
 from fgraph.variables import DiscreteVariable, PrecisionVariable
 
 if TYPE_CHECKING:
@@ -698,7 +699,7 @@ def _jitted(program: Program, batch: tuple[int, ...]) -> Any:
         meta["refs"] = out.pop("refs")
         return out
 
-    compiled = jax.jit(traced)
+    compiled = jit(traced)
 
     def call(tree: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], dict[str, Any]]:
         return compiled(tree), meta

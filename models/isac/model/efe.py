@@ -24,12 +24,12 @@ from __future__ import annotations
 from functools import lru_cache
 from typing import Any, NamedTuple
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 import fgraph.core  # noqa: F401  (JAX's 64-bit mode)
 from fgraph.core import linalg as la
+from fgraph.core.xla import jit
 from fgraph_models.isac.model.config import IsacConfig
 
 __all__ = ["OpenLoop", "efe_batch_last", "efe_steps", "k_index", "open_loop"]
@@ -183,4 +183,4 @@ def _efe_jitted(config: IsacConfig) -> Any:
         last = [jnp.moveaxis(a, 0, -1) for a in arrays]
         return efe_batch_last(*last, config).T
 
-    return jax.jit(run)
+    return jit(run)

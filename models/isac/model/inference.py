@@ -16,6 +16,7 @@ import numpy as np
 
 from fgraph.core import linalg as la
 from fgraph.core.backend import raise_nonfinite
+from fgraph.core.xla import jit
 from fgraph_models.isac.model.config import IsacConfig
 from fgraph_models.isac.model.graph import inference_program, model_config
 
@@ -169,4 +170,4 @@ def _inference_function(config: IsacConfig) -> Any:
         P = jnp.moveaxis(jnp.broadcast_to(la.sym(post.cov), (4, 4, n)), -1, 0)
         return m, P.reshape(*batch, 4, 4), out.status
 
-    return jax.jit(infer_one)
+    return jit(infer_one)

@@ -25,6 +25,7 @@ from fgraph.core.backend import prepare
 from fgraph.core.messages import as_canonical, as_moment, to_compiled
 from fgraph.core.products import multiply
 from fgraph.core.rules import lookup
+from fgraph.core.xla import jit
 from fgraph_models.isac.model.config import IsacConfig
 from fgraph_models.isac.model.efe import efe_batch_last
 from fgraph_models.isac.model.graph import model_config, planning_program
@@ -148,7 +149,7 @@ def _plan_function(config: IsacConfig, T: int) -> Any:
         }
         return res
 
-    return jax.jit(planned)
+    return jit(planned)
 
 
 def _stack(items: list[Any], n: int) -> Any:
