@@ -10,11 +10,15 @@ Targets (issue 15): one agent (T = 10, |K| = 8) <= 0.15x ``reference.plan_looped
 agents in one call <= 0.25x per agent of ``reference.plan_batched`` (the same transcription
 batched over the agents with numpy).
 
-    python3 benchmarks/bench_plan.py [--repeats N] [--agents N] [--seed S] [--compile-sweep]
+    python3 benchmarks/bench_plan.py [--repeats N] [--agents N] [--seed S] [--parts]
+        [--compile-options] [--compile-sweep]
 
 ``--parts`` also times, for both sizes, the jitted planning call alone (no checks, no CKM
 query) and the planning program alone (a jitted function returning only its decisions and
-status); ``--compile-sweep`` also prints the first-call time of a one-agent plan for T = 1 … 20 (the
+status); ``--compile-options`` also compiles the jitted planning call with XLA's default options and
+with :data:`fgraph.core.xla.COMPILER_OPTIONS` (fgraph's) and prints, for both sizes, the compile
+time, the memory mappings the compiled program added to the process and the call's time;
+``--compile-sweep`` also prints the first-call time of a one-agent plan for T = 1 … 20 (the
 horizon sweep of ``isac reproduce``).
 """
 
@@ -29,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from machine import cpu_model  # benchmarks/machine.py (run as a script)
 
+from fgraph.core.xla import COMPILER_OPTIONS, jit
 from fgraph_models.isac import IsacConfig, plan, query_ckm
 from fgraph_models.isac.model import reference as ref
 from fgraph_models.isac.model.graph import planning_program
@@ -90,6 +95,7 @@ def main(argv=None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--compile-sweep", action="store_true")
     parser.add_argument("--parts", action="store_true")
+    parser.add_argument("--compile-options", action="store_true")
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     cfg = IsacConfig()
@@ -133,6 +139,9 @@ def main(argv=None) -> None:
           "(target <= 0.25x)")
     if args.parts:
         print_parts(cfg, mean[None], cov[None], desired, mean_b, cov_b, desired_b, args.repeats)
+    if args.compile_options:
+        print_compile_options(cfg, mean[None], cov[None], desired, mean_b, cov_b, desired_b,
+                              args.repeats)
     if args.compile_sweep:
         print("compile sweep (first call of a one-agent plan):")
         for T in range(1, 21):
@@ -158,20 +167,51 @@ def print_parts(cfg, mean, cov, desired, mean_b, cov_b, desired_b, repeats: int)
         out = f(values)
         return out.decisions, out.status
 
-    program, call = jax.jit(program_only), plan_function(cfg, T)
+    program, call = jit(program_only), plan_function(cfg, T)
     for label, args in (("one agent", (mean, cov, desired)),
                         (f"{len(mean_b)} agents", (mean_b, cov_b, desired_b))):
         a = (*args, query_ckm(ckm, args[2], cfg))
-        t = interleaved({"call": lambda a=a: jax.block_until_ready(call(*a)),
+        t = interleaved({"call": lambda a=a: jax.block_until_ready(call.device(*a)),
                          "program": lambda a=a: jax.block_until_ready(program(*a))},
                         max(3, repeats // 2))
         print(f"parts, {label}: the jitted planning call {t['call'] * 1e3:.3f} ms, the "
               f"planning program alone {t['program'] * 1e3:.3f} ms")
     a = (mean, cov, desired, query_ckm(ckm, desired, cfg))
-    lines = [len(call.func.lower(*a, **call.keywords).as_text().splitlines()),
+    lines = [len(call.lower(*a).as_text().splitlines()),
              len(program.lower(*a).as_text().splitlines())]
     print(f"traced size (StableHLO lines, one agent): the planning call {lines[0]}, the "
           f"program alone {lines[1]}")
+
+
+def map_count() -> int:
+    """The memory mappings of this process (``/proc/self/maps``; 0 where there is none)."""
+    try:
+        with open("/proc/self/maps") as f:
+            return sum(1 for _ in f)
+    except OSError:
+        return 0
+
+
+def print_compile_options(cfg, mean, cov, desired, mean_b, cov_b, desired_b,
+                          repeats: int) -> None:
+    """The jitted planning call compiled with XLA's default options and with fgraph's: compile
+    time, memory mappings added, and the call's time (interleaved), for both sizes."""
+    call = plan_function(cfg, desired.shape[-2])
+    for label, args in (("one agent", (mean, cov, desired)),
+                        (f"{len(mean_b)} agents", (mean_b, cov_b, desired_b))):
+        a = (*args, query_ckm(ckm, args[2], cfg))
+        lowered = call.lower(*a)
+        compiled, report = {}, {}
+        for name, options in (("XLA defaults", {"xla_cpu_use_fusion_emitters": True}),
+                              ("fgraph.core.jit", dict(COMPILER_OPTIONS))):
+            before, t0 = map_count(), time.perf_counter()
+            compiled[name] = lowered.compile(options)
+            report[name] = (time.perf_counter() - t0, map_count() - before)
+        t = interleaved({name: lambda c=c, a=a: jax.block_until_ready(c(*a, diffuse=call.diffuse))
+                         for name, c in compiled.items()}, max(3, repeats // 2))
+        for name, (tc, maps) in report.items():
+            print(f"compile options, {label}, {name:15s}: compile {tc:5.1f} s, "
+                  f"+{maps:5d} memory mappings, call {t[name] * 1e3:8.3f} ms")
 
 
 if __name__ == "__main__":

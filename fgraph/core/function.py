@@ -8,7 +8,7 @@ after tracing. It composes with ``jax.jit``, ``jax.vmap``, ``jax.grad`` and the 
 compiled call::
 
     f = program.function({"prior": ("mean",), "y": ("value",)})
-    step = jax.jit(lambda m0, y: f({"prior": {"mean": m0}, "y": {"value": y}}).beliefs)
+    step = fgraph.core.jit(lambda m0, y: f({"prior": {"mean": m0}, "y": {"value": y}}).beliefs)
 
 **Inputs** are fgraph's public, batch-first arrays ``(*batch, *core)`` (a series
 ``(*batch, N, *core)``), keyed by factor, tie or series name and then by the family's array

@@ -8,10 +8,11 @@ kernel, and its newer fusion emitters give every kernel its own code, constant a
 pages: about 1,700–1,900 memory mappings for one ISAC planning program (T = 10), so that a
 process holding some 35 such programs reaches Linux's default limit of 65,530 mappings
 (``vm.max_map_count``) and XLA aborts inside the next compile. With the older emitters
-(``xla_cpu_use_fusion_emitters=False``) the same program takes about 270 mappings, compiles
-in about 60 % of the time and runs as fast or faster (``benchmarks/bench_plan.py
---compile-options``). The options name XLA debug fields that every backend accepts and only
-the CPU backend reads.
+(``xla_cpu_use_fusion_emitters=False``) the same program takes about 260–290 mappings and
+compiles and runs as fast or faster (one agent: 10.5 s against 10.9 s to compile, 1.01 ms
+against 1.06 ms a call; 1000 agents: 12.5 s against 21.3 s, 39 ms against 57 ms; printed by
+``benchmarks/bench_plan.py --compile-options``). The options name XLA debug fields that
+every backend accepts and only the CPU backend reads.
 
 Wrap your own functions of :meth:`fgraph.core.Program.function` with :func:`jit` to get the
 same options.

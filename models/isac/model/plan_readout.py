@@ -1,9 +1,11 @@
 """The planning call as one jitted JAX function: the planning program, the read-out of the
 actions, the expected free energy and the inspection quantities (Sec. IV-B).
 
-:func:`plan_function` returns, per (config, T), ``jax.jit`` of a pure function of the call's
-arrays (the belief, the desired window, the CKM variances); ``jax.jit`` caches one compiled
-program per batch shape. Inside it, the planning schedule runs as
+:func:`plan_function` returns, per (config, T), a :class:`PlanCall`: ``jax.jit`` of a pure
+function of the call's arrays (the belief, the desired window, the CKM variances), compiled
+once per batch shape, whose results come back to the host as ONE array (one transfer instead
+of one per field, which for a single agent cost more than half the compiled call's time) and
+are split there into numpy views. Inside it, the planning schedule runs as
 :meth:`fgraph.core.Program.function` (every other parameter a constant), and everything the
 :class:`~fgraph_models.isac.model.planning.Plan` holds is read from that run's messages with
 the products and conversions of :mod:`fgraph.core` (q(u_τ) = ⑨ × ⑩, q(k_{τ+1}) = p_k × ⑧,
@@ -14,7 +16,8 @@ compiled layout (batch last), then returned batch-first.
 
 from __future__ import annotations
 
-from functools import lru_cache, partial
+import math
+from functools import lru_cache
 from typing import Any
 
 import jax
@@ -30,7 +33,7 @@ from fgraph_models.isac.model.config import IsacConfig
 from fgraph_models.isac.model.efe import efe_batch_last
 from fgraph_models.isac.model.graph import model_config, planning_program
 
-__all__ = ["plan_function", "plan_parameters"]
+__all__ = ["PlanCall", "plan_function", "plan_parameters"]
 
 
 def plan_parameters(config: IsacConfig, T: int) -> dict[str, tuple[str, ...]]:
@@ -49,18 +52,44 @@ def plan_parameters(config: IsacConfig, T: int) -> dict[str, tuple[str, ...]]:
     return params
 
 
-def plan_function(config: IsacConfig, T: int) -> Any:
-    """``planned(mean (n, 4), cov (n, 4, 4), desired (n or none, T, 2),
-    var (n or none, T, |K|, 2)) -> dict`` of batch-first arrays (the fields of
-    :class:`~fgraph_models.isac.model.planning.Plan` and ``status``, the per-element report of
-    a non-finite message): one ``jax.jit`` call, compiled once per structure
-    (:func:`~fgraph_models.isac.model.graph.model_config` with the diffuse constants' values
-    left out, T) and, by ``jax.jit``, per shape."""
+class PlanCall:
+    """One planning structure's compiled call: ``call(mean (n, 4), cov (n, 4, 4), desired
+    (n or none, T, 2), var (n or none, T, |K|, 2)) -> dict`` of batch-first numpy arrays (the
+    fields of :class:`~fgraph_models.isac.model.planning.Plan` and ``status``, the
+    per-element report of a non-finite message), and :meth:`device` / :meth:`lower` for
+    timing and inspecting the jitted function itself."""
+
+    def __init__(self, jitted: Any, diffuse: dict[str, Any], layouts: dict) -> None:
+        self.jitted, self.diffuse, self._layouts = jitted, diffuse, layouts
+
+    def device(self, mean: Any, cov: Any, desired: Any, var: Any) -> Any:
+        """The jitted call: every result in one flat float64 device array."""
+        return self.jitted(mean, cov, desired, var, diffuse=self.diffuse)
+
+    def lower(self, mean: Any, cov: Any, desired: Any, var: Any) -> Any:
+        """``jax.jit(...).lower`` of the call on these arrays (for its size or its compile)."""
+        return self.jitted.lower(mean, cov, desired, var, diffuse=self.diffuse)
+
+    def __call__(self, mean: Any, cov: Any, desired: Any, var: Any) -> dict[str, np.ndarray]:
+        flat = np.asarray(self.device(mean, cov, desired, var))
+        layout = self._layouts[tuple(np.shape(a) for a in (mean, cov, desired, var))]
+        out, start = {}, 0
+        for name, shape, dtype in layout:
+            size = math.prod(shape)
+            out[name] = flat[start:start + size].reshape(shape).astype(dtype, copy=False)
+            start += size
+        return out
+
+
+def plan_function(config: IsacConfig, T: int) -> PlanCall:
+    """The :class:`PlanCall` of ``config``'s planning structure at horizon T, compiled once per
+    structure (:func:`~fgraph_models.isac.model.graph.model_config` with the diffuse constants'
+    values left out, T) and, by ``jax.jit``, per shape."""
     return _bound(model_config(config), int(T))
 
 
 @lru_cache(maxsize=256)
-def _bound(config: IsacConfig, T: int) -> Any:
+def _bound(config: IsacConfig, T: int) -> PlanCall:
     """The structure's jitted call with this config's diffuse arrays (from the declared
     planning graph's parameters) bound."""
     structure = config.replace(sigma2=None if config.sigma2 is None else 1.0,
@@ -71,7 +100,8 @@ def _bound(config: IsacConfig, T: int) -> Any:
         diffuse["terminal"] = declared["terminal"]["cov"]
     if config.sigma2 is not None:
         diffuse["null_prec"] = declared["observation1"]["null_prec"]
-    return partial(_plan_function(structure, T), diffuse=diffuse)
+    jitted, layouts = _plan_function(structure, T)
+    return PlanCall(jitted, diffuse, layouts)
 
 
 @lru_cache(maxsize=64)
@@ -147,9 +177,15 @@ def _plan_function(config: IsacConfig, T: int) -> Any:
             "ckm_var": jnp.broadcast_to(var, (*batch, *var.shape[-3:])),
             "status": out.status,
         }
-        return res
+        # one flat float64 array (labels and status are small integers, exact in float64);
+        # the layout is recorded per argument shape while tracing
+        names = sorted(res)
+        layouts[tuple(jnp.shape(a) for a in (mean, cov, desired, var))] = [
+            (name, res[name].shape, np.dtype(res[name].dtype)) for name in names]
+        return jnp.concatenate([jnp.ravel(res[name]).astype(jnp.float64) for name in names])
 
-    return jit(planned)
+    layouts: dict = {}
+    return jit(planned), layouts
 
 
 def _stack(items: list[Any], n: int) -> Any:

@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import jax
 import numpy as np
 
 from fgraph.core.backend import raise_nonfinite
@@ -180,10 +179,10 @@ def plan(mean, cov, desired, ckm, config: IsacConfig) -> Plan:
     if desired.ndim > 2:
         desired = np.broadcast_to(desired, (*batch, T, 2)).reshape(n, T, 2)
     var = query_ckm(ckm, desired, config)  # (n or none, T, |K|, 2), one call
-    out = jax.device_get(planned(mean, cov, desired, var))
+    out = planned(mean, cov, desired, var)
     if config.ckm_at == "predicted":  # option: re-plan with the CKM at the predicted positions
         var = query_ckm(ckm, out["predicted_positions"], config)
-        out = jax.device_get(planned(mean, cov, desired, var))
+        out = planned(mean, cov, desired, var)
     raise_nonfinite(planning_program(config, T), out.pop("status"), batch)
     out = {key: a.reshape(*batch, *a.shape[1:]) for key, a in out.items()}
     steps = out["efe_steps"]
