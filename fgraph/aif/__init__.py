@@ -4,7 +4,9 @@
   term by term (risk, ambiguity, utility, state information gain), for several state factors
   and modalities under the factorised predictive pymdp uses; policies rolled forward,
   batched over leading dimensions (agents x policies).
-- :mod:`fgraph.aif.gaussian`: the same terms in closed form for linear-Gaussian observations.
+- :mod:`fgraph.aif.gaussian`: the same terms in closed form for linear-Gaussian observations,
+  and the KL complexity of a Gaussian action posterior (:func:`~fgraph.aif.gaussian_kl`;
+  :func:`~fgraph.aif.categorical_kl` for a categorical one).
 - :mod:`fgraph.aif.policy`: every policy of a depth, the policy posterior
   q(pi) = softmax(-gamma G + log E), first-action marginals and action selection
   (deterministic with ties reported, or alpha-sharpened draws from a seeded key).
@@ -23,11 +25,17 @@ Everything runs in JAX with 64-bit floats (importing :mod:`fgraph.core` enables 
 from fgraph.aif.categorical import (
     EFETerms,
     categorical_efe,
+    categorical_kl,
     policy_efe,
     predict_observations,
     predict_states,
 )
-from fgraph.aif.gaussian import GaussianEFETerms, gaussian_efe
+from fgraph.aif.gaussian import (
+    GaussianEFETerms,
+    expected_log_normal,
+    gaussian_efe,
+    gaussian_kl,
+)
 from fgraph.aif.policy import (
     ActionChoice,
     action_marginals,
@@ -43,7 +51,10 @@ __all__ = [
     "action_marginals",
     "all_policies",
     "categorical_efe",
+    "categorical_kl",
+    "expected_log_normal",
     "gaussian_efe",
+    "gaussian_kl",
     "policy_efe",
     "policy_posterior",
     "predict_observations",

@@ -102,6 +102,16 @@ def _xlogx(x: Any, numerics: str, eps: float = 0.0) -> Any:
     return jax.scipy.special.xlogy(x, jnp.clip(x, PYMDP_MINVAL))
 
 
+def categorical_kl(log_q: Any, log_p: Any, axis: int = -1) -> Any:
+    """``KL[q ‖ p] = Σ q (log q − log p)`` over ``axis`` from normalised log-probabilities
+    (``0 log 0 = 0``: entries with ``q = 0``, ``log_q = −inf``, contribute nothing); the
+    complexity of a categorical action posterior against its prior. Arrays broadcast."""
+    log_q, log_p = jnp.asarray(log_q), jnp.asarray(log_p)
+    q = jnp.exp(log_q)
+    pos = q > 0
+    return jnp.sum(jnp.where(pos, q * (log_q - jnp.where(pos, log_p, 0.0)), 0.0), axis=axis)
+
+
 def _state_sub(n: int) -> str:
     return _STATE[:n]
 

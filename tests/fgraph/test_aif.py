@@ -274,3 +274,65 @@ def test_bad_input_named(mutate, match):
     mutate(A, B, C, qs, pols)
     with pytest.raises(ValueError, match=match):
         evaluate_policies(A, B, C, qs, pols)
+
+
+def test_gaussian_kl_against_monte_carlo_and_its_zero():
+    """KL[N(m, P) ‖ N(mu, L⁻¹)] against the sample mean of log q − log p (5 standard errors),
+    zero at equality, and the compiled-layout kernel equal to the batch-first function."""
+    from fgraph.aif import gaussian_kl
+    from fgraph.aif.gaussian import gaussian_kl_batch_last
+
+    rng = np.random.default_rng(4)
+    m, mu = rng.normal(size=3), rng.normal(size=3)
+    X, Y = rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
+    P, Lam = X @ X.T + 0.5 * np.eye(3), Y @ Y.T + 0.5 * np.eye(3)
+    got = float(gaussian_kl(m, P, mu, Lam))
+    n = 400_000
+    x = rng.multivariate_normal(m, P, n)
+
+    def log_normal(x, mean, prec):
+        r = x - mean
+        return 0.5 * (np.linalg.slogdet(prec)[1] - 3 * np.log(2 * np.pi)
+                      - np.einsum("ni,ij,nj->n", r, prec, r))
+
+    ratio = log_normal(x, m, np.linalg.inv(P)) - log_normal(x, mu, Lam)
+    assert abs(ratio.mean() - got) < 5 * ratio.std() / np.sqrt(n)
+    np.testing.assert_allclose(gaussian_kl(m, P, m, np.linalg.inv(P)), 0.0, atol=1e-12)
+    # batch-first leading dims broadcast; the compiled-layout kernel is the same formula
+    ms = np.stack([m, mu])
+    batched = np.asarray(gaussian_kl(ms, P, mu, Lam))
+    assert batched.shape == (2,)
+    np.testing.assert_allclose(batched[0], got, rtol=1e-13)
+    last = gaussian_kl_batch_last(ms.T, P[..., None], mu[:, None], Lam[..., None])
+    np.testing.assert_allclose(np.asarray(last), batched, rtol=1e-13)
+
+
+def test_expected_log_normal_against_monte_carlo():
+    from fgraph.aif import expected_log_normal
+
+    rng = np.random.default_rng(5)
+    m, mu = rng.normal(size=2), rng.normal(size=2)
+    X = rng.normal(size=(2, 2))
+    S, Lam = X @ X.T + 0.3 * np.eye(2), np.array([[2.0, 0.4], [0.4, 1.0]])
+    got = float(expected_log_normal(m, S, mu, Lam))
+    n = 400_000
+    r = rng.multivariate_normal(m, S, n) - mu
+    logp = 0.5 * (np.linalg.slogdet(Lam)[1] - 2 * np.log(2 * np.pi)
+                  - np.einsum("ni,ij,nj->n", r, Lam, r))
+    assert abs(logp.mean() - got) < 5 * logp.std() / np.sqrt(n)
+
+
+def test_categorical_kl_by_its_sum_with_zero_entries():
+    from fgraph.aif import categorical_kl
+
+    q = np.array([0.5, 0.5, 0.0])
+    p = np.array([0.25, 0.25, 0.5])
+    with np.errstate(divide="ignore"):
+        log_q = np.log(q)
+    want = 0.5 * np.log(2.0) * 2  # the q = 0 entry contributes nothing
+    np.testing.assert_allclose(categorical_kl(log_q, np.log(p)), want, rtol=1e-14)
+    np.testing.assert_allclose(categorical_kl(np.log(p), np.log(p)), 0.0, atol=1e-15)
+    # batched over leading dims, KL over the given axis
+    both = np.stack([log_q, np.log(p)], axis=1)  # (3, 2)
+    np.testing.assert_allclose(categorical_kl(both, np.log(p)[:, None], axis=0), [want, 0.0],
+                               atol=1e-14)

@@ -13,10 +13,15 @@ observation terms of eq. ``efe`` cancel and each planning step contributes
 (control complexity + sensing complexity + risk of the predicted observation), with the goal
 priors of eqs. ``prior_u``, ``prior_k`` (normalised on K) and ``prior_y``.
 
-:func:`efe_batch_last` is the formula, once: ``jax.numpy`` code on arrays with the batch as
-their last axis (the layout of :mod:`fgraph.core`), traced inside the planner's jitted call
-(:mod:`fgraph_models.isac.model.plan_readout`). :func:`efe_steps` is the public, validated
-entry point on batch-first numpy arrays (the closed loop's baselines), one jitted call.
+:func:`efe_batch_last` assembles G_τ from :mod:`fgraph.aif`'s terms (the Gaussian KL
+complexity :func:`~fgraph.aif.gaussian.gaussian_kl_batch_last`, the categorical one
+:func:`~fgraph.aif.categorical_kl`, and the risk as minus the expected log-preference
+:func:`~fgraph.aif.gaussian.expected_log_normal_batch_last` of the predicted observation's
+moments), on arrays with the batch as their last axis (the layout of :mod:`fgraph.core`),
+traced inside the planner's jitted call (:mod:`fgraph_models.isac.model.plan_readout`); what
+is ISAC's own is the open-loop chain that gives those moments (:class:`OpenLoop`).
+:func:`efe_steps` is the public, validated entry point on batch-first numpy arrays (the closed
+loop's baselines), one jitted call.
 """
 
 from __future__ import annotations
@@ -28,14 +33,12 @@ import jax.numpy as jnp
 import numpy as np
 
 import fgraph.core  # noqa: F401  (JAX's 64-bit mode)
-from fgraph.core import linalg as la
+from fgraph.aif.categorical import categorical_kl
+from fgraph.aif.gaussian import expected_log_normal_batch_last, gaussian_kl_batch_last
 from fgraph.core.xla import jit
 from fgraph_models.isac.model.config import IsacConfig
 
 __all__ = ["OpenLoop", "efe_batch_last", "efe_steps", "k_index", "open_loop"]
-
-LOG_2PI = float(np.log(2.0 * np.pi))
-
 
 def k_index(k, config: IsacConfig) -> np.ndarray:
     """Indices into K of subcarrier counts ``k`` (any shape); ``ValueError`` if one is not in K."""
@@ -51,44 +54,37 @@ def k_index(k, config: IsacConfig) -> np.ndarray:
 
 
 class OpenLoop(NamedTuple):
-    """The open-loop chain's moments at the observed position, as linear functionals of its
-    inputs (for T steps): with F_j = C A^{j+1} and H_l = C A^l B,
+    """The open-loop chain's observed-position moments as linear functions of its inputs (for
+    T steps): with F_j = C A^{j+1} and H_l = C A^l B,
 
         C m_{j+1} = F_j m_t + Σ_{i ≤ j} H_{j−i} m^u_i,
-        tr(Q_goal C P_{j+1} Cᵀ) = ⟨G_j, P_t⟩ + Σ_{i ≤ j} ⟨K_{j−i}, P^u_i⟩ + c_j,
+        C P_{j+1} Cᵀ = F_j P_t F_jᵀ + Σ_{i ≤ j} H_{j−i} P^u_i H_{j−i}ᵀ + W_j,
 
-    ⟨X, Y⟩ = Σ X_ab Y_ab, G_j = F_jᵀ Q_goal F_j, K_l = H_lᵀ Q_goal H_l and
-    c_j = Σ_{l ≤ j} tr(Q_goal C A^l Q A^lᵀ Cᵀ): the recursion m ← A m + B m^u,
-    P ← A P Aᵀ + Q + B P^u Bᵀ unrolled (only the position block of P enters the risk).
-    ``Hs``/``Ks`` hold H_{j−i}, K_{j−i} at ``[j, i]`` (zero for i > j)."""
+    W_j = Σ_{l ≤ j} C A^l Q A^lᵀ Cᵀ: the recursion m ← A m + B m^u, P ← A P Aᵀ + Q + B P^u Bᵀ
+    unrolled (only the position block of P enters the risk). ``Hs`` holds H_{j−i} at
+    ``[j, i]`` (zero for i > j)."""
 
     F: np.ndarray  #: (T, 2, 4)
-    G: np.ndarray  #: (T, 4, 4)
     H: np.ndarray  #: (T, 2, 2), by lag l
-    K: np.ndarray  #: (T, 2, 2), by lag l
-    c: np.ndarray  #: (T,)
+    W: np.ndarray  #: (T, 2, 2)
     Hs: np.ndarray  #: (T, T, 2, 2)
-    Ks: np.ndarray  #: (T, T, 2, 2)
 
 
 @lru_cache(maxsize=64)
 def open_loop(config: IsacConfig, T: int) -> OpenLoop:
     """:class:`OpenLoop` for ``config`` and horizon ``T``, built once; read-only."""
-    A, B, Qg = config.A(), config.B(), config.Q_goal()
+    A, B = config.A(), config.B()
     Q = 0.5 * (config.Q() + config.Q().T)
     CA = [config.C()]  # C A^l, l = 0 … T
     for _ in range(T):
         CA.append(CA[-1] @ A)
     F = np.stack(CA[1:])
     H = np.stack([CA[lag] @ B for lag in range(T)])
-    G = np.swapaxes(F, -1, -2) @ Qg @ F
-    K = np.swapaxes(H, -1, -2) @ Qg @ H
-    c = np.cumsum([np.trace(Qg @ CA[lag] @ Q @ CA[lag].T) for lag in range(T)])
+    W = np.cumsum([CA[lag] @ Q @ CA[lag].T for lag in range(T)], axis=0)
     lag = np.arange(T)[:, None] - np.arange(T)[None, :]
     causal = (lag >= 0)[..., None, None]
     Hs = np.where(causal, H[np.clip(lag, 0, None)], 0.0)
-    Ks = np.where(causal, K[np.clip(lag, 0, None)], 0.0)
-    arrays = [np.ascontiguousarray(a, dtype=np.float64) for a in (F, G, H, K, c, Hs, Ks)]
+    arrays = [np.ascontiguousarray(a, dtype=np.float64) for a in (F, H, W, Hs)]
     for arr in arrays:
         arr.setflags(write=False)
     return OpenLoop(*arrays)
@@ -99,33 +95,36 @@ def efe_batch_last(mean: Any, cov: Any, u_mean: Any, u_cov: Any, log_q_k: Any, d
     """Per-step G_τ ``(T, B)``, every array with the batch as its last axis (size B, or 1
     where shared): ``mean (4, B)``, ``cov (4, 4, B)``, ``u_mean (T, 2, B)``,
     ``u_cov (T, 2, 2, B)``, ``log_q_k (T, |K|, B)`` (normalised; −inf allowed),
-    ``desired (T, 2, B)``, ``ckm_var (T, |K|, 2, B)``. Traceable ``jax.numpy``."""
+    ``desired (T, 2, B)``, ``ckm_var (T, |K|, 2, B)``. Traceable ``jax.numpy``; each term is
+    :mod:`fgraph.aif`'s (the horizon joined to the batch axis)."""
     T = u_mean.shape[0]
-    Qg, R = config.Q_goal(), config.R_goal()
-    log_pk = config.log_prior_k()
+    B = max(a.shape[-1] for a in (mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var))
     ol = open_loop(config, T)
-    # control complexity KL[N(m, P) ‖ N(0, R⁻¹)] = ½ (tr(R P) + mᵀ R m − d − log det(R P))
-    tr_RP = jnp.einsum("ab,jban->jn", R, u_cov)
-    mRm = jnp.einsum("jan,ab,jbn->jn", u_mean, R, u_mean)
-    P = jnp.moveaxis(u_cov, 0, -2)  # (2, 2, T, B): the horizon joins the batch axis
-    logdet_P = la.logdet_cholesky(la.cholesky(P.reshape(2, 2, -1))).reshape(P.shape[2:])
-    logdet_R = float(np.linalg.slogdet(R)[1])
-    kl_u = 0.5 * (tr_RP + mRm - 2.0 - logdet_R - logdet_P)
-    # sensing complexity KL[q(k) ‖ p_k] (0 log 0 = 0: a decided k is one-hot)
-    q = jnp.exp(log_q_k)
-    lp = jnp.asarray(log_pk)[None, :, None]
-    kl_k = jnp.sum(jnp.where(q > 0, q * (log_q_k - lp), 0.0), axis=1)
-    # risk E[−log p_y(y_{τ+1})] under the open-loop chain of q_t (OpenLoop's functionals)
+
+    def steps(a: Any) -> Any:  # (T, *core, B or 1) -> (*core, T * B)
+        a = jnp.broadcast_to(a, (*a.shape[:-1], B))
+        return jnp.moveaxis(a, 0, -2).reshape(*a.shape[1:-1], T * B)
+
+    def shared(M: np.ndarray) -> Any:  # a constant matrix, shared by the batch
+        return jnp.asarray(M)[..., None]
+
+    # control complexity KL[q(u_τ) ‖ p_u], p_u = N(0, R_goal⁻¹) (eq. prior_u)
+    kl_u = gaussian_kl_batch_last(steps(u_mean), steps(u_cov), jnp.zeros((2, 1)),
+                                  shared(config.R_goal()))
+    # sensing complexity KL[q(k_{τ+1}) ‖ p_k] (eq. prior_k; a decided k is one-hot)
+    kl_k = categorical_kl(log_q_k, jnp.asarray(config.log_prior_k())[None, :, None], axis=1)
+    # risk E[−log p_y(y_{τ+1})] (eq. prior_y) under the open-loop chain of q_t: y_{τ+1} has
+    # mean C m_{τ+1} and covariance C P_{τ+1} Cᵀ + Σ_k q(k) Σ̂^ckm(k)
     pos = (jnp.einsum("jab,bn->jan", ol.F, mean)
            + jnp.einsum("jiab,ibn->jan", ol.Hs, u_mean))
-    tr_QP = (jnp.einsum("jab,abn->jn", ol.G, cov) + jnp.einsum("jiab,iabn->jn", ol.Ks, u_cov)
-             + ol.c[:, None])
-    diff = pos - desired
-    quad = jnp.einsum("jan,ab,jbn->jn", diff, Qg, diff)
-    tr_Q_sigma = jnp.einsum("jkn,jkdn,d->jn", q, ckm_var, np.diag(Qg))
-    log_Zy = LOG_2PI - 0.5 * float(np.linalg.slogdet(Qg)[1])
-    risk = log_Zy + 0.5 * (quad + tr_QP + tr_Q_sigma)
-    return kl_u + kl_k + risk
+    pos_cov = (jnp.einsum("jab,bcn,jdc->jadn", ol.F, cov, ol.F)
+               + jnp.einsum("jiab,ibcn,jidc->jadn", ol.Hs, u_cov, ol.Hs)
+               + ol.W[..., None])
+    noise = jnp.einsum("jkn,jkdn->jdn", jnp.exp(log_q_k), ckm_var)
+    obs_cov = pos_cov + noise[:, :, None] * jnp.eye(2)[None, :, :, None]
+    risk = -expected_log_normal_batch_last(steps(pos), steps(obs_cov), steps(desired),
+                                           shared(config.Q_goal()))
+    return (kl_u + risk).reshape(T, B) + jnp.broadcast_to(kl_k, (T, B))
 
 
 def efe_steps(mean, cov, u_mean, u_cov, log_q_k, desired, ckm_var,

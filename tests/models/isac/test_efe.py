@@ -107,8 +107,8 @@ def test_efe_bad_shapes_are_named():
 
 @pytest.mark.parametrize("T", [1, 7, 20])
 def test_open_loop_functionals_equal_the_recursion(T):
-    """C m̄ and tr(Q_goal C P̄ Cᵀ) of the open-loop chain from its linear functionals (the
-    compiled kernel's form) equal the recursion m ← A m + B m^u, P ← A P Aᵀ + Q + B P^u Bᵀ."""
+    """C m̄ and C P̄ Cᵀ of the open-loop chain from its linear functions (the compiled
+    kernel's form) equal the recursion m ← A m + B m^u, P ← A P Aᵀ + Q + B P^u Bᵀ."""
     from fgraph_models.isac.model.efe import open_loop
 
     cfg = IsacConfig()
@@ -119,14 +119,14 @@ def test_open_loop_functionals_equal_the_recursion(T):
     Y = rng.standard_normal((T, 2, 2))
     uc = Y @ Y.swapaxes(-1, -2) + 0.1 * np.eye(2)
     ol = open_loop(cfg, T)
-    A, B, Q, C, Qg = cfg.A(), cfg.B(), cfg.Q(), cfg.C(), cfg.Q_goal()
+    A, B, Q, C = cfg.A(), cfg.B(), cfg.Q(), cfg.C()
     m_r, P_r = m.copy(), P.copy()
     for j in range(T):
         m_r = A @ m_r + B @ um[j]
         P_r = A @ P_r @ A.T + Q + B @ uc[j] @ B.T
         pos = ol.F[j] @ m + sum(ol.H[j - i] @ um[i] for i in range(j + 1))
-        tr = (ol.G[j] * P).sum() + ol.c[j] + sum((ol.K[j - i] * uc[i]).sum()
-                                                 for i in range(j + 1))
+        pos_cov = (ol.F[j] @ P @ ol.F[j].T + ol.W[j]
+                   + sum(ol.Hs[j, i] @ uc[i] @ ol.Hs[j, i].T for i in range(T)))
         np.testing.assert_allclose(pos, C @ m_r, rtol=1e-13, atol=1e-13)
-        np.testing.assert_allclose(tr, np.trace(Qg @ C @ P_r @ C.T), rtol=1e-13)
-    assert not ol.G.flags.writeable
+        np.testing.assert_allclose(pos_cov, C @ P_r @ C.T, rtol=1e-13, atol=1e-12)
+    assert not ol.F.flags.writeable and not ol.W.flags.writeable
