@@ -2,8 +2,8 @@
 
 JAX's persistent compilation cache is process-wide: once an in-process call of the ``isac``
 script's ``main()`` turned it on, every later compile of the session would read and write the
-user's cache folder (and one such write crashed the interpreter in a full run). The tests of
-the cache itself run in child processes with their own ``FGRAPH_JAX_CACHE``.
+user's cache folder. The tests of the cache itself run in child processes with their own
+``FGRAPH_JAX_CACHE``.
 
 Every compiled XLA program keeps its kernels mapped in memory for as long as it is cached,
 and Linux limits a process's memory mappings (``vm.max_map_count``, 65,530 by default). The
