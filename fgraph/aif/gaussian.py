@@ -106,14 +106,11 @@ def expected_log_normal_batch_last(mean: Any, cov: Any, pref_mean: Any,
 def gaussian_kl_batch_last(mean: Any, cov: Any, prior_mean: Any, prior_precision: Any) -> Any:
     """``KL[N(mean, cov) ‖ N(prior_mean, prior_precision⁻¹)]``
     ``= ½ (tr(Λ P) + (m − μ)ᵀ Λ (m − μ) − d − log det Λ − log det P)``, compiled layout as
-    :func:`expected_log_normal_batch_last` ``-> (B,)``."""
+    :func:`expected_log_normal_batch_last` ``-> (B,)``: minus the expected log-prior under
+    ``N(mean, cov)``, minus that Gaussian's entropy ``½ (d log 2πe + log det P)``."""
     d = mean.shape[0]
-    r = mean - prior_mean
-    quad = jnp.sum(r[:, None] * prior_precision * r[None, :], axis=(0, 1))
-    trace = jnp.sum(prior_precision * la.transpose(cov), axis=(0, 1))
-    logdet_prior = la.logdet_cholesky(la.cholesky(prior_precision))
-    logdet_cov = la.logdet_cholesky(la.cholesky(cov))
-    return 0.5 * (trace + quad - d - logdet_prior - logdet_cov)
+    entropy = 0.5 * (d * (_LOG_2PI + 1.0) + la.logdet_cholesky(la.cholesky(cov)))
+    return -expected_log_normal_batch_last(mean, cov, prior_mean, prior_precision) - entropy
 
 
 def expected_log_normal(mean: Any, cov: Any, pref_mean: Any, pref_precision: Any) -> Any:

@@ -35,15 +35,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fgraph.core.backend import (
-    OK,
-    batch_shape_of,
-    compiled_arrays,
-    execute,
-    prepare,
-    raise_nonfinite,
-)
+from fgraph.core.backend import OK, execute, raise_nonfinite
 from fgraph.core.families import adapter
+from fgraph.core.params import batch_shape_of, compiled_arrays, prepare
 
 __all__ = ["OK", "Outputs", "PureProgram"]
 

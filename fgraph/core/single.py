@@ -16,8 +16,8 @@ import numpy as np
 
 from fgraph.categorical import Categorical as PublicCategorical
 from fgraph.core import messages as M
-from fgraph.core.backend import batch_shape_of, compiled_arrays
 from fgraph.core.families import adapter
+from fgraph.core.params import batch_shape_of, compiled_arrays
 from fgraph.core.result import to_public_message
 from fgraph.core.rules import lookup
 from fgraph.factors.base import Factor

@@ -24,8 +24,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fgraph.core.backend import prepare
 from fgraph.core.messages import as_canonical, as_moment, to_compiled
+from fgraph.core.params import prepare
 from fgraph.core.products import multiply
 from fgraph.core.rules import lookup
 from fgraph.core.xla import jit
